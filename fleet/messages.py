@@ -1,0 +1,204 @@
+"""Every wire message of formation-fleet, as pydantic models (JSON on the wire).
+
+Each message carries a header: `seq` (per-publisher sequence number, from 0), `stamp`
+(simulated time [s] the content refers to), `tick` (control-tick index the content
+belongs to; -1 when not tied to a tick) and `sender` (process name). Frames: all positions
+are in the world frame [m], headings and angles [rad] counter-clockwise from +x.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from fleet.errors import TransportError
+
+Vec2 = tuple[float, float]
+NonNeg = Annotated[int, Field(ge=0)]
+
+
+class Message(BaseModel):
+    """Common header. Subclasses add their payload."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    seq: NonNeg
+    stamp: float
+    tick: int = -1
+    sender: str
+
+
+class Truth(Message):
+    """Ground truth published by the plant every plant step.
+
+    robots: ids in scenario order; poses: (N, 3) [x m, y m, phi rad] of the wheel centres;
+    commands: (N, 2) [v m/s, omega rad/s] applied during the step that ends at `stamp`;
+    braked: ids whose commands timed out and were braked to zero. `control_tick` is true on
+    steps where the robots are asked for a new command; `final` on the last step of a run.
+    """
+
+    robots: list[str]
+    poses: list[tuple[float, float, float]]
+    commands: list[Vec2]
+    braked: list[str] = []
+    control_tick: bool = False
+    final: bool = False
+    goal_reached: bool = False
+
+
+class Pose(Message):
+    """Camera measurement of one robot's wheel-centre pose [x m, y m, phi rad] (noisy).
+    `stamp` is the time the image was taken (earlier than publication if latency is set)."""
+
+    robot: str
+    x: float
+    y: float
+    phi: float
+
+
+class State(Message):
+    """A robot's estimate of its own look-ahead point p_i [m], sent to graph neighbours."""
+
+    robot: str
+    point: Vec2
+
+
+class EllipseState(BaseModel):
+    """zeta of one group: centre [m], semi-axes a >= b > 0 [m], major-axis angle theta [rad]
+    (unwrapped, continuous), and its estimated rates (world frame, m/s and rad/s)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    group: str
+    centre: Vec2
+    a: float
+    b: float
+    theta: float
+    centre_velocity: Vec2 = (0.0, 0.0)
+    theta_rate: float = 0.0
+
+
+class Consensus(Message):
+    """One round of dynamic average consensus between graph neighbours.
+
+    centroid: this robot's estimate of its formation's centroid [m];
+    zeta: dissemination estimates, group id -> [cx, cy, theta, vcx, vcy, theta_rate]
+    (only in the consensus dissemination path; empty otherwise)."""
+
+    robot: str
+    round: NonNeg
+    centroid: Vec2
+    zeta: dict[str, list[float]] = {}
+
+
+class Ellipse(Message):
+    """A leader's own formation ellipse, on the group-level topic shared by leaders."""
+
+    ellipse: EllipseState
+
+
+class Dissemination(Message):
+    """Leader -> own group (direct path): the other groups' ellipses it knows."""
+
+    group: str
+    ellipses: list[EllipseState]
+
+
+class Command(Message):
+    """A robot's unicycle command [v m/s, omega rad/s] for control tick `tick`."""
+
+    robot: str
+    v: float
+    omega: float
+
+
+class AllPairsState(Message):
+    """Baseline scheme only: a robot's point for every robot of every other group."""
+
+    robot: str
+    group: str
+    point: Vec2
+
+
+class Telemetry(Message):
+    """Per-control-step diagnostics of one robot's safety filter (for recording/figures).
+
+    u, u_nominal: [m/s] in the world frame; h: family -> values (believed, not ground truth);
+    slack: max slack of a relaxed solve (0 otherwise)."""
+
+    robot: str
+    status: str
+    u: Vec2
+    u_nominal: Vec2
+    slack: float
+    h: dict[str, list[float]]
+    solve_time_us: float
+    point: Vec2
+    holding: bool = False
+
+
+class Control(Message):
+    """Orchestrator -> everyone: start, stop, or apply a fault (payload holds its spec)."""
+
+    command: Literal["start", "stop", "fault"]
+    payload: dict[str, Any] = {}
+
+
+class TrafficCount(BaseModel):
+    """Messages and bytes a process moved in one direction, category and peer."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    direction: Literal["sent", "received", "dropped", "missing"]
+    category: str
+    peer: str
+    messages: NonNeg = 0
+    bytes: NonNeg = 0
+
+
+class ProcessMetrics(Message):
+    """A process's final account, published once on its metrics key when it stops.
+
+    traffic: counts by direction/category/peer; samples: named lists of raw samples
+    (e.g. 'qp_solve_us', 'control_latency_ms'); counters: named integers (e.g. 'qp_relaxed');
+    extra: role-specific JSON."""
+
+    name: str
+    role: str
+    pid: int
+    traffic: list[TrafficCount]
+    samples: dict[str, list[float]] = {}
+    counters: dict[str, int] = {}
+    extra: dict[str, Any] = {}
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def encode(msg: BaseModel) -> bytes:
+    """Serialise a message to its wire bytes (UTF-8 JSON)."""
+    return msg.model_dump_json().encode()
+
+
+def decode(model: type[M], payload: bytes, *, key: str = "?") -> M:
+    """Parse wire bytes into `model`; raises TransportError naming the key on bad input."""
+    try:
+        return model.model_validate_json(payload)
+    except ValidationError as exc:
+        raise TransportError(f"bad {model.__name__} message on {key}: {exc}") from exc
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    Truth,
+    Pose,
+    State,
+    Consensus,
+    Ellipse,
+    Dissemination,
+    Command,
+    AllPairsState,
+    Telemetry,
+    Control,
+    ProcessMetrics,
+)
