@@ -32,7 +32,7 @@ class TransportError(FleetError):
     exit_code = 5
 
 
-class ProcessFailure(FleetError):
+class ProcessFailureError(FleetError):
     """A fleet process died or did not come up in time."""
 
     exit_code = 5

@@ -1,0 +1,379 @@
+"""Zenoh transport for every fleet process: sessions, counting publishers and subscribers,
+the fault-filter hook and a mailbox for the waits of a control tick.
+
+Nothing here knows about robots or control; process loops use it to move messages.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable, Hashable, Iterable
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol, TypeVar
+
+import zenoh
+from pydantic import BaseModel
+
+from fleet.errors import TransportError
+from fleet.keys import Category, Keys, qos
+from fleet.messages import Message, TrafficCount, decode, encode
+
+M = TypeVar("M", bound=Message)
+
+Direction = Literal["sent", "received", "dropped", "missing"]
+
+
+@dataclass(frozen=True)
+class ZenohEndpoints:
+    """How a process reaches the Zenoh network.
+
+    mode: "client" connects to routers in `connect`; "peer" also listens; "router" is what the
+    orchestrator opens for an embedded run. Endpoints look like "tcp/127.0.0.1:7447".
+    """
+
+    mode: Literal["client", "peer", "router"] = "client"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+
+    def to_args(self) -> list[str]:
+        """Command-line arguments that reproduce this value in a child process."""
+        out = ["--zenoh-mode", self.mode]
+        for e in self.connect:
+            out += ["--connect", e]
+        for e in self.listen:
+            out += ["--listen", e]
+        return out
+
+
+def zenoh_config(ep: ZenohEndpoints) -> zenoh.Config:
+    """A Zenoh config for `ep`: multicast scouting off (every link is explicit, start-up does
+    not wait for scouting), and the given connect/listen endpoints."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(ep.mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/delay", "0")
+    if ep.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(list(ep.connect)))
+        # A client started by the orchestrator must not give up while the router comes up.
+        conf.insert_json5("connect/timeout_ms", "10000")
+    if ep.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(ep.listen)))
+    elif ep.mode != "client":
+        conf.insert_json5("listen/endpoints", "[]")
+    return conf
+
+
+def open_session(ep: ZenohEndpoints) -> zenoh.Session:
+    """Open a Zenoh session; raises TransportError naming the endpoints on failure."""
+    try:
+        return zenoh.open(zenoh_config(ep))
+    except Exception as exc:  # zenoh raises ZError and others
+        raise TransportError(
+            f"cannot open a Zenoh {ep.mode} session (connect={list(ep.connect)}, "
+            f"listen={list(ep.listen)}): {exc}"
+        ) from exc
+
+
+def free_loopback_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for the embedded router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Counters:
+    """Thread-safe message/byte counters by (direction, category, peer)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._data: dict[tuple[str, str, str], list[int]] = {}
+
+    def add(self, direction: Direction, category: str, peer: str, nbytes: int) -> None:
+        key = (direction, category, peer)
+        with self._lock:
+            slot = self._data.get(key)
+            if slot is None:
+                self._data[key] = [1, nbytes]
+            else:
+                slot[0] += 1
+                slot[1] += nbytes
+
+    def snapshot(self) -> list[TrafficCount]:
+        with self._lock:
+            items = sorted(self._data.items())
+        return [
+            TrafficCount(direction=d, category=c, peer=p, messages=v[0], bytes=v[1])  # type: ignore[arg-type]
+            for (d, c, p), v in items
+        ]
+
+
+class FaultFilter(Protocol):
+    """Decides, in the transport layer, whether a received message reaches the process.
+
+    `admit` returns None to drop the message, 0.0 to deliver it now, or a positive delay [s of
+    simulated time] after which it is delivered (see fleet.faults)."""
+
+    def admit(self, category: Category, sender: str, receiver: str, msg: Message) -> float | None:
+        ...
+
+
+class _AdmitAll:
+    def admit(self, category: Category, sender: str, receiver: str, msg: Message) -> float | None:
+        return 0.0
+
+
+class Publisher:
+    """Publishes messages of one category on one key and counts them (peer = destination)."""
+
+    def __init__(self, node: Node, key: str, category: Category, peer: str) -> None:
+        q = qos(category)
+        self._pub = node.session.declare_publisher(
+            key,
+            priority=q.priority,
+            congestion_control=q.congestion_control,
+            express=q.express,
+        )
+        self._node = node
+        self.key = key
+        self.category = category
+        self.peer = peer
+        self._seq = 0
+
+    def next_seq(self) -> int:
+        s = self._seq
+        self._seq += 1
+        return s
+
+    def put(self, msg: BaseModel) -> int:
+        """Encode and publish; returns the payload size in bytes."""
+        payload = encode(msg)
+        self._pub.put(payload)
+        self._node.counters.add("sent", self.category, self.peer, len(payload))
+        return len(payload)
+
+    def has_subscribers(self) -> bool:
+        return bool(self._pub.matching_status.matching)
+
+    def undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class Node:
+    """One process's view of the fleet network: its session, counters, fault filter and the
+    publishers/subscribers it declared. Callbacks run in Zenoh threads and must be short."""
+
+    def __init__(
+        self,
+        name: str,
+        role: str,
+        session: zenoh.Session,
+        keys: Keys,
+        *,
+        fault_filter: FaultFilter | None = None,
+    ) -> None:
+        self.name = name
+        self.role = role
+        self.session = session
+        self.keys = keys
+        self.counters = Counters()
+        self.fault_filter: FaultFilter = fault_filter or _AdmitAll()
+        self._entities: list[Any] = []
+        self._token: Any = None
+
+    def publisher(self, key: str, category: Category, peer: str = "*") -> Publisher:
+        pub = Publisher(self, key, category, peer)
+        self._entities.append(pub)
+        return pub
+
+    def subscribe(
+        self,
+        key: str,
+        model: type[M],
+        category: Category,
+        peer: str,
+        on_message: Callable[[M], None],
+        *,
+        on_drop: Callable[[M], None] | None = None,
+        on_delay: Callable[[M, float], None] | None = None,
+    ) -> None:
+        """Subscribe to exactly `key`; decoded messages pass the fault filter, then reach
+        `on_message`. Dropped ones are counted and given to `on_drop` (so a lockstep wait can
+        settle); delayed ones to `on_delay(msg, delay_s)` (the process schedules them)."""
+
+        def _cb(sample: zenoh.Sample) -> None:
+            payload = sample.payload.to_bytes()
+            try:
+                msg = decode(model, payload, key=str(sample.key_expr))
+            except TransportError:
+                self.counters.add("dropped", f"{category}:malformed", peer, len(payload))
+                return
+            verdict = self.fault_filter.admit(category, peer, self.name, msg)
+            if verdict is None:
+                self.counters.add("dropped", category, peer, len(payload))
+                if on_drop is not None:
+                    on_drop(msg)
+                return
+            self.counters.add("received", category, peer, len(payload))
+            if verdict > 0.0 and on_delay is not None:
+                on_delay(msg, verdict)
+            else:
+                on_message(msg)
+
+        sub = self.session.declare_subscriber(key, _cb)
+        self._entities.append(sub)
+
+    def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """A plain subscriber (recorder, traffic check): no decoding, no counting."""
+        self._entities.append(self.session.declare_subscriber(key, callback))
+
+    def declare_alive(self) -> None:
+        """Declare this process's liveliness token: its subscribers exist from now on."""
+        self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+
+    def count_missing(self, category: Category, peer: str, n: int = 1) -> None:
+        """A delivery this process expected (for a tick) but never got."""
+        for _ in range(n):
+            self.counters.add("missing", category, peer, 0)
+
+    def traffic(self) -> list[TrafficCount]:
+        return self.counters.snapshot()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent)."""
+        # Undeclaring after the session closed raises; there is nothing to lose then.
+        for ent in reversed(self._entities):
+            with contextlib.suppress(Exception):
+                ent.undeclare()
+        self._entities.clear()
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
+        if not self.session.is_closed():
+            self.session.close()
+
+
+def wait_matching(pubs: Iterable[Publisher], timeout_s: float) -> list[Publisher]:
+    """Wait until every publisher has at least one matching subscriber, or the timeout.
+
+    Returns the publishers still unmatched. Used at start-up so that the first message of a
+    run is not published before the router knows who wants it. Polls the matching status at
+    2 ms intervals (start-up only, never in the control loop)."""
+    deadline = time.monotonic() + timeout_s
+    pending = list(pubs)
+    while pending and time.monotonic() < deadline:
+        pending = [p for p in pending if not p.has_subscribers()]
+        if pending:
+            time.sleep(0.002)
+    return pending
+
+
+@dataclass
+class Mailbox:
+    """Thread-safe store of the latest messages by slot (e.g. ("state", "r2")), with the tick
+    and round they belong to, plus tick-specific entries for lockstep waits.
+
+    Zenoh callbacks `put`; the process's single worker thread `wait`s. No polling: waiters
+    sleep on a condition variable that every put notifies."""
+
+    _cond: threading.Condition = field(default_factory=threading.Condition)
+    _latest: dict[Hashable, Any] = field(default_factory=dict)
+    _by_tick: dict[tuple[Hashable, int, int], Any] = field(default_factory=dict)
+    _settled: set[tuple[Hashable, int, int]] = field(default_factory=set)
+    _events: list[Any] = field(default_factory=list)
+
+    def put(self, slot: Hashable, msg: Message, rnd: int = 0) -> None:
+        with self._cond:
+            prev = self._latest.get(slot)
+            if prev is None or (prev.tick, getattr(prev, "round", 0)) <= (
+                msg.tick,
+                getattr(msg, "round", 0),
+            ):
+                self._latest[slot] = msg
+            self._by_tick[(slot, msg.tick, rnd)] = msg
+            self._settled.add((slot, msg.tick, rnd))
+            self._cond.notify_all()
+
+    def settle(self, slot: Hashable, tick: int, rnd: int = 0) -> None:
+        """Mark a (slot, tick, round) as settled without a message (dropped by a fault)."""
+        with self._cond:
+            self._settled.add((slot, tick, rnd))
+            self._cond.notify_all()
+
+    def push_event(self, event: Any) -> None:
+        with self._cond:
+            self._events.append(event)
+            self._cond.notify_all()
+
+    def pop_events(self) -> list[Any]:
+        with self._cond:
+            ev, self._events = self._events, []
+            return ev
+
+    def latest(self, slot: Hashable) -> Any:
+        with self._cond:
+            return self._latest.get(slot)
+
+    def get(self, slot: Hashable, tick: int, rnd: int = 0) -> Any:
+        with self._cond:
+            return self._by_tick.get((slot, tick, rnd))
+
+    def wait_settled(
+        self,
+        slots: Iterable[Hashable],
+        tick: int,
+        rnd: int = 0,
+        *,
+        timeout_s: float,
+        abort: Callable[[], bool] | None = None,
+    ) -> list[Hashable]:
+        """Block until every (slot, tick, rnd) is settled (arrived or dropped), `abort()` is
+        true, or the timeout. Returns the slots still unsettled."""
+        want = [(s, tick, rnd) for s in slots]
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [w for w in want if w not in self._settled]
+                if not missing or (abort is not None and abort()):
+                    return [w[0] for w in missing]
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return [w[0] for w in missing]
+                self._cond.wait(remaining)
+
+    def wait_event(self, timeout_s: float) -> list[Any]:
+        """Block until at least one event is queued (or the timeout); pop and return them."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not self._events:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return []
+                self._cond.wait(remaining)
+            ev, self._events = self._events, []
+            return ev
+
+    def forget_before(self, tick: int) -> None:
+        """Drop tick-specific entries older than `tick` (bounded memory over long runs)."""
+        with self._cond:
+            for k in [k for k in self._by_tick if k[1] < tick]:
+                del self._by_tick[k]
+            self._settled = {k for k in self._settled if k[1] >= tick}
+
+    def notify(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+
+def process_name(role: str, ident: str | None = None) -> str:
+    """Canonical process name, used in keys and reports: 'plant', 'camera', 'robot-r1'."""
+    return role if ident is None else f"{role}-{ident}"
+
+
+def pid() -> int:
+    return os.getpid()
