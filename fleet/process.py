@@ -1,0 +1,209 @@
+"""What every fleet process shares: its configuration, signal handling, the control topic,
+liveliness and the final metrics message. Process modules build on `ProcessRuntime`.
+
+A process module looks like::
+
+    def main(config: ProcessConfig) -> int:
+        with ProcessRuntime(config, role="plant") as rt:
+            ...declare publishers/subscribers on rt.node...
+            rt.ready([publishers that must match])   # liveliness token
+            rt.wait_start()
+            while not rt.stopping: ...
+            rt.publish_metrics(samples=..., counters=..., extra=...)
+        return 0
+
+    def cli(argv=None) -> int:   # the only place that parses arguments
+        return main(config_from_args(build_parser("plant").parse_args(argv)))
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any, Literal
+
+from fleet.errors import ConfigError
+from fleet.keys import Category, Keys
+from fleet.messages import Control, ProcessMetrics
+from fleet.scenario import Scenario
+from fleet.transport import Mailbox, Node, Publisher, ZenohEndpoints, open_session, wait_matching
+
+Mode = Literal["lockstep", "realtime"]
+
+
+@dataclass(frozen=True)
+class ProcessConfig:
+    """Configuration of one fleet process.
+
+    scenario_json: path of the resolved scenario (written by the orchestrator);
+    ident: robot id for robot processes, None otherwise; lockstep_timeout_s: how long a
+    lockstep wait may block before the process treats the peer as lost."""
+
+    run: str
+    scenario_json: str
+    endpoints: ZenohEndpoints
+    mode: Mode = "lockstep"
+    rate_factor: float = 1.0
+    ident: str | None = None
+    lockstep_timeout_s: float = 10.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def load_scenario(self) -> Scenario:
+        try:
+            text = Path(self.scenario_json).read_text()
+        except OSError as exc:
+            raise ConfigError(f"--scenario-json {self.scenario_json}: cannot read: {exc}") from exc
+        from fleet.scenario import scenario_from_json
+
+        return scenario_from_json(text)
+
+
+def build_parser(prog: str, *, with_ident: bool = False) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=prog)
+    p.add_argument("--run", required=True, help="run id (one key chunk)")
+    p.add_argument("--scenario-json", required=True, help="resolved scenario JSON file")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
+    p.add_argument("--rate-factor", type=float, default=1.0)
+    p.add_argument("--lockstep-timeout", type=float, default=10.0)
+    p.add_argument("--zenoh-mode", choices=["client", "peer", "router"], default="client")
+    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    if with_ident:
+        p.add_argument("--id", required=True, dest="ident")
+    return p
+
+
+def config_from_args(args: argparse.Namespace) -> ProcessConfig:
+    if args.rate_factor <= 0:
+        raise ConfigError(f"--rate-factor = {args.rate_factor}: must be > 0")
+    return ProcessConfig(
+        run=args.run,
+        scenario_json=args.scenario_json,
+        endpoints=ZenohEndpoints(
+            mode=args.zenoh_mode, connect=tuple(args.connect), listen=tuple(args.listen)
+        ),
+        mode=args.mode,
+        rate_factor=args.rate_factor,
+        ident=getattr(args, "ident", None),
+        lockstep_timeout_s=args.lockstep_timeout,
+    )
+
+
+class ProcessRuntime:
+    """Session, node, mailbox, signals and control topic of one process (context manager).
+
+    `stopping` becomes true on Control(stop), SIGINT or SIGTERM; `mailbox` is notified then,
+    so a worker blocked in a wait returns promptly."""
+
+    def __init__(self, config: ProcessConfig, role: str, name: str | None = None) -> None:
+        self.config = config
+        self.role = role
+        self.name = name or (role if config.ident is None else f"{role}-{config.ident}")
+        self.keys = Keys(config.run)
+        self.mailbox = Mailbox()
+        self._stop = threading.Event()
+        self._start = threading.Event()
+        self.start_payload: dict[str, Any] = {}
+        self.control_messages: list[Control] = []
+        self.node: Node
+        self._metrics_pub: Publisher | None = None
+        self._old_handlers: dict[int, Any] = {}
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def __enter__(self) -> ProcessRuntime:
+        session = open_session(self.config.endpoints)
+        self.node = Node(self.name, self.role, session, self.keys)
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        self.node.subscribe(
+            self.keys.control(), Control, Category.CONTROL, "orchestrator", self._on_control
+        )
+        self._metrics_pub = self.node.publisher(
+            self.keys.metrics(self.name), Category.METRICS, "orchestrator"
+        )
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        for sig, old in self._old_handlers.items():
+            signal.signal(sig, old)
+        self.node.close()
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self._stop.set()
+        self._start.set()
+        self.mailbox.notify()
+
+    def _on_control(self, msg: Control) -> None:
+        if msg.command == "start":
+            self.start_payload = dict(msg.payload)
+            self._start.set()
+        elif msg.command == "stop":
+            self._stop.set()
+            self._start.set()
+        else:
+            self.control_messages.append(msg)
+            self.mailbox.push_event(msg)
+        self.mailbox.notify()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def request_stop(self) -> None:
+        self._stop.set()
+        self.mailbox.notify()
+
+    def ready(self, publishers: list[Publisher] = (), timeout_s: float = 5.0) -> list[Publisher]:  # type: ignore[assignment]
+        """Wait (bounded) until `publishers` match their subscribers, then declare liveliness.
+        Returns the publishers that never matched (the caller decides if that matters)."""
+        unmatched = wait_matching(publishers, timeout_s) if publishers else []
+        self.node.declare_alive()
+        return unmatched
+
+    def wait_start(self, timeout_s: float | None = None) -> bool:
+        """Block until Control(start) (or stop). Returns False on timeout."""
+        return self._start.wait(timeout_s)
+
+    def wait_stop(self, timeout_s: float) -> bool:
+        return self._stop.wait(timeout_s)
+
+    def publish_metrics(
+        self,
+        *,
+        samples: dict[str, list[float]] | None = None,
+        counters: dict[str, int] | None = None,
+        extra: dict[str, Any] | None = None,
+        stamp: float = 0.0,
+    ) -> None:
+        """Publish this process's final account on its metrics key."""
+        if self._metrics_pub is None:
+            return
+        msg = ProcessMetrics(
+            seq=self._metrics_pub.next_seq(),
+            stamp=stamp,
+            sender=self.name,
+            name=self.name,
+            role=self.role,
+            pid=os.getpid(),
+            traffic=self.node.traffic(),
+            samples=samples or {},
+            counters=counters or {},
+            extra=extra or {},
+        )
+        self._metrics_pub.put(msg)
+
+
+def monotonic() -> float:
+    return time.monotonic()
