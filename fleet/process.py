@@ -23,6 +23,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
@@ -165,7 +166,9 @@ class ProcessRuntime:
         self._stop.set()
         self.mailbox.notify()
 
-    def ready(self, publishers: list[Publisher] = (), timeout_s: float = 5.0) -> list[Publisher]:  # type: ignore[assignment]
+    def ready(
+        self, publishers: Sequence[Publisher] = (), timeout_s: float = 5.0
+    ) -> list[Publisher]:
         """Wait (bounded) until `publishers` match their subscribers, then declare liveliness.
         Returns the publishers that never matched (the caller decides if that matters)."""
         unmatched = wait_matching(publishers, timeout_s) if publishers else []
