@@ -1,0 +1,179 @@
+"""The camera process: turns ground truth into noisy, optionally delayed, per-robot poses.
+
+On every `Truth` that falls on the camera schedule (every plant_hz / camera_hz plant steps)
+it takes one image: a noisy measurement of every robot, drawn in scenario order from
+`camera_rng(scenario.seed)`. It publishes, for every robot, the image taken `latency_s`
+earlier (rounded to camera ticks; the earliest image until that many exist) with the
+current truth tick and the stamp of the image (see docs/DESIGN.md).
+
+The Zenoh callback only queues the decoded truth; the main thread draws and publishes, so
+publishing (BLOCK congestion control) never runs in a Zenoh callback thread.
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
+import zenoh
+
+from camera_sim.noise import camera_rng, noisy_poses
+from fleet.errors import ConfigError, FleetError
+from fleet.keys import Category
+from fleet.messages import Pose, Truth
+from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.scenario import Scenario
+from fleet.transport import Publisher
+
+# How long the main thread sleeps on an empty queue before re-checking `stopping` [s]; only
+# bounds how late a stop is noticed when no truth flows (the queue wakes it otherwise).
+_IDLE_WAIT_S = 0.1
+
+
+def camera_schedule(plant_hz: float, camera_hz: float, latency_s: float) -> tuple[int, int]:
+    """(plant steps per camera image, latency in camera images) for the given rates [Hz]
+    and latency [s]. ConfigError when plant_hz is not a multiple of camera_hz."""
+    ratio = plant_hz / camera_hz
+    every = round(ratio)
+    if every < 1 or abs(ratio - every) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(
+            f"plant_hz {plant_hz} is not an integer multiple of camera_hz {camera_hz}"
+        )
+    return int(every), round(latency_s * camera_hz)
+
+
+class Camera:
+    """Measurement pipeline of the camera (one instance per process; used by `main`)."""
+
+    def __init__(self, rt: ProcessRuntime, scenario: Scenario) -> None:
+        self.rt = rt
+        self.sc = scenario
+        self.ids = scenario.robot_ids()
+        self.plant_hz = scenario.rates.plant_hz
+        self.every, self.lag = camera_schedule(
+            scenario.rates.plant_hz, scenario.rates.camera_hz, scenario.noise.latency_s
+        )
+        self.rng = camera_rng(scenario.seed)
+        # Images (stamp [s], noisy poses (N, 3)); the oldest is the one published.
+        self.images: deque[tuple[float, np.ndarray]] = deque(maxlen=self.lag + 1)
+        self.inbox: queue.SimpleQueue[Truth] = queue.SimpleQueue()
+        self.pubs: list[Publisher] = []
+        self.order: np.ndarray | None = None  # truth row of each scenario robot
+        self.truth_received = 0
+        self.images_taken = 0
+        self.poses_published = 0
+
+    def declare(self) -> None:
+        node, keys = self.rt.node, self.rt.keys
+        for g in self.sc.groups:
+            for r in g.robots:
+                self.pubs.append(node.publisher(keys.pose(g.id, r.id), Category.POSE, r.id))
+        node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self.inbox.put)
+        sub = node.session.liveliness().declare_subscriber(
+            keys.alive("orchestrator"), self._on_orchestrator, history=True
+        )
+        node._entities.append(sub)
+
+    def _on_orchestrator(self, sample: zenoh.Sample) -> None:
+        # An orphaned camera must not run on forever.
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.rt.request_stop()
+
+    def _rows(self, truth: Truth) -> np.ndarray:
+        if self.order is None:
+            if truth.robots == self.ids:
+                self.order = np.arange(len(self.ids))
+            else:
+                where = {rid: i for i, rid in enumerate(truth.robots)}
+                missing = [rid for rid in self.ids if rid not in where]
+                if missing:
+                    raise ConfigError(f"camera: truth lacks robots {missing}")
+                self.order = np.array([where[rid] for rid in self.ids])
+        return self.order
+
+    def handle(self, truth: Truth) -> None:
+        """Take an image if `truth` is on the camera schedule and publish every robot's pose."""
+        self.truth_received += 1
+        step = round(truth.stamp * self.plant_hz)
+        if step % self.every != 0:
+            return
+        poses = np.asarray(truth.poses, dtype=float)[self._rows(truth)]
+        noise = self.sc.noise
+        image = noisy_poses(poses, self.rng, noise.position_std_m, noise.heading_std_rad)
+        self.images.append((truth.stamp, image))
+        self.images_taken += 1
+        stamp, shown = self.images[0]
+        sender = self.rt.name
+        for i, rid in enumerate(self.ids):
+            pub = self.pubs[i]
+            row = shown[i]
+            pub.put(
+                Pose(
+                    seq=pub.next_seq(),
+                    stamp=stamp,
+                    tick=truth.tick,
+                    sender=sender,
+                    robot=rid,
+                    x=float(row[0]),
+                    y=float(row[1]),
+                    phi=float(row[2]),
+                )
+            )
+        self.poses_published += len(self.ids)
+
+    def run(self) -> None:
+        while not self.rt.stopping:
+            try:
+                truth = self.inbox.get(timeout=_IDLE_WAIT_S)
+            except queue.Empty:
+                continue
+            self.handle(truth)
+
+    def metrics(self) -> None:
+        self.rt.publish_metrics(
+            counters={
+                "truth_received": self.truth_received,
+                "images": self.images_taken,
+                "poses_published": self.poses_published,
+            },
+            extra={
+                "steps_per_image": self.every,
+                "latency_images": self.lag,
+                "latency_s": self.lag / self.sc.rates.camera_hz,
+            },
+        )
+
+
+def main(config: ProcessConfig) -> int:
+    """Run the camera until Control(stop) or a signal."""
+    scenario = config.load_scenario()
+    with ProcessRuntime(config, role="camera") as rt:
+        cam = Camera(rt, scenario)
+        cam.declare()
+        unmatched = rt.ready(cam.pubs)
+        if unmatched:
+            print(
+                f"camera: no subscriber yet for {len(unmatched)} pose key(s), e.g. "
+                f"{unmatched[0].key}",
+                file=sys.stderr,
+                flush=True,
+            )
+        try:
+            rt.wait_start()
+            cam.run()
+        finally:
+            cam.metrics()
+    return 0
+
+
+def cli(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments (the only place that does) and run `main`."""
+    try:
+        config = config_from_args(build_parser("camera_sim").parse_args(argv))
+        return main(config)
+    except FleetError as exc:
+        print(f"camera_sim: {exc}", file=sys.stderr)
+        return exc.exit_code

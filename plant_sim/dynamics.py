@@ -1,0 +1,104 @@
+"""Unicycle kinematics of the plant (pure numpy, no I/O).
+
+State of robot i: wheel-centre pose [x m, y m, phi rad] in the world frame (phi counter-
+clockwise from +x). Input: [v m/s, omega rad/s]. Model: x' = v cos phi, y' = v sin phi,
+phi' = omega. Every function returns new arrays and never mutates its inputs.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fleet.errors import ConfigError
+
+FloatArray = NDArray[np.float64]
+
+
+def _as_poses_commands(poses: ArrayLike, commands: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    p = np.asarray(poses, dtype=float)
+    u = np.asarray(commands, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ConfigError(f"poses must have shape (N, 3) [x, y, phi], got {p.shape}")
+    if u.shape != (p.shape[0], 2):
+        raise ConfigError(
+            f"commands must have shape ({p.shape[0]}, 2) [v, omega], got {u.shape}"
+        )
+    return p, u
+
+
+def wrap_angles(phi: ArrayLike) -> FloatArray:
+    """Angles [rad] (any shape) wrapped into (-pi, pi]; returns a new array."""
+    w = np.arctan2(np.sin(phi), np.cos(phi))
+    # arctan2 may return exactly -pi; the convention is the half-open (-pi, pi].
+    return np.where(w <= -math.pi, math.pi, w)
+
+
+def step_unicycle(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArray:
+    """Exact integration over `dt` [s] with commands held constant (zero-order hold).
+
+    poses (N, 3) [x m, y m, phi rad]; commands (N, 2) [v m/s, omega rad/s]; returns (N, 3),
+    heading wrapped into (-pi, pi].
+
+    The arc ends at chord length v dt sinc(omega dt / 2) along the mean heading
+    phi + omega dt / 2: this single expression is exact for every omega and reduces to the
+    straight line as omega -> 0 without a branch or a division by a small omega.
+    """
+    if dt < 0 or not math.isfinite(dt):
+        raise ConfigError(f"dt = {dt}: must be finite and >= 0 [s]")
+    p, u = _as_poses_commands(poses, commands)
+    v = u[:, 0]
+    dphi = u[:, 1] * dt
+    # numpy's sinc is sin(pi x) / (pi x): pass x = dphi / (2 pi) to get sin(dphi/2)/(dphi/2).
+    chord = v * dt * np.sinc(dphi / (2.0 * math.pi))
+    mid = p[:, 2] + 0.5 * dphi
+    out = np.empty_like(p)
+    out[:, 0] = p[:, 0] + chord * np.cos(mid)
+    out[:, 1] = p[:, 1] + chord * np.sin(mid)
+    out[:, 2] = wrap_angles(p[:, 2] + dphi)
+    return out
+
+
+def _rhs(poses: FloatArray, commands: FloatArray) -> FloatArray:
+    """Time derivative (N, 3) [m/s, m/s, rad/s] of the unicycle state."""
+    d = np.empty_like(poses)
+    d[:, 0] = commands[:, 0] * np.cos(poses[:, 2])
+    d[:, 1] = commands[:, 0] * np.sin(poses[:, 2])
+    d[:, 2] = commands[:, 1]
+    return d
+
+
+def rk4_step(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArray:
+    """Classical Runge-Kutta 4 step over `dt` [s] (for comparison with the exact step).
+
+    poses (N, 3) [x m, y m, phi rad]; commands (N, 2) [v m/s, omega rad/s]; returns (N, 3)
+    with the heading wrapped into (-pi, pi]."""
+    if dt < 0 or not math.isfinite(dt):
+        raise ConfigError(f"dt = {dt}: must be finite and >= 0 [s]")
+    p, u = _as_poses_commands(poses, commands)
+    k1 = _rhs(p, u)
+    k2 = _rhs(p + 0.5 * dt * k1, u)
+    k3 = _rhs(p + 0.5 * dt * k2, u)
+    k4 = _rhs(p + dt * k3, u)
+    out = p + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    out[:, 2] = wrap_angles(out[:, 2])
+    return out
+
+
+def saturate(commands: ArrayLike, v_max: float, omega_max: float) -> FloatArray:
+    """Clip commands (N, 2) [v m/s, omega rad/s] to |v| <= v_max, |omega| <= omega_max.
+
+    Each component is clipped independently (the robot's wheel controller limits them
+    separately); non-finite values are replaced by 0 (a garbled command must not move a
+    robot). Returns a new (N, 2) array."""
+    if not (v_max > 0 and omega_max > 0):
+        raise ConfigError(f"v_max = {v_max}, omega_max = {omega_max}: must be > 0")
+    u = np.asarray(commands, dtype=float)
+    if u.ndim != 2 or u.shape[1] != 2:
+        raise ConfigError(f"commands must have shape (N, 2) [v, omega], got {u.shape}")
+    out = np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
+    np.clip(out[:, 0], -v_max, v_max, out=out[:, 0])
+    np.clip(out[:, 1], -omega_max, omega_max, out=out[:, 1])
+    return out

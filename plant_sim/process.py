@@ -1,0 +1,378 @@
+"""The plant process: owns simulated time, integrates every robot's unicycle and publishes
+ground truth (see docs/DESIGN.md, "Time and the control tick").
+
+lockstep: at control tick k the plant waits for `Command(tick=k)` from every live robot,
+then integrates plant steps (zero-order hold) up to tick k+1, publishing `Truth` each step.
+realtime: steps are paced by the wall clock x rate factor and the latest command of each
+robot is applied (braked when older than `robot.command_timeout_s` of simulated time).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+
+from fleet.errors import ConfigError, FleetError
+from fleet.keys import Category
+from fleet.messages import Command, Truth
+from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.scenario import Scenario
+from fleet.transport import Publisher
+from plant_sim.dynamics import saturate, step_unicycle
+
+ROBOT_PREFIX = "robot-"
+
+
+def steps_per(numer_hz: float, denom_hz: float, what: str) -> int:
+    """numer_hz / denom_hz as an integer >= 1; ConfigError if it is not one."""
+    ratio = numer_hz / denom_hz
+    n = round(ratio)
+    if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
+        raise ConfigError(f"{what}: {numer_hz} Hz / {denom_hz} Hz = {ratio} is not an integer")
+    return int(n)
+
+
+def lookahead_points(poses: np.ndarray, ell: float) -> np.ndarray:
+    """Look-ahead points (N, 2) [m] of wheel-centre poses (N, 3) [x m, y m, phi rad]."""
+    return poses[:, :2] + ell * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
+
+
+class Liveness:
+    """Which robot processes are alive, from liveliness tokens `alive/robot-<id>`.
+
+    A robot counts as live until its token is seen to disappear (the orchestrator only sends
+    start once every token exists, so "never seen" means a test or a manual run playing the
+    robots). `version` increases on every death so that a lockstep wait can re-plan."""
+
+    def __init__(
+        self,
+        robot_ids: Sequence[str],
+        on_change: Callable[[], None],
+        on_orchestrator_gone: Callable[[], None],
+    ) -> None:
+        self._lock = threading.Lock()
+        self._known = set(robot_ids)
+        self._dead: set[str] = set()
+        self.version = 0
+        self.orchestrator_gone = False
+        self._on_change = on_change
+        self._on_orchestrator_gone = on_orchestrator_gone
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        gone = sample.kind == zenoh.SampleKind.DELETE
+        with self._lock:
+            if name.startswith(ROBOT_PREFIX):
+                rid = name[len(ROBOT_PREFIX) :]
+                if rid not in self._known:
+                    return
+                if gone and rid not in self._dead:
+                    self._dead.add(rid)
+                    self.version += 1
+                elif not gone:
+                    # A restarted robot process rejoins.
+                    self._dead.discard(rid)
+            elif name == "orchestrator" and gone:
+                self.orchestrator_gone = True
+        if self.orchestrator_gone:
+            # An orphaned plant must not run on forever.
+            self._on_orchestrator_gone()
+        self._on_change()
+
+    def dead(self) -> set[str]:
+        with self._lock:
+            return set(self._dead)
+
+
+@dataclass
+class PlantStats:
+    steps: int = 0
+    control_ticks: int = 0
+    truth_messages: int = 0
+    lockstep_wait_s: float = 0.0
+    command_timeouts: dict[str, int] = field(default_factory=dict)
+    braked_ever: set[str] = field(default_factory=set)
+    goal_reached: bool = False
+    goal_time_s: float | None = None
+    final_max_error_m: float | None = None
+
+
+class Plant:
+    """State and loop of the plant (one instance per process; used by `main`)."""
+
+    def __init__(self, rt: ProcessRuntime, scenario: Scenario) -> None:
+        self.rt = rt
+        self.sc = scenario
+        self.ids = scenario.robot_ids()
+        self.n = len(self.ids)
+        self.index = {rid: i for i, rid in enumerate(self.ids)}
+        rates = scenario.rates
+        self.plant_hz = rates.plant_hz
+        self.dt = 1.0 / rates.plant_hz
+        self.steps_per_control = steps_per(rates.plant_hz, rates.control_hz, "plant/control")
+        steps_per(rates.plant_hz, rates.camera_hz, "plant/camera")
+        steps_per(rates.camera_hz, rates.control_hz, "camera/control")
+        self.final_step = max(1, round(scenario.duration_s * rates.plant_hz))
+        self.poses = np.array(
+            [scenario.robot_by_id(rid).start for rid in self.ids], dtype=float
+        ).reshape(self.n, 3)
+        goals = []
+        for rid in self.ids:
+            g = scenario.robot_by_id(rid).goal
+            if g is None:
+                raise ConfigError(
+                    f"robot {rid}: no goal in the resolved scenario (expected a derived goal)"
+                )
+            goals.append(g)
+        self.goals = np.array(goals, dtype=float).reshape(self.n, 2)
+        self.commands = np.zeros((self.n, 2))
+        self.braked_mask = np.zeros(self.n, dtype=bool)
+        self.unresponsive: set[str] = set()
+        self.stats = PlantStats(command_timeouts=dict.fromkeys(self.ids, 0))
+        self.stale_latched = np.zeros(self.n, dtype=bool)
+        self.cmd_timeout_s = scenario.robot.command_timeout_s
+        self.liveness = Liveness(self.ids, rt.mailbox.notify, rt.request_stop)
+        self._truth_pub: Publisher | None = None
+
+    # -- wiring ----------------------------------------------------------------------------
+    def declare(self) -> None:
+        node = self.rt.node
+        keys = self.rt.keys
+        for g in self.sc.groups:
+            for r in g.robots:
+                slot = ("cmd", r.id)
+                node.subscribe(
+                    keys.command(g.id, r.id),
+                    Command,
+                    Category.COMMAND,
+                    r.id,
+                    lambda m, s=slot: self.rt.mailbox.put(s, m),  # type: ignore[misc]
+                    # A command dropped by a fault settles the lockstep wait (deterministic).
+                    on_drop=lambda m, s=slot: self.rt.mailbox.settle(s, m.tick),  # type: ignore[misc]
+                )
+        # history=True: tokens declared before this subscriber are reported too.
+        sub = node.session.liveliness().declare_subscriber(
+            keys.alive_all(), self.liveness.on_sample, history=True
+        )
+        node._entities.append(sub)
+        self._truth_pub = node.publisher(keys.truth(), Category.TRUTH, "*")
+
+    # -- helpers ---------------------------------------------------------------------------
+    def _publish_truth(self, step: int, tick: int, control_tick: bool, final: bool,
+                       goal_reached: bool) -> None:
+        pub = self._truth_pub
+        if pub is None:
+            return
+        braked = [self.ids[i] for i in np.flatnonzero(self.braked_mask)]
+        msg = Truth(
+            seq=pub.next_seq(),
+            stamp=step * self.dt,
+            tick=tick,
+            sender=self.rt.name,
+            robots=self.ids,
+            poses=self.poses.tolist(),  # type: ignore[arg-type]
+            commands=self.commands.tolist(),  # type: ignore[arg-type]
+            braked=braked,
+            control_tick=control_tick,
+            final=final,
+            goal_reached=goal_reached,
+        )
+        pub.put(msg)
+        self.stats.truth_messages += 1
+
+    def _goal_errors(self) -> np.ndarray:
+        """Distance (N,) [m] of each look-ahead point to its goal."""
+        p = lookahead_points(self.poses, self.sc.robot.lookahead_m)
+        return np.asarray(np.hypot(*(p - self.goals).T))
+
+    def _set_commands(self, raw: np.ndarray, braked: np.ndarray) -> None:
+        cmds = saturate(raw, self.sc.robot.v_max, self.sc.robot.omega_max)
+        cmds[braked] = 0.0
+        self.commands = cmds
+        self.braked_mask = braked
+        self.stats.braked_ever.update(self.ids[i] for i in np.flatnonzero(braked))
+
+    def _commands_at(self, now_s: float, tick: int | None) -> None:
+        """Choose the command of every robot at sim time `now_s` [s].
+
+        tick given (lockstep): Command(tick) if it arrived, else the latest one held while it
+        is younger than command_timeout_s. Age of a command = now - its tick's time."""
+        mb = self.rt.mailbox
+        dead = self.liveness.dead()
+        raw = np.zeros((self.n, 2))
+        braked = np.zeros(self.n, dtype=bool)
+        ctl_hz = self.sc.rates.control_hz
+        for i, rid in enumerate(self.ids):
+            msg = mb.get(("cmd", rid), tick) if tick is not None else None
+            if msg is None:
+                msg = mb.latest(("cmd", rid))
+            # No command yet counts as a zero command sent at t = 0 (not braked at start-up).
+            sent_s = 0.0 if msg is None else msg.tick / ctl_hz
+            stale = (now_s - sent_s) >= self.cmd_timeout_s - 1e-9
+            if rid in dead or rid in self.unresponsive or stale or msg is None:
+                # A robot that has not spoken yet simply stands still (zero command).
+                braked[i] = stale or rid in dead or rid in self.unresponsive
+                if tick is None and stale and not self.stale_latched[i]:
+                    # realtime: count each transition into "commands timed out".
+                    self.stats.command_timeouts[rid] += 1
+                self.stale_latched[i] = stale
+                continue
+            self.stale_latched[i] = False
+            raw[i, 0] = msg.v
+            raw[i, 1] = msg.omega
+        self._set_commands(raw, braked)
+
+    def _lockstep_wait(self, tick: int) -> None:
+        """Block until every live, responsive robot's Command(tick) is settled."""
+        mb = self.rt.mailbox
+        t0 = time.monotonic()
+        deadline = t0 + self.rt.config.lockstep_timeout_s
+        # Robots that timed out earlier rejoin once they answer this tick.
+        for rid in list(self.unresponsive):
+            if mb.get(("cmd", rid), tick) is not None:
+                self.unresponsive.discard(rid)
+        while not self.rt.stopping:
+            version = self.liveness.version
+            dead = self.liveness.dead()
+            want = [("cmd", r) for r in self.ids if r not in dead and r not in self.unresponsive]
+            missing = mb.wait_settled(
+                want,
+                tick,
+                timeout_s=max(0.0, deadline - time.monotonic()),
+                abort=lambda v=version: self.rt.stopping or self.liveness.version != v,  # type: ignore[misc]
+            )
+            if self.rt.stopping:
+                break
+            if self.liveness.version != version:
+                continue  # somebody died: wait for the others only
+            missing_set = set(missing)
+            for rid in self.ids:
+                if ("cmd", rid) not in missing_set or rid in self.liveness.dead():
+                    continue
+                print(
+                    f"plant: robot {rid} sent no Command(tick={tick}) within "
+                    f"{self.rt.config.lockstep_timeout_s} s: braking it and carrying on",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                self.stats.command_timeouts[rid] += 1
+                self.unresponsive.add(rid)
+            break
+        self.stats.lockstep_wait_s += time.monotonic() - t0
+        if tick >= 2:
+            mb.forget_before(tick - 1)
+
+    # -- main loop -------------------------------------------------------------------------
+    def run(self) -> None:
+        rt = self.rt
+        lockstep = rt.config.mode == "lockstep"
+        spc = self.steps_per_control
+        wall0 = time.monotonic()
+        step_wall = self.dt / rt.config.rate_factor
+        step = 0
+        tick = 0
+        self._publish_truth(0, 0, True, False, False)
+        self.stats.control_ticks = 1
+        while not rt.stopping:
+            if lockstep and step % spc == 0:
+                # Control tick `tick` just published: decide the commands held until the next.
+                self._lockstep_wait(tick)
+                if rt.stopping:
+                    break
+                self._commands_at(step * self.dt, tick)
+            if not lockstep:
+                # Pacing, not a test wait: sleep until this step's wall-clock deadline.
+                delay = wall0 + (step + 1) * step_wall - time.monotonic()
+                if delay > 0 and rt.wait_stop(delay):
+                    break
+                self._commands_at(step * self.dt, None)
+                if step % spc == 0 and tick >= 2:
+                    self.rt.mailbox.forget_before(tick - 1)
+            self.poses = step_unicycle(self.poses, self.commands, self.dt)
+            step += 1
+            self.stats.steps = step
+            control = step % spc == 0
+            if control:
+                tick += 1
+                self.stats.control_ticks += 1
+            final, reached = self._end_check(step, control)
+            self._publish_truth(step, tick, control, final, reached)
+            if final:
+                break
+
+    def _end_check(self, step: int, control: bool) -> tuple[bool, bool]:
+        if control:
+            err = self._goal_errors()
+            if bool((err <= self.sc.goal_tolerance_m).all()):
+                self.stats.goal_reached = True
+                self.stats.goal_time_s = step * self.dt
+                self.stats.final_max_error_m = float(err.max())
+                return True, True
+        if step >= self.final_step:
+            self.stats.final_max_error_m = float(self._goal_errors().max())
+            return True, False
+        return False, False
+
+    def metrics(self) -> None:
+        s = self.stats
+        total_timeouts = sum(s.command_timeouts.values())
+        self.rt.publish_metrics(
+            counters={
+                "steps": s.steps,
+                "control_ticks": s.control_ticks,
+                "truth_messages": s.truth_messages,
+                "command_timeouts": total_timeouts,
+                "braked_robots": len(s.braked_ever),
+            },
+            extra={
+                "sim_time_s": s.steps * self.dt,
+                "steps": s.steps,
+                "lockstep_wait_s": s.lockstep_wait_s,
+                "command_timeouts": dict(s.command_timeouts),
+                "goal": {
+                    "reached": s.goal_reached,
+                    "time_s": s.goal_time_s,
+                    "final_max_error_m": s.final_max_error_m,
+                },
+                "braked_robots": sorted(s.braked_ever),
+                "dead_robots": sorted(self.liveness.dead()),
+            },
+            stamp=s.steps * self.dt,
+        )
+
+
+def main(config: ProcessConfig) -> int:
+    """Run the plant until the run ends and Control(stop) (or a signal) arrives."""
+    scenario = config.load_scenario()
+    with ProcessRuntime(config, role="plant") as rt:
+        plant = Plant(rt, scenario)
+        plant.declare()
+        rt.ready()
+        rt.wait_start()
+        try:
+            if not rt.stopping:
+                plant.run()
+            # The run has ended (final truth published): stay until stop, a signal or the
+            # orchestrator's token vanishing.
+            while not rt.stopping:
+                rt.wait_stop(3600.0)
+        finally:
+            plant.metrics()
+    return 0
+
+
+def cli(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments (the only place that does) and run `main`."""
+    try:
+        config = config_from_args(build_parser("plant_sim").parse_args(argv))
+        return main(config)
+    except FleetError as exc:
+        print(f"plant_sim: {exc}", file=sys.stderr)
+        return exc.exit_code
+
