@@ -1,0 +1,5 @@
+import sys
+
+from agents.process import cli
+
+sys.exit(cli())

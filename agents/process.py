@@ -1,0 +1,547 @@
+"""One robot as an OS process: the control loop of DESIGN.md, moving messages only.
+
+Inputs (Zenoh): its own camera pose; its graph neighbours' state and consensus messages; its
+group's dissemination (direct path); if leader, the other leaders' ellipses; the control
+topic. Outputs: its state and consensus messages (to neighbours), its command (to the
+plant), telemetry (to the recorder), and as leader its ellipse and dissemination.
+The maths is in `agents.cbf`, `agents.control` and `leader.role`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Hashable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import zenoh
+from numpy.typing import NDArray
+
+from agents.cbf import safe_input
+from agents.control import (
+    apply_reference_increment,
+    consensus_step,
+    deadlock_nudge,
+    lookahead_point,
+    metropolis_weights,
+    nominal_input,
+    unicycle_from_point_velocity,
+    update_still_timer,
+)
+from fleet.errors import FleetError
+from fleet.keys import Category
+from fleet.messages import (
+    AllPairsState,
+    Command,
+    Consensus,
+    Dissemination,
+    Ellipse,
+    EllipseState,
+    Message,
+    Pose,
+    State,
+    Telemetry,
+)
+from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.scenario import Scenario
+from fleet.transport import Publisher
+from leader.role import PACK_LEN, LeaderRole, pack, unpack
+
+FloatArray = NDArray[np.float64]
+
+
+def scale_to_limits(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:
+    """Scale (v [m/s], omega [rad/s]) by one factor so |v| <= v_max and |omega| <= omega_max.
+
+    Scaling both keeps the look-ahead point's velocity direction, so the scaled input is
+    c * u with c in [0, 1]: a convex combination of the safe u and the always-safe 0, hence
+    still satisfies every CBF row (clipping each separately would not)."""
+    c = 1.0
+    if abs(v) > v_max:
+        c = min(c, v_max / abs(v))
+    if abs(omega) > omega_max:
+        c = min(c, omega_max / abs(omega))
+    return v * c, omega * c
+
+
+@dataclass
+class _Stats:
+    solve_us: list[float] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    solves: int = 0
+    relaxed: int = 0
+    stopped: int = 0
+    ticks: int = 0
+    max_slack: float = 0.0
+    nudges: int = 0
+
+
+class Robot:
+    """The control loop of one robot. Built once, then `run()` until stopped."""
+
+    def __init__(self, rt: ProcessRuntime, scenario: Scenario, robot_id: str) -> None:
+        self.rt = rt
+        self.sc = scenario
+        self.id = robot_id
+        self.group = scenario.group_of(robot_id)
+        self.me = scenario.robot_by_id(robot_id)
+        self.lockstep = rt.config.mode == "lockstep"
+        ctl = scenario.controller
+        self.all_pairs = ctl.inter_group == "all_pairs"
+        self.neigh = self.group.neighbours(robot_id)  # [(id, desired distance)]
+        self.neigh_ids = [n for n, _ in self.neigh]
+        self.weights = (
+            metropolis_weights(
+                self.group.degree(robot_id), [self.group.degree(n) for n in self.neigh_ids]
+            )
+            if self.neigh_ids
+            else np.zeros(0)
+        )
+        self.is_leader = (not self.all_pairs) and self.group.leader == robot_id
+        self.path = self.group.dissemination_path(ctl)
+        self.others = [g for g in scenario.groups if g.id != self.group.id]
+        self.n_k = len(self.group.robots)
+        self.rounds = max(
+            ctl.consensus_rounds,
+            ctl.dissemination_rounds if (self.path == "consensus" and not self.all_pairs) else 1,
+        )
+        self.leader: LeaderRole | None = None
+        if self.is_leader:
+            lr = scenario.robot_by_id(self.group.leader)  # type: ignore[arg-type]
+            self.leader = LeaderRole(
+                self.group.id, float(lr.theta_form or 0.0), float(self.group.ellipse.a or 0),
+                float(self.group.ellipse.b or 0),
+            )
+        self.goal = np.asarray(self.me.goal, dtype=float)
+        self.dt = 1.0 / scenario.rates.control_hz
+        self.stats = _Stats()
+        self.dead: set[str] = set()
+        self._dead_version = 0
+        self._dead_lock = threading.Lock()
+        self.still_s = 0.0
+        # consensus state: centroid (2,) and one packed vector per other group
+        self.x_c: FloatArray | None = None
+        self.r_c_prev: FloatArray | None = None
+        self.x_z: dict[str, FloatArray] = {}
+        self.r_z_prev: dict[str, FloatArray] = {}
+        self.known: dict[str, EllipseState] = {}
+        self.pubs: dict[str, Publisher] = {}
+        self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
+        self._last_speed = 1.0
+        self.obstacles = [
+            ((o.centre[0], o.centre[1]), float(o.radius or 0.0))
+            for o in scenario.obstacles
+            if o.shape == "circle"
+        ]
+        self.obstacle_ellipses = [
+            ((o.centre[0], o.centre[1]), float(o.a or 0), float(o.b or 0), o.theta)
+            for o in scenario.obstacles
+            if o.shape == "ellipse"
+        ]
+        f = scenario.field
+        self.field = (f.x[0], f.x[1], f.y[0], f.y[1]) if f.boundary_cbf else None
+        g = scenario.gains
+        self.power = {
+            "formation": g.formation.power,
+            "obstacle": g.obstacle.power,
+            "group": (g.robot if self.all_pairs else g.group).power,
+            "field": g.boundary.power,
+        }
+
+    # -- set-up ---------------------------------------------------------------------------
+    def declare(self) -> list[Publisher]:
+        """Declare every publisher and subscriber; returns the publishers that must match a
+        subscriber before the robot is ready."""
+        node, keys, gid, rid = self.rt.node, self.rt.keys, self.group.id, self.id
+        mb = self.rt.mailbox
+        self.pubs["state"] = node.publisher(keys.state(gid, rid), Category.STATE, f"group:{gid}")
+        self.pubs["cons"] = node.publisher(
+            keys.consensus(gid, rid), Category.CONSENSUS, f"group:{gid}"
+        )
+        self.pubs["cmd"] = node.publisher(keys.command(gid, rid), Category.COMMAND, "plant")
+        self.pubs["tel"] = node.publisher(keys.telemetry(gid, rid), Category.TELEMETRY, "recorder")
+        must_match = [self.pubs["cmd"]]
+        if self.neigh_ids:
+            must_match += [self.pubs["state"], self.pubs["cons"]]
+
+        def on_pose(msg: Pose) -> None:
+            mb.push_event((msg, time.perf_counter()))
+
+        node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", on_pose)
+        for nid in self.neigh_ids:
+            self._sub_slot(keys.state(gid, nid), State, Category.STATE, nid, ("state", nid))
+            self._sub_slot(
+                keys.consensus(gid, nid), Consensus, Category.CONSENSUS, nid, ("cons", nid)
+            )
+            self._watch(f"robot-{nid}")
+        if self.all_pairs:
+            self.pubs["ap"] = node.publisher(
+                keys.all_pairs(gid, rid), Category.ALL_PAIRS, "other-groups"
+            )
+            if self.others:
+                must_match.append(self.pubs["ap"])
+            for og in self.others:
+                for r in og.robots:
+                    self._sub_slot(
+                        keys.all_pairs(og.id, r.id), AllPairsState, Category.ALL_PAIRS, r.id,
+                        ("ap", r.id),
+                    )
+                    self._watch(f"robot-{r.id}")
+        elif self.is_leader:
+            self.pubs["ell"] = node.publisher(keys.ellipse(gid), Category.ELLIPSE, "leaders")
+            if self.others:
+                must_match.append(self.pubs["ell"])
+            for og in self.others:
+                self._sub_slot(
+                    keys.ellipse(og.id), Ellipse, Category.ELLIPSE, f"leader:{og.id}",
+                    ("ell", og.id),
+                )
+                self._watch(f"robot-{og.leader}")
+            if self.path == "direct" and self.n_k > 1:
+                self.pubs["dis"] = node.publisher(
+                    keys.dissemination(gid), Category.DISSEMINATION, f"group:{gid}"
+                )
+                must_match.append(self.pubs["dis"])
+        elif self.path == "direct" and self.others:
+            self._sub_slot(
+                keys.dissemination(gid), Dissemination, Category.DISSEMINATION,
+                f"leader:{gid}", ("dis",),
+            )
+            self._watch(f"robot-{self.group.leader}")
+        return must_match
+
+    def _sub_slot(
+        self, key: str, model: type[Message], cat: Category, peer: str, slot: Hashable
+    ) -> None:
+        mb = self.rt.mailbox
+
+        def on_msg(msg: Message) -> None:
+            mb.put(slot, msg, getattr(msg, "round", 0))
+
+        def on_drop(msg: Message) -> None:
+            mb.settle(slot, msg.tick, getattr(msg, "round", 0))
+
+        self.rt.node.subscribe(key, model, cat, peer, on_msg, on_drop=on_drop)
+
+    def _watch(self, process: str) -> None:
+        """Follow a peer's liveliness so lockstep waits never block on a dead process."""
+
+        def on_live(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            with self._dead_lock:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    self.dead.add(name.removeprefix("robot-"))
+                else:
+                    self.dead.discard(name.removeprefix("robot-"))
+                self._dead_version += 1
+            self.rt.mailbox.notify()
+
+        sub = self.rt.node.session.liveliness().declare_subscriber(
+            self.rt.keys.alive(process), on_live
+        )
+        self.rt.node._entities.append(sub)
+
+    # -- waits ----------------------------------------------------------------------------
+    def _wait(
+        self, slots: dict[Hashable, str], tick: int, rnd: int, deadline: float, cat: Category
+    ) -> list[Hashable]:
+        """Wait until each slot's message for (tick, rnd) is settled, its peer is dead, the
+        deadline passes or the run stops. Counts and returns what is missing."""
+        while True:
+            v0 = self._dead_version
+            live = [s for s, peer in slots.items() if peer not in self.dead]
+            missing = self.rt.mailbox.wait_settled(
+                live, tick, rnd, timeout_s=max(0.0, deadline - time.monotonic()),
+                abort=lambda v0=v0: self._dead_version != v0 or self.rt.stopping,  # type: ignore[misc]
+            )
+            if missing and self._dead_version != v0 and not self.rt.stopping:
+                continue
+            for s in missing:
+                self.rt.node.count_missing(cat, slots[s])
+            if missing and self.lockstep and not self.rt.stopping:
+                print(
+                    f"{self.rt.name}: tick {tick} round {rnd}: no {cat} from "
+                    f"{[slots[s] for s in missing]} within the lockstep timeout",
+                    file=sys.stderr,
+                )
+            return missing
+
+    def _deadline(self) -> float:
+        if self.lockstep:
+            return time.monotonic() + self.rt.config.lockstep_timeout_s
+        # realtime: at most half a control period of wall time for all waits of a tick
+        return time.monotonic() + 0.5 * self.dt / self.rt.config.rate_factor
+
+    # -- one control tick -----------------------------------------------------------------
+    def step(self, pose: Pose, t_recv: float) -> None:
+        k, t = pose.tick, pose.stamp
+        mb = self.rt.mailbox
+        deadline = self._deadline()
+        p = lookahead_point((pose.x, pose.y, pose.phi), self.sc.robot.lookahead_m)
+        hdr = {"stamp": t, "tick": k, "sender": self.rt.name}
+        st = self.pubs["state"]
+        st.put(State(seq=st.next_seq(), robot=self.id, point=(p[0], p[1]), **hdr))
+        if self.all_pairs:
+            ap = self.pubs["ap"]
+            ap.put(AllPairsState(seq=ap.next_seq(), robot=self.id, group=self.group.id,
+                                 point=(p[0], p[1]), **hdr))
+
+        # 2-3: inter-group knowledge (ellipses of tick k-1) and dissemination
+        if self.leader is not None:
+            if k >= 1 and self.others:
+                slots: dict[Hashable, str] = {("ell", g.id): str(g.leader) for g in self.others}
+                self._wait(slots, k - 1, 0, deadline, Category.ELLIPSE)
+                for g in self.others:
+                    m = mb.latest(("ell", g.id))
+                    if m is not None:
+                        self.leader.receive(m.ellipse, m.tick)
+            self.known = dict(self.leader.known)
+            if "dis" in self.pubs:
+                dp = self.pubs["dis"]
+                dp.put(Dissemination(seq=dp.next_seq(), group=self.group.id,
+                                     ellipses=list(self.known.values()), **hdr))
+        elif self.path == "direct" and self.others and not self.all_pairs:
+            self._wait({("dis",): str(self.group.leader)}, k, 0, deadline,
+                       Category.DISSEMINATION)
+            m = mb.latest(("dis",))
+            if m is not None:
+                self.known = {e.group: e for e in m.ellipses}
+
+        centroid = self._consensus(k, p, hdr, deadline)
+        if self.path == "consensus" and not self.is_leader and not self.all_pairs:
+            self.known = {}
+            for g in self.others:
+                e = unpack(g.id, self.x_z[g.id], float(g.ellipse.a or 0), float(g.ellipse.b or 0))
+                if e is not None:
+                    self.known[g.id] = e
+
+        # 4: neighbours' points
+        neighbours: list[tuple[FloatArray, float]] = []
+        if self.neigh_ids:
+            self._wait({("state", n): n for n in self.neigh_ids}, k, 0, deadline,
+                       Category.STATE)
+            for nid, dist in self.neigh:
+                m = mb.get(("state", nid), k) or mb.latest(("state", nid))
+                if m is not None:
+                    neighbours.append((np.asarray(m.point), dist))
+
+        # 5: own ellipse for the other leaders
+        if self.leader is not None and "ell" in self.pubs:
+            own = self.leader.own_ellipse(t, p, centroid)
+            ep = self.pubs["ell"]
+            ep.put(Ellipse(seq=ep.next_seq(), ellipse=own, **hdr))
+
+        ellipses, rates = self._inter_group(k, deadline)
+
+        # 6: nominal input, safety filter, unicycle map, command
+        ctl = self.sc.controller
+        u_nom = nominal_input(p, self.goal, ctl.kp, ctl.speed_limit)
+        if ctl.deadlock_resolution:
+            u_nom2 = deadlock_nudge(
+                u_nom, p, self.goal, speed=self._last_speed, still_s=self.still_s,
+                speed_threshold=ctl.deadlock_speed_m_s, time_threshold=ctl.deadlock_time_s,
+                goal_tolerance=self.sc.goal_tolerance_m, speed_limit=ctl.speed_limit,
+            )
+            if not np.array_equal(u_nom2, u_nom):
+                self.stats.nudges += 1
+            u_nom = u_nom2
+        g = self.sc.gains
+        res = safe_input(
+            p, u_nom,
+            neighbours=neighbours,
+            epsilon=self.group.epsilon,
+            obstacles=self.obstacles,
+            ellipses=ellipses,
+            gamma_formation=g.formation.gamma,
+            gamma_obstacle=g.obstacle.gamma,
+            gamma_group=(g.robot if self.all_pairs else g.group).gamma,
+            power=self.power,
+            u_box=ctl.u_box,
+            ellipse_rates=rates if ctl.group_avoidance == "moving" else None,
+            obstacle_ellipses=self.obstacle_ellipses,
+            field=self.field,
+            gamma_field=g.boundary.gamma,
+            field_margin=self.sc.field.margin_m,
+        )
+        u = np.asarray(res.u)
+        v, w = unicycle_from_point_velocity(u, pose.phi, self.sc.robot.lookahead_m)
+        v, w = scale_to_limits(v, w, self.sc.robot.v_max, self.sc.robot.omega_max)
+        cp = self.pubs["cmd"]
+        cp.put(Command(seq=cp.next_seq(), robot=self.id, v=v, omega=w, **hdr))
+        self.stats.latency_ms.append((time.perf_counter() - t_recv) * 1e3)
+        self._last_speed = float(math.hypot(u[0], u[1]))
+        self.still_s = update_still_timer(self.still_s, self._last_speed, self.dt,
+                                          ctl.deadlock_speed_m_s)
+        self._account(res)
+        tp = self.pubs["tel"]
+        tp.put(Telemetry(
+            seq=tp.next_seq(), robot=self.id, status=res.status, u=(float(u[0]), float(u[1])),
+            u_nominal=(float(u_nom[0]), float(u_nom[1])), slack=float(res.slack),
+            h={k2: [float(x) for x in v2] for k2, v2 in res.h.items()},
+            solve_time_us=res.solve_time_s * 1e6, point=(p[0], p[1]), **hdr,
+        ))
+        mb.forget_before(k - 2)
+
+    def _account(self, res: object) -> None:
+        s = self.stats
+        s.ticks += 1
+        s.solves += 1
+        s.solve_us.append(float(res.solve_time_s) * 1e6)  # type: ignore[attr-defined]
+        status = res.status  # type: ignore[attr-defined]
+        if status == "relaxed":
+            s.relaxed += 1
+            s.max_slack = max(s.max_slack, float(res.slack))  # type: ignore[attr-defined]
+        elif status == "stopped":
+            s.stopped += 1
+
+    def _consensus(self, k: int, p: FloatArray, hdr: dict[str, object], deadline: float
+                   ) -> FloatArray:
+        """Dynamic average consensus of the centroid (and, on the consensus dissemination
+        path, of the other groups' packed ellipses): reference step, then R rounds."""
+        dissem = self.path == "consensus" and not self.all_pairs
+        r_z: dict[str, FloatArray] = {}
+        if dissem:
+            for g in self.others:
+                e = self.known.get(g.id) if self.is_leader else None
+                r_z[g.id] = pack(e, float(self.n_k)) if e is not None else np.zeros(PACK_LEN)
+        if self.x_c is None or self.r_c_prev is None:
+            self.x_c = p.copy()
+            self.x_z = {gid: r.copy() for gid, r in r_z.items()}
+        else:
+            self.x_c = apply_reference_increment(self.x_c, p, self.r_c_prev)
+            self.x_z = {
+                gid: apply_reference_increment(self.x_z[gid], r, self.r_z_prev[gid])
+                for gid, r in r_z.items()
+            }
+        self.r_c_prev, self.r_z_prev = p.copy(), r_z
+        if not self.neigh_ids:
+            return self.x_c
+        mb = self.rt.mailbox
+        cp = self.pubs["cons"]
+        for rnd in range(self.rounds):
+            cp.put(Consensus(
+                seq=cp.next_seq(), robot=self.id, round=rnd,
+                centroid=(float(self.x_c[0]), float(self.x_c[1])),
+                zeta={gid: [float(x) for x in v] for gid, v in self.x_z.items()},
+                **hdr,  # type: ignore[arg-type]
+            ))
+            self._wait({("cons", n): n for n in self.neigh_ids}, k, rnd, deadline,
+                       Category.CONSENSUS)
+            xs_c: list[FloatArray] = []
+            xs_z: dict[str, list[FloatArray]] = {gid: [] for gid in self.x_z}
+            for nid in self.neigh_ids:
+                m = mb.get(("cons", nid), k, rnd) or mb.latest(("cons", nid))
+                if m is None:  # nothing ever heard: treat as agreeing with us
+                    xs_c.append(self.x_c)
+                    for gid in xs_z:
+                        xs_z[gid].append(self.x_z[gid])
+                    continue
+                xs_c.append(np.asarray(m.centroid))
+                for gid in xs_z:
+                    xs_z[gid].append(np.asarray(m.zeta.get(gid, self.x_z[gid])))
+            self.x_c = consensus_step(self.x_c, xs_c, self.weights)
+            self.x_z = {gid: consensus_step(self.x_z[gid], xs_z[gid], self.weights)
+                        for gid in self.x_z}
+        return self.x_c
+
+    def _inter_group(self, k: int, deadline: float
+                     ) -> tuple[list[tuple[tuple[float, float], float, float, float]],
+                                list[tuple[tuple[float, float], float]]]:
+        """The other groups as ellipses (leader scheme) or every other robot as a circle
+        (all_pairs baseline), with their rates for the `moving` rule."""
+        ellipses: list[tuple[tuple[float, float], float, float, float]] = []
+        rates: list[tuple[tuple[float, float], float]] = []
+        if self.all_pairs:
+            slots: dict[Hashable, str] = {
+                ("ap", r.id): r.id for g in self.others for r in g.robots
+            }
+            if slots:
+                self._wait(slots, k, 0, deadline, Category.ALL_PAIRS)
+            rad = self.sc.controller.robot_avoid_radius_m
+            for slot in slots:
+                m = self.rt.mailbox.get(slot, k) or self.rt.mailbox.latest(slot)
+                if m is None:
+                    continue
+                ellipses.append(((m.point[0], m.point[1]), rad, rad, 0.0))
+                rates.append(self._point_rate(slot, m))
+            return ellipses, rates
+        for e in self.known.values():
+            ellipses.append((e.centre, e.a, e.b, e.theta))
+            rates.append((e.centre_velocity, e.theta_rate))
+        return ellipses, rates
+
+    def _point_rate(self, slot: Hashable, m: AllPairsState) -> tuple[tuple[float, float], float]:
+        """Velocity of another robot's point from its last two states (baseline `moving`)."""
+        prev = self._ap_prev.get(slot)
+        self._ap_prev[slot] = (m.stamp, m.point)
+        if prev is None or m.stamp <= prev[0]:
+            return ((0.0, 0.0), 0.0)
+        dt = m.stamp - prev[0]
+        return (((m.point[0] - prev[1][0]) / dt, (m.point[1] - prev[1][1]) / dt), 0.0)
+
+    # -- main loop ------------------------------------------------------------------------
+    def run(self) -> None:
+        last_tick = -1
+        mb = self.rt.mailbox
+        while not self.rt.stopping:
+            events = mb.wait_event(0.5)
+            poses = [e for e in events if isinstance(e, tuple) and isinstance(e[0], Pose)]
+            fresh = [e for e in poses if e[0].tick > last_tick]
+            if not fresh:
+                continue
+            # lockstep: the plant waits for us, so there is exactly one new tick; realtime:
+            # act on the newest pose only, stale ones are worthless.
+            todo: Sequence[tuple[Pose, float]] = fresh if self.lockstep else fresh[-1:]
+            for pose, t_recv in todo:
+                if pose.tick <= last_tick or self.rt.stopping:
+                    continue
+                self.step(pose, t_recv)
+                last_tick = pose.tick
+
+    def metrics(self) -> dict[str, object]:
+        s = self.stats
+        return {
+            "samples": {"qp_solve_us": s.solve_us, "control_latency_ms": s.latency_ms},
+            "counters": {
+                "qp_solves": s.solves, "qp_relaxed": s.relaxed, "qp_stopped": s.stopped,
+                "ticks": s.ticks, "deadlock_nudges": s.nudges,
+            },
+            "extra": {"max_slack": s.max_slack, "leader": self.is_leader,
+                      "group": self.group.id, "dissemination": self.path},
+        }
+
+
+def main(config: ProcessConfig) -> int:
+    """Run one robot until Control(stop) or a signal. Returns 0, or 2 on bad input."""
+    if config.ident is None:
+        print("robot: --id is required", file=sys.stderr)
+        return 2
+    try:
+        scenario = config.load_scenario()
+        scenario.robot_by_id(config.ident)
+    except FleetError as exc:
+        print(f"robot-{config.ident}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    with ProcessRuntime(config, role="robot") as rt:
+        robot = Robot(rt, scenario, config.ident)
+        must_match = robot.declare()
+        unmatched = rt.ready(must_match, timeout_s=10.0)
+        if unmatched:
+            print(f"{rt.name}: no subscriber yet for {[p.key for p in unmatched]}",
+                  file=sys.stderr)
+        rt.wait_start()
+        try:
+            robot.run()
+        finally:
+            m = robot.metrics()
+            rt.publish_metrics(samples=m["samples"], counters=m["counters"],  # type: ignore[arg-type]
+                               extra=m["extra"])  # type: ignore[arg-type]
+    return 0
+
+
+def cli(argv: Sequence[str] | None = None) -> int:
+    args = build_parser("agents", with_ident=True).parse_args(argv)
+    return main(config_from_args(args))

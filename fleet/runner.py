@@ -1,0 +1,484 @@
+"""`orchestrator.py run`: launch a fleet, supervise it, stop it, write the report.
+
+The orchestrator is the embedded Zenoh router (or a client of routers given with --connect),
+starts one OS process per robot plus the plant, the camera and the recorder, waits for their
+liveliness tokens, starts the run, watches ground truth (safety and progress), and at the end
+gathers every process's metrics into `DIR/report.json`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import IO, Any, Literal
+
+import numpy as np
+import zenoh
+
+from fleet.errors import (
+    EXIT_GOAL_NOT_REACHED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PROCESS_FAILED,
+    EXIT_SAFETY_VIOLATION,
+    ConfigError,
+    ProcessFailureError,
+)
+from fleet.keys import Category, Keys
+from fleet.messages import Control, ProcessMetrics, Truth, decode
+from fleet.report import build_report
+from fleet.safety import SafetyMonitor
+from fleet.scenario import Scenario, load_scenario
+from fleet.transport import (
+    Node,
+    ZenohEndpoints,
+    free_loopback_port,
+    open_session,
+)
+
+Mode = Literal["lockstep", "realtime"]
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """What `orchestrator.py run` was asked to do.
+
+    connect/listen: Zenoh endpoints; with no connect the orchestrator is an embedded router on
+    a free loopback port. out_dir: where report.json, logs and the recording go."""
+
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    mode: Mode = "lockstep"
+    rate_factor: float = 1.0
+    out_dir: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    record: bool = True
+    progress: bool = True
+    lockstep_timeout_s: float = 10.0
+    startup_timeout_s: float = 30.0
+    run_id: str | None = None
+    extra_faults: tuple[str, ...] = ()
+
+
+@dataclass
+class _Child:
+    name: str
+    role: str
+    argv: list[str]
+    log_path: Path
+    proc: subprocess.Popen[bytes] | None = None
+    log: IO[bytes] | None = None
+    exit_code: int | None = None
+    why: str | None = None
+
+
+@dataclass
+class _State:
+    """What the orchestrator's callbacks learn (Zenoh threads write, the main loop reads)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    alive: set[str] = field(default_factory=set)
+    ever_alive: set[str] = field(default_factory=set)
+    metrics: dict[str, ProcessMetrics] = field(default_factory=dict)
+    final: Truth | None = None
+    last_truth: Truth | None = None
+    first_truth_wall: float | None = None
+    changed: threading.Event = field(default_factory=threading.Event)
+
+
+def default_out_dir(scenario: Scenario) -> Path:
+    return Path("runs") / f"{scenario.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _child_env() -> dict[str, str]:
+    env = dict(os.environ)
+    # Children import the project's packages even when it is not pip-installed.
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(PROJECT_ROOT), *([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])]
+    )
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+class Fleet:
+    """A running fleet: children, the orchestrator's own Zenoh node and what it observed."""
+
+    def __init__(self, cfg: RunConfig, scenario: Scenario, out: Path) -> None:
+        self.cfg = cfg
+        self.sc = scenario
+        self.out = out
+        self.run_id = cfg.run_id or f"{_chunk(scenario.name)}-{secrets.token_hex(3)}"
+        self.keys = Keys(self.run_id)
+        self.state = _State()
+        self.children: dict[str, _Child] = {}
+        self.monitor = SafetyMonitor(scenario)
+        self.node: Node | None = None
+        self.endpoints: ZenohEndpoints
+        self._interrupted = threading.Event()
+        self.t_launch = time.monotonic()
+        self.t_first_tick: float | None = None
+        self.on_truth_hooks: list[Callable[[Truth], None]] = []
+
+    # -- Zenoh --------------------------------------------------------------------------
+    def open(self) -> None:
+        if self.cfg.connect:
+            own = ZenohEndpoints(mode="client", connect=self.cfg.connect)
+            self.endpoints = ZenohEndpoints(mode="client", connect=self.cfg.connect)
+        else:
+            port = free_loopback_port()
+            ep = f"tcp/127.0.0.1:{port}"
+            own = ZenohEndpoints(mode="router", listen=(ep, *self.cfg.listen))
+            self.endpoints = ZenohEndpoints(mode="client", connect=(ep,))
+        session = open_session(own)
+        self.node = Node("orchestrator", "orchestrator", session, self.keys)
+        st = self.state
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            with st.lock:
+                if sample.kind == zenoh.SampleKind.DELETE:
+                    st.alive.discard(name)
+                else:
+                    st.alive.add(name)
+                    st.ever_alive.add(name)
+            st.changed.set()
+
+        self._live_sub = session.liveliness().declare_subscriber(
+            self.keys.alive_all(), on_alive, history=True
+        )
+
+        def on_metrics(sample: zenoh.Sample) -> None:
+            m = decode(ProcessMetrics, sample.payload.to_bytes(), key=str(sample.key_expr))
+            with st.lock:
+                st.metrics[m.name] = m
+            st.changed.set()
+
+        self.node.subscribe_raw(f"{self.keys.root}/metrics/*", on_metrics)
+        self.node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
+        self.ctl_pub = self.node.publisher(self.keys.control(), Category.CONTROL, "all")
+        self.node.declare_alive()
+
+    def _on_truth(self, msg: Truth) -> None:
+        st = self.state
+        self.monitor.update(msg.stamp, np.asarray(msg.poses, dtype=float))
+        for hook in self.on_truth_hooks:
+            hook(msg)
+        with st.lock:
+            st.last_truth = msg
+            if st.first_truth_wall is None:
+                st.first_truth_wall = time.monotonic()
+            if msg.final:
+                st.final = msg
+        if msg.final:
+            st.changed.set()
+
+    def control(self, command: Literal["start", "stop", "fault"], **payload: Any) -> None:
+        msg = Control(seq=self.ctl_pub.next_seq(), stamp=0.0, sender="orchestrator",
+                      command=command, payload=payload)
+        self.ctl_pub.put(msg)
+
+    # -- children -------------------------------------------------------------------------
+    def plan(self) -> None:
+        """Decide every child process and its command line."""
+        scen_json = self.out / "scenario.resolved.json"
+        scen_json.write_text(self.sc.model_dump_json(indent=1))
+        common = [
+            "--run", self.run_id, "--scenario-json", str(scen_json), "--mode", self.cfg.mode,
+            "--rate-factor", str(self.cfg.rate_factor),
+            "--lockstep-timeout", str(self.cfg.lockstep_timeout_s),
+            *self.endpoints.to_args(),
+        ]
+        logs = self.out / "logs"
+        logs.mkdir(parents=True, exist_ok=True)
+        py = sys.executable
+
+        def add(name: str, role: str, argv: list[str]) -> None:
+            self.children[name] = _Child(name, role, argv, logs / f"{name}.log")
+
+        add("plant", "plant", [py, "-m", "plant_sim", *common])
+        add("camera", "camera", [py, "-m", "camera_sim", *common])
+        if self.cfg.record:
+            add("recorder", "recorder", [py, "-m", "recorder", *common, "--out", str(self.out)])
+        for rid in self.sc.robot_ids():
+            role = "leader" if self.sc.group_of(rid).leader == rid else "robot"
+            add(f"robot-{rid}", role, [py, "-m", "agents", *common, "--id", rid])
+
+    def launch(self) -> None:
+        env = _child_env()
+        for ch in self.children.values():
+            self._spawn(ch, env)
+
+    def _spawn(self, ch: _Child, env: dict[str, str]) -> None:
+        ch.log = open(ch.log_path, "ab")  # noqa: SIM115 (kept open for the child's life)
+        ch.proc = subprocess.Popen(
+            ch.argv, stdout=ch.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            env=env, cwd=str(PROJECT_ROOT),
+            # own process group: a Ctrl-C reaches only the orchestrator, which then stops
+            # the fleet in order (metrics first) and leaves nobody behind.
+            start_new_session=True,
+        )
+        ch.exit_code, ch.why = None, None
+
+    def dead_children(self) -> list[_Child]:
+        out = []
+        for ch in self.children.values():
+            if ch.proc is not None and ch.exit_code is None:
+                rc = ch.proc.poll()
+                if rc is not None:
+                    ch.exit_code = rc
+                    ch.why = _describe_exit(rc, ch.log_path)
+                    out.append(ch)
+        return out
+
+    def wait_up(self) -> None:
+        """Block until every child's liveliness token is seen (or one dies / timeout)."""
+        deadline = time.monotonic() + self.cfg.startup_timeout_s
+        want = set(self.children)
+        while True:
+            with self.state.lock:
+                missing = want - self.state.alive
+            if not missing:
+                return
+            dead = self.dead_children()
+            if dead:
+                raise ProcessFailureError(
+                    "; ".join(f"{d.name} exited during start-up: {d.why}" for d in dead)
+                )
+            if self._interrupted.is_set():
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                raise ProcessFailureError(
+                    f"processes not up after {self.cfg.startup_timeout_s} s: {sorted(missing)}"
+                    f" (logs in {self.out / 'logs'})"
+                )
+            self.state.changed.wait(0.1)
+            self.state.changed.clear()
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """Control(stop), collect metrics, then make sure no child is left running."""
+        with contextlib.suppress(Exception):
+            self.control("stop")
+        deadline = time.monotonic() + grace_s
+        while time.monotonic() < deadline:
+            running = [c for c in self.children.values()
+                       if c.proc is not None and c.proc.poll() is None]
+            if not running:
+                break
+            time.sleep(0.02)  # supervision of OS processes: poll(), no event to wait on
+        for c in self.children.values():
+            if c.proc is not None and c.proc.poll() is None:
+                c.proc.terminate()
+        for c in self.children.values():
+            if c.proc is None:
+                continue
+            try:
+                c.proc.wait(timeout=3.0)
+            except subprocess.TimeoutExpired:
+                c.proc.kill()
+                c.proc.wait(timeout=3.0)
+            if c.exit_code is None:
+                c.exit_code = c.proc.returncode
+            if c.log is not None:
+                c.log.close()
+        # metrics published just before exit may still be in flight through the router
+        want = {c.name for c in self.children.values() if c.exit_code == 0}
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            with self.state.lock:
+                if want <= set(self.state.metrics):
+                    break
+            self.state.changed.wait(0.05)
+            self.state.changed.clear()
+
+    def close(self) -> None:
+        if self.node is not None:
+            with contextlib.suppress(Exception):
+                self._live_sub.undeclare()
+            self.node.close()
+            self.node = None
+
+    def interrupt(self) -> None:
+        self._interrupted.set()
+        self.state.changed.set()
+
+
+def _chunk(text: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text) or "run"
+
+
+def _describe_exit(rc: int, log: Path) -> str:
+    if rc < 0:
+        try:
+            why = f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            why = f"killed by signal {-rc}"
+    else:
+        why = f"exit code {rc}"
+    tail = ""
+    with contextlib.suppress(OSError):
+        lines = log.read_text(errors="replace").strip().splitlines()
+        if lines:
+            tail = f"; last log line: {lines[-1][:300]}"
+    return why + tail
+
+
+class _Progress:
+    """One status line on stderr: simulated time, goal error, safety margin."""
+
+    def __init__(self, fleet: Fleet, enabled: bool) -> None:
+        self.fleet = fleet
+        self.enabled = enabled
+        self.tty = sys.stderr.isatty()
+        self._last = -1.0
+
+    def show(self, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        st = self.fleet.state
+        with st.lock:
+            tr = st.last_truth
+        if tr is None:
+            return
+        t, dur = tr.stamp, self.fleet.sc.duration_s
+        step = 0.0 if self.tty else dur / 10
+        if not force and t - self._last < max(step, 0.2):
+            return
+        self._last = t
+        err = self.fleet.monitor.last_goal_error()
+        margin = self.fleet.monitor.last_min_h()
+        frac = min(1.0, t / dur)
+        bar = "#" * int(frac * 30)
+        line = (f"[{bar:<30}] t={t:6.1f}/{dur:.0f}s  goal err={err:6.3f} m  "
+                f"min h={margin:+.4f}")
+        if self.tty:
+            sys.stderr.write("\r" + line)
+        else:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.enabled and self.tty:
+            sys.stderr.write("\n")
+
+
+def main(cfg: RunConfig) -> int:
+    """Run a scenario; returns the exit code documented in README (0 ok, 2 bad input,
+    3 safety violation, 4 goal not reached, 5 a process failed, 130 interrupted)."""
+    if cfg.rate_factor <= 0:
+        raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be > 0")
+    scenario = load_scenario(cfg.scenario, cfg.overrides)
+    out = Path(cfg.out_dir) if cfg.out_dir else default_out_dir(scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    fleet = Fleet(cfg, scenario, out)
+    progress = _Progress(fleet, cfg.progress)
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        fleet.interrupt()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    failure: str | None = None
+    failed: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    try:
+        fleet.open()
+        fleet.plan()
+        fleet.launch()
+        try:
+            fleet.wait_up()
+        except ProcessFailureError as exc:
+            failure = str(exc)
+        if failure is None and not fleet._interrupted.is_set():
+            t_up = time.monotonic()
+            fleet.control("start")
+            wall_budget = _wall_budget(cfg, scenario)
+            while True:
+                with fleet.state.lock:
+                    final = fleet.state.final
+                if final is not None or fleet._interrupted.is_set():
+                    break
+                dead = fleet.dead_children()
+                if dead:
+                    failed = [{"name": d.name, "exit_code": d.exit_code, "why": d.why}
+                              for d in dead]
+                    failure = "; ".join(f"{d.name} died: {d.why}" for d in dead)
+                    print(f"\nerror: {failure}", file=sys.stderr)
+                    break
+                if time.monotonic() - t_up > wall_budget:
+                    failure = f"wall-clock budget of {wall_budget:.0f} s exceeded"
+                    print(f"\nerror: {failure}", file=sys.stderr)
+                    break
+                progress.show()
+                fleet.state.changed.wait(0.1)
+                fleet.state.changed.clear()
+            progress.show(force=True)
+            progress.done()
+    finally:
+        fleet.stop()
+        fleet.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.monotonic() - t0
+    with fleet.state.lock:
+        first = fleet.state.first_truth_wall
+    report = build_report(
+        scenario=scenario, cfg=cfg, run_id=fleet.run_id, monitor=fleet.monitor,
+        metrics=dict(fleet.state.metrics), final=fleet.state.final,
+        last_truth=fleet.state.last_truth, wall_time_s=wall,
+        startup_s=(first - fleet.t_launch) if first is not None else None,
+        processes=[{"name": c.name, "role": c.role,
+                    "pid": c.proc.pid if c.proc else None, "exit_code": c.exit_code}
+                   for c in fleet.children.values()],
+        failure=failure, failed=failed, interrupted=fleet._interrupted.is_set(),
+    )
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    code = _exit_code(report)
+    _print_summary(report, out, code)
+    return code
+
+
+def _wall_budget(cfg: RunConfig, sc: Scenario) -> float:
+    if cfg.mode == "realtime":
+        return sc.duration_s / cfg.rate_factor * 1.5 + 30.0
+    # lockstep runs as fast as the processes allow; on a loaded 2-core box allow 2x real time
+    return sc.duration_s * 2.0 + 60.0
+
+
+def _exit_code(report: dict[str, Any]) -> int:
+    if report.get("interrupted"):
+        return EXIT_INTERRUPTED
+    if report.get("failure"):
+        return EXIT_PROCESS_FAILED
+    if report["safety"]["violations"]:
+        return EXIT_SAFETY_VIOLATION
+    if not report["goal"]["reached"]:
+        return EXIT_GOAL_NOT_REACHED
+    return EXIT_OK
+
+
+def _print_summary(r: dict[str, Any], out: Path, code: int) -> None:
+    g, s, q = r["goal"], r["safety"], r["qp"]
+    print(f"run {r['run_id']} ({r['scenario']}, {r['mode']}): sim {r['sim_time_s']:.2f} s in "
+          f"{r['wall_time_s']:.2f} s wall")
+    print(f"  goal reached: {g['reached']} at {g['time_s']} s, final max error "
+          f"{g['final_max_error_m']} m")
+    print(f"  formation max |d - a|: {s['formation_max_abs_error_m']} m; min h formation "
+          f"{s['min_h_formation']}, obstacle {s['min_h_obstacle']}, group {s['min_h_group']}; "
+          f"violations: {len(s['violations'])}")
+    print(f"  QP: {q['solves']} solves, {q['relaxed']} relaxed, {q['stopped']} stopped, "
+          f"median {q['solve_time_us']['median']} us")
+    c = r["communication"]["total"]
+    print(f"  communication: {c['messages']} messages, {c['bytes']} bytes")
+    print(f"  report: {out / 'report.json'} (exit code {code})")
