@@ -23,9 +23,7 @@ def _as_poses_commands(poses: ArrayLike, commands: ArrayLike) -> tuple[FloatArra
     if p.ndim != 2 or p.shape[1] != 3:
         raise ConfigError(f"poses must have shape (N, 3) [x, y, phi], got {p.shape}")
     if u.shape != (p.shape[0], 2):
-        raise ConfigError(
-            f"commands must have shape ({p.shape[0]}, 2) [v, omega], got {u.shape}"
-        )
+        raise ConfigError(f"commands must have shape ({p.shape[0]}, 2) [v, omega], got {u.shape}")
     return p, u
 
 

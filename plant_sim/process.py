@@ -164,8 +164,9 @@ class Plant:
         self._truth_pub = node.publisher(keys.truth(), Category.TRUTH, "*")
 
     # -- helpers ---------------------------------------------------------------------------
-    def _publish_truth(self, step: int, tick: int, control_tick: bool, final: bool,
-                       goal_reached: bool) -> None:
+    def _publish_truth(
+        self, step: int, tick: int, control_tick: bool, final: bool, goal_reached: bool
+    ) -> None:
         pub = self._truth_pub
         if pub is None:
             return
@@ -375,4 +376,3 @@ def cli(argv: Sequence[str] | None = None) -> int:
     except FleetError as exc:
         print(f"plant_sim: {exc}", file=sys.stderr)
         return exc.exit_code
-
