@@ -344,18 +344,21 @@ def wrap_angle(theta: float) -> float:
     return math.pi if w == -math.pi else w
 
 
-def ellipse_from_margin(uv: np.ndarray, margin: float) -> tuple[float, float]:
+def ellipse_from_margin(uv: np.ndarray, margin: float, sides: int = 64) -> tuple[float, float]:
     """Smallest-area ellipse (a >= b) [m], axes fixed along the frame of `uv` (points (n, 2)
     in the ellipse frame: u along the major axis, centred on the ellipse centre [m]), that
     encloses a disc of radius `margin` [m] around every point.
 
-    Sufficient condition used: each disc's bounding-box corner (|u| + r, |v| + r) is inside
-    (the box contains the disc, the ellipse is convex and symmetric). For a given a the
-    smallest b follows in closed form; a is searched on a fine geometric grid, then refined.
+    Sound and tight: each disc is replaced by the regular `sides`-gon circumscribed about it
+    (vertices at radius margin / cos(pi / sides)); a convex ellipse holding every vertex holds
+    every polygon, hence every disc. For a given a the smallest b follows in closed form; a is
+    searched on a fine geometric grid, then refined; the result is checked numerically.
     """
-    pts = np.abs(np.asarray(uv, dtype=float).reshape(-1, 2))
-    cu = pts[:, 0] + margin
-    cv = pts[:, 1] + margin
+    centres = np.asarray(uv, dtype=float).reshape(-1, 2)
+    ang = np.linspace(0.0, 2 * math.pi, sides, endpoint=False)
+    rv = margin / math.cos(math.pi / sides)
+    cu = np.abs(centres[:, :1] + rv * np.cos(ang)[None, :]).ravel()
+    cv = np.abs(centres[:, 1:] + rv * np.sin(ang)[None, :]).ravel()
     a_min = float(cu.max())
     a_hi = 8.0 * max(a_min, float(cv.max()))
 
@@ -375,9 +378,9 @@ def ellipse_from_margin(uv: np.ndarray, margin: float) -> tuple[float, float]:
     a, b, _ = best_on(np.linspace(lo, hi, 2001))
     # Float safety: inflate by a part in 1e9 so the verification below never fails on rounding.
     a, b = a * (1 + 1e-9), b * (1 + 1e-9)
-    if b > a:  # only when the refined grid ended exactly at a == b
+    if b > a:  # only when the refined optimum sits exactly at a == b
         a = b
-    if not _discs_inside(pts, margin, a, b):  # pragma: no cover - guarded by construction
+    if not _discs_inside(centres, margin, a, b):  # pragma: no cover - sound by construction
         raise ValueError("internal: ellipse from margin does not enclose the discs")
     return a, b
 
