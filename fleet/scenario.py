@@ -34,16 +34,21 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator
 
 from fleet.errors import ScenarioError
 
-Vec2 = tuple[float, float]
-Pose3 = tuple[float, float, float]
+# Strict numbers: an int is a fine float, but a bool or a string is an error, never coerced.
+SFloat = Annotated[float, Strict()]
+SInt = Annotated[int, Strict()]
+SBool = Annotated[bool, Strict()]
+
+Vec2 = tuple[SFloat, SFloat]
+Pose3 = tuple[SFloat, SFloat, SFloat]
 
 # Simple key chunk: ids become parts of Zenoh key expressions and file names.
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]+$")]
-Pos = Annotated[float, Field(gt=0)]
+Pos = Annotated[float, Strict(), Field(gt=0)]
 
 # A leader closer than this to its centroid cannot define the ellipse angle [m].
 LEADER_CENTROID_MIN_M = 1e-3
@@ -60,8 +65,8 @@ class _Model(BaseModel):
 class ClassK(_Model):
     """beta(h) = gamma * h**power (extended class-K for odd power)."""
 
-    gamma: float = Field(default=1.0, gt=0)
-    power: float = Field(default=3.0, gt=0)
+    gamma: SFloat = Field(default=1.0, gt=0)
+    power: SFloat = Field(default=3.0, gt=0)
 
 
 class Gains(_Model):
@@ -78,52 +83,58 @@ class Field2D(_Model):
 
     x: Vec2 = (-2.64, 2.64)
     y: Vec2 = (-1.49, 1.49)
-    boundary_cbf: bool = True
+    boundary_cbf: SBool = True
     # keep look-ahead points this far inside the field [m]
-    margin_m: float = Field(default=0.0, ge=0)
+    margin_m: SFloat = Field(default=0.0, ge=0)
 
 
 class Rates(_Model):
     """[Hz]. plant_hz must be an integer multiple of camera_hz, camera_hz of control_hz."""
 
-    plant_hz: float = Field(default=100.0, gt=0)
-    camera_hz: float = Field(default=20.0, gt=0)
-    control_hz: float = Field(default=20.0, gt=0)
+    plant_hz: SFloat = Field(default=100.0, gt=0)
+    camera_hz: SFloat = Field(default=20.0, gt=0)
+    control_hz: SFloat = Field(default=20.0, gt=0)
 
 
 class Noise(_Model):
     """Camera measurement noise: std of position [m] and heading [rad]; latency [s]."""
 
-    position_std_m: float = Field(default=0.0, ge=0)
-    heading_std_rad: float = Field(default=0.0, ge=0)
-    latency_s: float = Field(default=0.0, ge=0)
+    position_std_m: SFloat = Field(default=0.0, ge=0)
+    heading_std_rad: SFloat = Field(default=0.0, ge=0)
+    latency_s: SFloat = Field(default=0.0, ge=0)
 
 
 class RobotModel(_Model):
     """Unicycle model and limits (TurtleBot3 Burger by default). [m], [m/s], [rad/s], [s]."""
 
-    lookahead_m: float = Field(default=0.06, gt=0)
-    v_max: float = Field(default=0.22, gt=0)
-    omega_max: float = Field(default=2.84, gt=0)
-    radius_m: float = Field(default=0.105, gt=0)
-    command_timeout_s: float = Field(default=0.5, gt=0)
+    lookahead_m: SFloat = Field(default=0.06, gt=0)
+    v_max: SFloat = Field(default=0.22, gt=0)
+    omega_max: SFloat = Field(default=2.84, gt=0)
+    radius_m: SFloat = Field(default=0.105, gt=0)
+    command_timeout_s: SFloat = Field(default=0.5, gt=0)
 
 
 class Controller(_Model):
-    kp: float = Field(default=0.8, gt=0)  # nominal P gain (14) [1/s]
-    speed_limit: float = Field(default=0.1, gt=0)  # |u_hat| <= speed_limit [m/s]
+    kp: SFloat = Field(default=0.8, gt=0)  # nominal P gain (14) [1/s]
+    speed_limit: SFloat = Field(default=0.1, gt=0)  # |u_hat| <= speed_limit [m/s]
     # |u_x|, |u_y| <= u_box [m/s] in the QP; None = no box
-    u_box: float | None = Field(default=0.15, gt=0)
+    u_box: SFloat | None = Field(default=0.15, gt=0)
     group_avoidance: Literal["paper", "moving"] = "moving"
     inter_group: Literal["leaders", "all_pairs"] = "leaders"
     dissemination: Literal["auto", "direct", "consensus"] = "auto"
-    dissemination_rounds: int = Field(default=10, ge=1)
-    consensus_rounds: int = Field(default=1, ge=1)
+    dissemination_rounds: SInt = Field(default=10, ge=1)
+    consensus_rounds: SInt = Field(default=1, ge=1)
     # radius of the circle each other-group robot is avoided as (all_pairs baseline) [m]
-    robot_avoid_radius_m: float = Field(default=0.3, gt=0)
-    deadlock_resolution: bool = True
-    deadlock_speed_m_s: float = Field(default=0.01, gt=0)
-    deadlock_time_s: float = Field(default=2.0, gt=0)
+    robot_avoid_radius_m: SFloat = Field(default=0.3, gt=0)
+    deadlock_resolution: SBool = True
+    deadlock_speed_m_s: SFloat = Field(default=0.01, gt=0)
+    deadlock_time_s: SFloat = Field(default=2.0, gt=0)
+
+    @field_validator("u_box", mode="before")
+    @classmethod
+    def _u_box_off(cls, value: Any) -> Any:
+        # TOML has no null: `u_box = false` means "no box" (None).
+        return None if value is False else value
 
 
 class Obstacle(_Model):
@@ -134,7 +145,7 @@ class Obstacle(_Model):
     radius: Pos | None = None  # circle
     a: Pos | None = None  # ellipse semi-axes, theta [rad]
     b: Pos | None = None
-    theta: float = 0.0
+    theta: SFloat = 0.0
 
     def h(self, p: Sequence[float]) -> float:
         """Safety function of a point p [m]: (6) for a circle, (7) for an ellipse; < 0 inside."""
@@ -152,21 +163,21 @@ class EllipseSpec(_Model):
     a: Pos | None = None
     b: Pos | None = None
     margin: Pos | None = None
-    theta0: float | None = None  # derived
+    theta0: SFloat | None = None  # derived
 
 
 class Goal(_Model):
     """Formation goal: centre [m] and rotation of the start shape about its centroid [deg]."""
 
     centre: Vec2
-    rotation_deg: float = 0.0
+    rotation_deg: SFloat = 0.0
 
 
 class Robot(_Model):
     id: Ident
     start: Pose3  # wheel-centre pose [x m, y m, phi rad]
     goal: Vec2 | None = None  # explicit, or derived from the group goal (look-ahead point)
-    theta_form: float | None = None  # derived
+    theta_form: SFloat | None = None  # derived
 
 
 class Group(_Model):
@@ -175,7 +186,7 @@ class Group(_Model):
     edges: list[tuple[str, str]] | Literal["complete"] = "complete"
     distances: list[Pos] | None = None
     leader: str | None = None
-    epsilon: float = Field(default=0.05, gt=0)
+    epsilon: SFloat = Field(default=0.05, gt=0)
     ellipse: EllipseSpec = EllipseSpec(margin=0.15)
     goal: Goal | None = None
 
@@ -226,16 +237,16 @@ class Fault(_Model):
 
     model_config = ConfigDict(extra="allow")
     kind: str
-    at_s: float = Field(default=0.0, ge=0)
-    duration_s: float | None = None
+    at_s: SFloat = Field(default=0.0, ge=0)
+    duration_s: SFloat | None = None
 
 
 class Scenario(_Model):
     name: str
     description: str = ""
-    seed: int = Field(default=0, ge=0)
-    duration_s: float = Field(default=120.0, gt=0)
-    goal_tolerance_m: float = Field(default=0.05, gt=0)
+    seed: SInt = Field(default=0, ge=0)
+    duration_s: SFloat = Field(default=120.0, gt=0)
+    goal_tolerance_m: SFloat = Field(default=0.05, gt=0)
     field: Field2D = Field2D()
     rates: Rates = Rates()
     noise: Noise = Noise()
@@ -492,6 +503,15 @@ _PYDANTIC_RULES: dict[str, str] = {
     "missing": "required field is missing",
     "too_short": "must have at least {min_length} item(s)",
     "literal_error": "must be one of {expected}",
+    "float_type": "must be a number",
+    "int_type": "must be an integer",
+    "bool_type": "must be true or false",
+    "string_type": "must be a string",
+    "list_type": "must be a list",
+    "tuple_type": "must be a list",
+    "model_type": "must be a table",
+    "dict_type": "must be a table",
+    "too_long": "must have at most {max_length} item(s)",
 }
 
 

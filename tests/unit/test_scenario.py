@@ -179,6 +179,27 @@ def test_overrides_do_not_mutate_input() -> None:
         ("noequals", ["PATH=VALUE"]),
     ],
 )
+@pytest.mark.parametrize(
+    ("override", "expect"),
+    [
+        ("controller.u_box=true", "controller.u_box = true: must be a number"),
+        ("seed=true", "seed = true: must be an integer"),
+        ("seed=2.5", "seed = 2.5: must be an integer"),
+        ('groups.0.epsilon="0.1"', 'groups[0].epsilon = "0.1": must be a number'),
+        ("field.boundary_cbf=1", "field.boundary_cbf = 1: must be true or false"),
+        ("field.x=[1.0]", "field.x"),
+    ],
+)
+def test_no_type_coercion(override: str, expect: str) -> None:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(S1, [override])
+    assert expect in str(info.value)
+
+
+def test_u_box_false_disables_box() -> None:
+    assert load_scenario(S1, ["controller.u_box=false"]).controller.u_box is None
+
+
 def test_bad_override_path(override: str, expect: list[str]) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(S2, [override])
