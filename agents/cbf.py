@@ -25,6 +25,8 @@ import math
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from dataclasses import field as dc_field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -39,6 +41,7 @@ Label = tuple[str, int]
 __all__ = [
     "FAMILIES",
     "H_KEYS",
+    "QPWorkspace",
     "SafeInput",
     "build_constraints",
     "class_k",
@@ -200,22 +203,60 @@ class SafeInput:
         infeasible; slacked QP solved, CBF rows may be violated by up to `slack`) or
         "stopped" (no usable solution; u = 0).
     slack: max violation of the CBF rows by u (0.0 unless relaxed) [units of the row].
-    h: family -> (m,) values of the constraint functions at p (keys H_KEYS).
-    active: labels (family, index) of rows active at u (|row residual| <= 1e-7), including
-        ("box", k) for k = 0..3 meaning u_x >= -u_box, -u_x >= -u_box, u_y >= ..., -u_y >= ....
     solve_time_s: wall time of the whole call [s] (row building + solve).
-    u_nominal: (2,) [m/s] copy of the nominal input.
+    u_nominal: (2,) [m/s] copy of the nominal input (read-only array).
     iterations: piqp iterations (0 on the fast path).
+    h: family -> (m,) values of the constraint functions at p (keys H_KEYS, read-only).
+    active: labels (family, index) of rows active at u (|row residual| <= 1e-7), see
+        `build_constraints` for the labels, including ("box", k).
+    rows: (G (m, 2), lower (m,), labels) of every row, box included, as `build_constraints`.
+
+    h, active and rows are computed on first access from the rows kept by the call (they are
+    off the per-tick hot path; most ticks never read them).
     """
 
     u: FloatArray
     status: str
     slack: float
-    h: dict[str, FloatArray]
-    active: tuple[Label, ...]
     solve_time_s: float
     u_nominal: FloatArray
-    iterations: int = 0
+    iterations: int
+    _data: tuple[Any, ...] = dc_field(repr=False, compare=False)
+
+    @cached_property
+    def h(self) -> dict[str, FloatArray]:
+        hv, counts = self._data[3], self._data[4]
+        harr = np.array(hv, dtype=np.float64)
+        harr.setflags(write=False)  # the views below share it: results are read-only
+        n_nb, n_ob, n_el, n_fd = counts
+        e1, e2 = n_nb, 2 * n_nb
+        e3, e4 = e2 + n_ob, e2 + n_ob + n_el
+        return {
+            "formation_upper": harr[:e1],
+            "formation_lower": harr[e1:e2],
+            "obstacle": harr[e2:e3],
+            "group": harr[e3:e4],
+            "field": harr[e4 : e4 + n_fd],
+        }
+
+    @cached_property
+    def active(self) -> tuple[Label, ...]:
+        ax, ay, al, _, counts, box = self._data
+        ux, uy = float(self.u[0]), float(self.u[1])
+        idx = [
+            i for i, (a1, a2, b) in enumerate(zip(ax, ay, al, strict=True))
+            if abs(a1 * ux + a2 * uy - b) <= ACTIVE_TOL
+        ]  # fmt: skip
+        if not idx:
+            return ()
+        labels = _labels(counts, box)
+        return tuple(labels[i] for i in idx)
+
+    @cached_property
+    def rows(self) -> tuple[FloatArray, FloatArray, list[Label]]:
+        ax, ay, al, _, counts, box = self._data
+        G = np.array([ax, ay], dtype=np.float64).T.reshape(len(al), 2)
+        return np.ascontiguousarray(G), np.array(al, dtype=np.float64), _labels(counts, box)
 
 
 # --- rows -------------------------------------------------------------------------------
@@ -283,12 +324,23 @@ def _build_rows(
     """CBF rows gx u_x + gy u_y >= lo, the h values (same order) and the family counts
     (neighbours, obstacles incl. ellipses, group ellipses, field rows) and the box bound."""
     px, py = _xy(point, "point")
-    p_f, p_o, p_g, p_fd = _resolve_power(power)
-    gf = _gain(gamma_formation, "gamma_formation")
-    go = _gain(gamma_obstacle, "gamma_obstacle")
-    gg = _gain(gamma_group, "gamma_group")
+    if type(power) is int or type(power) is float:  # common case: skip the mapping logic
+        if not 0.0 < power < _INF:
+            raise ValueError(f"power must be a finite number > 0, got {power!r}")
+        p_f = p_o = p_g = p_fd = float(power)
+    else:
+        p_f, p_o, p_g, p_fd = _resolve_power(power)
+    gf = float(gamma_formation)
+    go = float(gamma_obstacle)
+    gg = float(gamma_group)
     eps = float(epsilon)
-    if not (eps > 0.0 and math.isfinite(eps)):
+    # NaN fails every comparison, so `0 < v < inf` also rejects NaN
+    if not (0.0 < gf < _INF and 0.0 < go < _INF and 0.0 < gg < _INF):
+        raise ValueError(
+            "gamma_formation, gamma_obstacle and gamma_group must be finite numbers > 0, got "
+            f"{gamma_formation!r}, {gamma_obstacle!r}, {gamma_group!r}"
+        )
+    if not 0.0 < eps < _INF:
         raise ValueError(f"epsilon must be a finite number > 0, got {epsilon!r}")
     gx: list[float] = []
     gy: list[float] = []
@@ -414,8 +466,9 @@ def _build_rows(
         box = float(u_box)
         if not (box >= 0.0 and math.isfinite(box)):
             raise ValueError(f"u_box must be a finite number >= 0 or None, got {u_box!r}")
-    # one cheap finiteness check for every row (a non-finite input poisons the sum)
-    if not math.isfinite(math.fsum(lo) + math.fsum(gx) + math.fsum(gy) + math.fsum(hv)):
+    # one cheap finiteness check: a non-finite input poisons h (gradients are built from the
+    # same differences) or the right-hand sides
+    if not math.isfinite(sum(lo) + sum(hv)):
         raise ValueError("non-finite constraint row (check point, neighbours and obstacles)")
     return gx, gy, lo, hv, (n_nb, n_ob, n_el, n_fd), box
 
@@ -553,22 +606,65 @@ _P2 = np.asfortranarray(2.0 * np.eye(2))
 _P2.setflags(write=False)  # immutable constant (Hessian of ||u - u_hat||^2), not state
 
 
-def _solve_qp(
+def _qp_data(
     gx: list[float], gy: list[float], lo: list[float], box: float | None, hx: float, hy: float
-) -> tuple[Any, Any]:
-    """piqp on min ||u - u_hat||^2 s.t. CBF rows (h_u = None means +inf), box as bounds."""
+) -> tuple[FloatArray, FloatArray | None, FloatArray | None, FloatArray | None, FloatArray | None]:
     c = np.array([-2.0 * hx, -2.0 * hy])
     xl = xu = None
     if box is not None:
         xl = np.array([-box, -box])
         xu = np.array([box, box])
+    if not lo:
+        return c, None, None, xl, xu
+    return c, np.array([gx, gy]).T, np.array(lo), xl, xu  # G (m, 2) is Fortran-ordered
+
+
+def _solve_qp(
+    gx: list[float], gy: list[float], lo: list[float], box: float | None, hx: float, hy: float
+) -> tuple[Any, Any]:
+    """piqp on min ||u - u_hat||^2 s.t. CBF rows (h_u = None means +inf), box as bounds."""
+    c, G, hl, xl, xu = _qp_data(gx, gy, lo, box, hx, hy)
     s = _new_solver()
-    if lo:
-        G = np.array([gx, gy]).T  # (m, 2), Fortran-ordered as piqp wants
-        s.setup(_P2, c, None, None, G, np.array(lo), None, xl, xu)
-    else:
-        s.setup(_P2, c, None, None, None, None, None, xl, xu)
+    s.setup(_P2, c, None, None, G, hl, None, xl, xu)
     return s, s.solve()
+
+
+class QPWorkspace:
+    """Reusable piqp solver for one robot's safety filter (pass as `safe_input(solver=...)`).
+
+    Keeps one `piqp.DenseSolver` and, when the next QP has the same number of CBF rows and
+    the same box bound, refreshes its data with `update()` instead of allocating and
+    setting up a new solver (piqp re-initialises its iterates on every solve, so answers do
+    not depend on the previous problem). Holds no other state. Not thread-safe: one per
+    robot (or per thread).
+    """
+
+    __slots__ = ("_key", "_solver")
+
+    def __init__(self) -> None:
+        self._solver: Any = None
+        self._key: tuple[int, float | None] | None = None
+
+    def solve(
+        self,
+        gx: list[float],
+        gy: list[float],
+        lo: list[float],
+        box: float | None,
+        hx: float,
+        hy: float,
+    ) -> tuple[Any, Any]:
+        key = (len(lo), box)
+        s = self._solver
+        if s is not None and key == self._key and lo:
+            # same shape and same box: only the cost and the rows change
+            s.update(c=np.array([-2.0 * hx, -2.0 * hy]), G=np.array([gx, gy]).T, h_l=np.array(lo))
+        else:
+            c, G, hl, xl, xu = _qp_data(gx, gy, lo, box, hx, hy)
+            s = _new_solver()
+            s.setup(_P2, c, None, None, G, hl, None, xl, xu)
+            self._solver, self._key = s, key
+        return s, s.solve()
 
 
 def _solve_relaxed(
@@ -617,6 +713,7 @@ def safe_input(
     field: Sequence[float] | None = None,
     gamma_field: float | None = None,
     field_margin: float = 0.0,
+    solver: QPWorkspace | None = None,
 ) -> SafeInput:
     """Safety filter, QP (12): u = argmin ||u - u_nominal||^2 s.t. rows (8)-(11), the
     optional box |u_x|, |u_y| <= u_box and the optional field-boundary rows.
@@ -637,6 +734,8 @@ def safe_input(
     obstacle_ellipses: static elliptic obstacles (centre, a, b, theta), family obstacle.
     field: (xmin, xmax, ymin, ymax) [m] -> four boundary CBFs, shrunk by field_margin [m],
         gain gamma_field (defaults to gamma_obstacle).
+    solver: optional `QPWorkspace` reused across calls (saves the solver set-up); the answer
+        is the same with or without it.
 
     Feasibility: with the static rule, if every h >= 0 then u = 0 is feasible: each row reads
     grad h . 0 = 0 >= -beta(h), true because an extended class-K beta has beta(h) >= 0 for
@@ -673,12 +772,16 @@ def safe_input(
     if _max_violation(ax, ay, al, hx, hy) <= FEAS_TOL:
         u = (hx, hy)  # u_hat feasible: it is the optimum, exactly
     else:
-        s, st = _solve_qp(gx, gy, lo, box, hx, hy)
-        iters = int(s.result.info.iter)
+        if solver is None:
+            s, st = _solve_qp(gx, gy, lo, box, hx, hy)
+        else:
+            s, st = solver.solve(gx, gy, lo, box, hx, hy)
+        res = s.result  # one pybind11 copy of the result
+        iters = int(res.info.iter)
         if st == piqp.PIQP_INVALID_SETTINGS:
             raise SolverError("piqp rejected its settings (PIQP_INVALID_SETTINGS)")
         if st == piqp.PIQP_SOLVED:
-            x = s.result.x
+            x = res.x
             sx, sy = float(x[0]), float(x[1])
             u = _polish(ax, ay, al, sx, sy, hx, hy)
             if u is None and _max_violation(ax, ay, al, sx, sy) <= ACCEPT_TOL:
@@ -701,37 +804,10 @@ def safe_input(
                 status = "stopped"  # slack stays 0.0: nothing was relaxed
 
     ux, uy = u
-    active: list[int] = [
-        i for i, (a1, a2, b) in enumerate(zip(ax, ay, al, strict=True))
-        if abs(a1 * ux + a2 * uy - b) <= ACTIVE_TOL
-    ]  # fmt: skip
-    labels: tuple[Label, ...] = ()
-    if active:
-        all_labels = _labels(counts, box)
-        labels = tuple(all_labels[i] for i in active)
-    harr = np.array(hv, dtype=np.float64)
-    harr.setflags(write=False)  # the views below share it: results are read-only
-    n_nb, n_ob, n_el, n_fd = counts
-    e1, e2 = n_nb, 2 * n_nb
-    e3, e4 = e2 + n_ob, e2 + n_ob + n_el
-    h = {
-        "formation_upper": harr[:e1],
-        "formation_lower": harr[e1:e2],
-        "obstacle": harr[e2:e3],
-        "group": harr[e3:e4],
-        "field": harr[e4 : e4 + n_fd],
-    }
     uarr = np.array([ux, uy])
     uarr.setflags(write=False)
     unom = np.array([hx, hy])
     unom.setflags(write=False)
     return SafeInput(
-        u=uarr,
-        status=status,
-        slack=slack,
-        h=h,
-        active=labels,
-        solve_time_s=time.perf_counter() - t0,
-        u_nominal=unom,
-        iterations=iters,
+        uarr, status, slack, time.perf_counter() - t0, unom, iters, (ax, ay, al, hv, counts, box)
     )
