@@ -172,16 +172,6 @@ def test_overrides_do_not_mutate_input() -> None:
 @pytest.mark.parametrize(
     ("override", "expect"),
     [
-        ("controller.nope=1", ["controller.nope", "unknown"]),
-        ("groups.5.epsilon=0.1", ["groups.5", "out of range"]),
-        ("groups.x.epsilon=0.1", ["groups.x", "not a list index"]),
-        ("seed.deeper=1", ["seed.deeper"]),
-        ("noequals", ["PATH=VALUE"]),
-    ],
-)
-@pytest.mark.parametrize(
-    ("override", "expect"),
-    [
         ("controller.u_box=true", "controller.u_box = true: must be a number"),
         ("seed=true", "seed = true: must be an integer"),
         ("seed=2.5", "seed = 2.5: must be an integer"),
@@ -200,6 +190,16 @@ def test_u_box_false_disables_box() -> None:
     assert load_scenario(S1, ["controller.u_box=false"]).controller.u_box is None
 
 
+@pytest.mark.parametrize(
+    ("override", "expect"),
+    [
+        ("controller.nope=1", ["controller.nope", "unknown"]),
+        ("groups.5.epsilon=0.1", ["groups.5", "out of range"]),
+        ("groups.x.epsilon=0.1", ["groups.x", "not a list index"]),
+        ("seed.deeper=1", ["seed.deeper"]),
+        ("noequals", ["PATH=VALUE"]),
+    ],
+)
 def test_bad_override_path(override: str, expect: list[str]) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(S2, [override])
