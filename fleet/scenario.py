@@ -784,7 +784,8 @@ def _resolve_group(scn: Scenario, g: Group, k: int, fail: _Fail) -> Group:
             )
 
     # --- distances (between look-ahead points of the start shape)
-    start_d = [float(np.linalg.norm(pts[index[a]] - pts[index[b]])) for a, b in edges]
+    # Rounded to 1e-12 m so that e.g. 0.9999999999999998 reads 1.0 (far below any tolerance).
+    start_d = [round(float(np.linalg.norm(pts[index[a]] - pts[index[b]])), 12) for a, b in edges]
     if g.distances is None:
         distances = start_d
         for e, d in enumerate(distances):
