@@ -1,0 +1,7 @@
+"""`python -m recorder --run RUN --scenario-json FILE --connect ENDPOINT --out DIR`."""
+
+import sys
+
+from recorder.process import cli
+
+sys.exit(cli())

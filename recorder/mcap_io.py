@@ -1,0 +1,547 @@
+"""Writing and reading formation-fleet recordings (MCAP files).
+
+Layout of a recording written by `RecordingWriter`:
+
+- one channel per Zenoh key, topic = the key itself (e.g. ``fleet/<run>/plant/truth``),
+  message encoding "json", the payload exactly as it travelled on the wire; the channel's
+  schema is the pydantic JSON schema of the key's message type (schema encoding
+  "jsonschema", name "fleet.<Model>"); channel metadata holds ``key`` and ``category``;
+- derived visual channels (``/scene``, ``/plot/...``), JSON with their own schemas;
+- log_time = wall-clock receive time [ns since the Unix epoch]; publish_time = the message's
+  simulated stamp [ns of simulated time] (the stamp itself stays in the payload);
+- metadata "scenario" {"json": resolved scenario JSON}, also attached as ``scenario.json``;
+  metadata "run" {"run": id}; at a normal finish metadata "recording" with the simulated time
+  range and counts (so a reader need not scan the file).
+
+`read_recording` reads a finalised file through its summary, and recovers what it can from a
+file that was cut off (no summary/footer, possibly a partial last record) by streaming it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Metadata, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from pydantic import BaseModel, ValidationError
+
+from fleet.errors import RecordingError, ScenarioError
+from fleet.keys import Category, Keys, category_of
+from fleet.messages import (
+    AllPairsState,
+    Command,
+    Consensus,
+    Control,
+    Dissemination,
+    Ellipse,
+    Message,
+    Pose,
+    ProcessMetrics,
+    State,
+    Telemetry,
+    Truth,
+)
+from fleet.scenario import Scenario, scenario_from_json
+
+# Which pydantic model travels on the keys of each category.
+MODEL_OF: dict[Category, type[Message]] = {
+    Category.POSE: Pose,
+    Category.STATE: State,
+    Category.CONSENSUS: Consensus,
+    Category.COMMAND: Command,
+    Category.TELEMETRY: Telemetry,
+    Category.TRUTH: Truth,
+    Category.ELLIPSE: Ellipse,
+    Category.DISSEMINATION: Dissemination,
+    Category.CONTROL: Control,
+    Category.METRICS: ProcessMetrics,
+    Category.ALL_PAIRS: AllPairsState,
+}
+SCHEMA_PREFIX = "fleet."
+MODEL_BY_SCHEMA: dict[str, type[Message]] = {
+    SCHEMA_PREFIX + m.__name__: m for m in MODEL_OF.values()
+}
+# Category name used for keys outside the known layout (still recorded, without schema).
+UNKNOWN_CATEGORY = "unknown"
+# Category name of derived (visual) channels written by the recorder itself.
+DERIVED_CATEGORY = "derived"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def sim_ns(stamp_s: float) -> int:
+    """Simulated stamp [s] -> MCAP publish_time [ns] (clamped to >= 0: MCAP times are
+    unsigned; non-finite stamps map to 0)."""
+    if not math.isfinite(stamp_s) or stamp_s <= 0.0:
+        return 0
+    return round(stamp_s * 1e9)
+
+
+class RecordingWriter:
+    """Writes one run's MCAP file. Not thread-safe: one thread owns it.
+
+    `path` is created (parent directories too); `scenario_json` is the resolved scenario
+    text (recorded as metadata and attachment), `run` the run id (classifies keys)."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        run: str,
+        scenario_json: str | None = None,
+        chunk_size: int = 1024 * 1024,
+        created_ns: int = 0,
+    ) -> None:
+        self.path = Path(path)
+        self.keys = Keys(run)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="", library="formation-fleet recorder")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self.counts: dict[str, list[int]] = {}  # category -> [messages, bytes]
+        self.sim_range: list[float] = [math.inf, -math.inf]  # [s] of simulated time
+        self.finished = False
+        self._writer.add_metadata("run", {"run": run})
+        if scenario_json is not None:
+            self._writer.add_metadata("scenario", {"json": scenario_json})
+            self._writer.add_attachment(
+                create_time=created_ns,
+                log_time=created_ns,
+                name="scenario.json",
+                media_type="application/json",
+                data=scenario_json.encode(),
+            )
+
+    # -- registration ----------------------------------------------------------------------
+    def schema(self, name: str, data: bytes, encoding: str = "jsonschema") -> int:
+        """Id of the schema `name` (registered on first use)."""
+        sid = self._schemas.get(name)
+        if sid is None:
+            sid = self._writer.register_schema(name=name, encoding=encoding, data=data)
+            self._schemas[name] = sid
+        return sid
+
+    def channel(self, topic: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
+        """Id of the JSON channel `topic` (registered on first use with `schema_id`)."""
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self._writer.register_channel(
+                topic=topic,
+                message_encoding="json",
+                schema_id=schema_id,
+                metadata=dict(metadata or {}),
+            )
+            self._channels[topic] = cid
+        return cid
+
+    def _key_channel(self, key: str) -> tuple[int, str]:
+        cid = self._channels.get(key)
+        cat = category_of(self.keys, key)
+        name = str(cat) if cat is not None else UNKNOWN_CATEGORY
+        if cid is None:
+            sid = 0
+            if cat is not None:
+                model = MODEL_OF[cat]
+                sid = self.schema(
+                    SCHEMA_PREFIX + model.__name__,
+                    json.dumps(model.model_json_schema()).encode(),
+                )
+            cid = self.channel(key, sid, {"key": key, "category": name})
+        return cid, name
+
+    # -- writing ---------------------------------------------------------------------------
+    def write_sample(self, key: str, payload: bytes, log_ns: int, stamp_s: float | None) -> str:
+        """Record one wire message of `key`; `stamp_s` is its simulated stamp [s] (None when
+        it could not be read: publish_time is then 0). Returns its category."""
+        cid, cat = self._key_channel(key)
+        pub = 0 if stamp_s is None else sim_ns(stamp_s)
+        if stamp_s is not None and math.isfinite(stamp_s):
+            self.sim_range[0] = min(self.sim_range[0], stamp_s)
+            self.sim_range[1] = max(self.sim_range[1], stamp_s)
+        self._add(cid, log_ns, pub, payload, cat)
+        return cat
+
+    def write_json(
+        self,
+        topic: str,
+        schema_name: str,
+        schema_data: bytes,
+        obj: Any,
+        log_ns: int,
+        publish_ns: int,
+    ) -> None:
+        """Record a derived JSON message `obj` on `topic` with the given schema."""
+        sid = self.schema(schema_name, schema_data)
+        cid = self.channel(topic, sid, {"category": DERIVED_CATEGORY})
+        data = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+        self._add(cid, log_ns, publish_ns, data, DERIVED_CATEGORY)
+
+    def write_model(self, key: str, msg: BaseModel, log_ns: int) -> None:
+        """Record a fleet message object as if it had been received on `key`."""
+        stamp = getattr(msg, "stamp", None)
+        self.write_sample(key, msg.model_dump_json().encode(), log_ns, stamp)
+
+    def _add(self, cid: int, log_ns: int, pub_ns: int, data: bytes, cat: str) -> None:
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._writer.add_message(
+            channel_id=cid, log_time=log_ns, data=data, publish_time=pub_ns, sequence=seq
+        )
+        slot = self.counts.setdefault(cat, [0, 0])
+        slot[0] += 1
+        slot[1] += len(data)
+
+    # -- end -------------------------------------------------------------------------------
+    def finish(self, extra: dict[str, str] | None = None) -> None:
+        """Write the "recording" metadata, the summary and the footer; close the file.
+        Idempotent."""
+        if self.finished:
+            return
+        self.finished = True
+        try:
+            lo, hi = self.sim_range
+            info = {
+                "sim_start_s": repr(lo) if math.isfinite(lo) else "",
+                "sim_end_s": repr(hi) if math.isfinite(hi) else "",
+                "counts": json.dumps(self.counts, sort_keys=True),
+            }
+            info.update(extra or {})
+            self._writer.add_metadata("recording", info)
+            self._writer.finish()
+        finally:
+            self._stream.close()
+
+    def close_unfinished(self) -> None:
+        """Close without a summary (only for tests that need a cut-off file)."""
+        self.finished = True
+        self._stream.close()
+
+
+# ============================================================================ reading
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """One channel of a recording: topic, schema name, category and message count."""
+
+    topic: str
+    schema: str
+    category: str
+    count: int
+    message_encoding: str = "json"
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One recorded message: topic, log time [ns wall], publish time [ns sim], bytes."""
+
+    topic: str
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+@dataclass
+class Recording:
+    """What a recording holds. `finalised` is false for a file without summary/footer (its
+    content was recovered by streaming up to the first unreadable record: `note` says why).
+
+    Times: `log_start_ns`/`log_end_ns` wall-clock receive times [ns since the epoch];
+    `sim_start_s`/`sim_end_s` simulated stamps [s] of the fleet messages (None if unknown)."""
+
+    path: Path
+    finalised: bool
+    channels: dict[str, ChannelInfo]
+    log_start_ns: int
+    log_end_ns: int
+    sim_start_s: float | None
+    sim_end_s: float | None
+    metadata: dict[str, dict[str, str]]
+    attachments: list[str]
+    note: str = ""
+    _messages: list[RawMessage] | None = field(default=None, repr=False)
+    _schema_data: dict[str, bytes] = field(default_factory=dict, repr=False)
+
+    @property
+    def message_count(self) -> int:
+        return sum(c.count for c in self.channels.values())
+
+    @property
+    def counts_by_category(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for c in self.channels.values():
+            out[c.category] = out.get(c.category, 0) + c.count
+        return out
+
+    @property
+    def wall_duration_s(self) -> float:
+        if self.message_count == 0:
+            return 0.0
+        return (self.log_end_ns - self.log_start_ns) / 1e9
+
+    @property
+    def sim_duration_s(self) -> float | None:
+        if self.sim_start_s is None or self.sim_end_s is None:
+            return None
+        return self.sim_end_s - self.sim_start_s
+
+    @property
+    def run(self) -> str | None:
+        return self.metadata.get("run", {}).get("run")
+
+    @property
+    def scenario_json(self) -> str | None:
+        return self.metadata.get("scenario", {}).get("json")
+
+    def scenario(self) -> Scenario | None:
+        """The resolved scenario recorded with the run (None if absent)."""
+        text = self.scenario_json
+        if text is None:
+            return None
+        try:
+            return scenario_from_json(text, source=f"{self.path} (scenario metadata)")
+        except ScenarioError as exc:
+            raise RecordingError(f"{self.path}: recorded scenario is invalid: {exc}") from exc
+
+    @property
+    def scenario_name(self) -> str | None:
+        text = self.scenario_json
+        if text is None:
+            return None
+        try:
+            name = json.loads(text).get("name")
+        except (ValueError, AttributeError):
+            return None
+        return name if isinstance(name, str) else None
+
+    def topics(self, category: str | None = None) -> list[str]:
+        """Topics, all or of one category (a `fleet.keys.Category` value or "derived")."""
+        return [t for t, c in self.channels.items() if category is None or c.category == category]
+
+    # -- messages --------------------------------------------------------------------------
+    def iter_raw(self, topics: list[str] | None = None) -> Iterator[RawMessage]:
+        """Recorded messages in file order (= receive order), optionally of some topics."""
+        wanted = None if topics is None else set(topics)
+        if self._messages is not None:
+            for m in self._messages:
+                if wanted is None or m.topic in wanted:
+                    yield m
+            return
+        try:
+            with open(self.path, "rb") as f:
+                reader = make_reader(f)
+                for _schema, channel, msg in reader.iter_messages(
+                    topics=None if wanted is None else sorted(wanted), log_time_order=False
+                ):
+                    yield RawMessage(channel.topic, msg.log_time, msg.publish_time, msg.data)
+        except (OSError, McapError, ValueError) as exc:
+            raise RecordingError(f"{self.path}: cannot read messages: {exc}") from exc
+
+    def iter_messages(
+        self, *, topic: str | None = None, category: str | None = None
+    ) -> Iterator[tuple[str, Message]]:
+        """(topic, decoded fleet message) for the fleet channels of `topic` or `category`
+        (default: all fleet channels). Raises RecordingError on a message that does not
+        decode into its model."""
+        selected = [
+            t
+            for t, c in self.channels.items()
+            if c.schema in MODEL_BY_SCHEMA
+            and (topic is None or t == topic)
+            and (category is None or c.category == category)
+        ]
+        if not selected:
+            return
+        models = {t: MODEL_BY_SCHEMA[self.channels[t].schema] for t in selected}
+        for raw in self.iter_raw(selected):
+            model = models[raw.topic]
+            try:
+                yield raw.topic, model.model_validate_json(raw.data)
+            except ValidationError as exc:
+                raise RecordingError(
+                    f"{self.path}: bad {model.__name__} message on {raw.topic}: {exc}"
+                ) from exc
+
+    def iter_json(self, topic: str) -> Iterator[tuple[int, Any]]:
+        """(log_time ns, parsed JSON) of a derived channel such as "/scene"."""
+        for raw in self.iter_raw([topic]):
+            yield raw.log_time, json.loads(raw.data)
+
+    def schema_text(self, topic: str) -> bytes | None:
+        """The schema data of a topic's channel (None without schema)."""
+        if topic not in self.channels:
+            return None
+        return self._schema_data.get(self.channels[topic].schema)
+
+
+def read_recording(path: str | os.PathLike[str]) -> Recording:
+    """Open a recording. Raises RecordingError (naming the file) if it is missing, not an
+    MCAP file, or holds nothing readable; a cut-off file is recovered (finalised=False)."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+        with open(p, "rb") as f:
+            head = f.read(len(MCAP_MAGIC))
+            f.seek(max(0, size - len(MCAP_MAGIC)))
+            tail = f.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise RecordingError(f"cannot open recording {p}: {exc.strerror or exc}") from exc
+    if head != MCAP_MAGIC:
+        raise RecordingError(f"{p}: not an MCAP file (bad magic; {size} bytes)")
+    if tail == MCAP_MAGIC and size > 2 * len(MCAP_MAGIC):
+        rec = _read_finalised(p)
+        if rec is not None:
+            return rec
+    return _read_streaming(p, size)
+
+
+def _read_finalised(p: Path) -> Recording | None:
+    """Read through the summary; None if the summary is missing or unusable."""
+    try:
+        with open(p, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return None
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = [a.name for a in reader.iter_attachments()]
+    except (OSError, McapError, ValueError, EOFError) as exc:
+        raise RecordingError(f"{p}: cannot read the MCAP summary: {exc}") from exc
+    stats = summary.statistics
+    channels: dict[str, ChannelInfo] = {}
+    schema_data: dict[str, bytes] = {}
+    for cid, ch in summary.channels.items():
+        sch = summary.schemas.get(ch.schema_id)
+        if sch is not None:
+            schema_data[sch.name] = sch.data
+        channels[ch.topic] = ChannelInfo(
+            topic=ch.topic,
+            schema=sch.name if sch is not None else "",
+            category=ch.metadata.get("category", UNKNOWN_CATEGORY),
+            count=int(stats.channel_message_counts.get(cid, 0)),
+            message_encoding=ch.message_encoding,
+        )
+    info = metadata.get("recording", {})
+    sim_lo = _float_or_none(info.get("sim_start_s"))
+    sim_hi = _float_or_none(info.get("sim_end_s"))
+    rec = Recording(
+        path=p,
+        finalised=True,
+        channels=channels,
+        log_start_ns=int(stats.message_start_time),
+        log_end_ns=int(stats.message_end_time),
+        sim_start_s=sim_lo,
+        sim_end_s=sim_hi,
+        metadata=metadata,
+        attachments=attachments,
+    )
+    rec._schema_data = schema_data
+    if "recording" not in metadata:
+        # Finalised by something else than RecordingWriter.finish: scan for the sim range.
+        rec.sim_start_s, rec.sim_end_s = _sim_range(rec.iter_raw(rec.topics()), channels)
+    return rec
+
+
+def _read_streaming(p: Path, size: int) -> Recording:
+    """Recover a cut-off file: stream records until the first unreadable one."""
+    schemas: dict[int, Schema] = {}
+    chans: dict[int, Channel] = {}
+    messages: list[RawMessage] = []
+    metadata: dict[str, dict[str, str]] = {}
+    attachments: list[str] = []
+    note = "not finalised (no summary/footer)"
+    try:
+        with open(p, "rb") as f:
+            reader = StreamReader(f, skip_magic=False, validate_crcs=False)
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    chans[record.id] = record
+                elif isinstance(record, McapMessage):
+                    ch = chans.get(record.channel_id)
+                    if ch is not None:
+                        messages.append(
+                            RawMessage(ch.topic, record.log_time, record.publish_time, record.data)
+                        )
+                elif isinstance(record, Metadata):
+                    metadata[record.name] = dict(record.metadata)
+                elif isinstance(record, Attachment):
+                    attachments.append(record.name)
+    except Exception as exc:  # a cut-off record surfaces as many exception types
+        note = f"not finalised; stopped at an unreadable record ({type(exc).__name__}: {exc})"
+    if not chans and not messages and not metadata:
+        raise RecordingError(f"{p}: no readable MCAP records ({size} bytes); {note}")
+    counts: dict[int, int] = {}
+    by_topic = {c.topic: cid for cid, c in chans.items()}
+    for m in messages:
+        cid = by_topic[m.topic]
+        counts[cid] = counts.get(cid, 0) + 1
+    channels: dict[str, ChannelInfo] = {}
+    schema_data: dict[str, bytes] = {}
+    for cid, ch in chans.items():
+        sch = schemas.get(ch.schema_id)
+        if sch is not None:
+            schema_data[sch.name] = sch.data
+        channels[ch.topic] = ChannelInfo(
+            topic=ch.topic,
+            schema=sch.name if sch is not None else "",
+            category=ch.metadata.get("category", UNKNOWN_CATEGORY),
+            count=counts.get(cid, 0),
+            message_encoding=ch.message_encoding,
+        )
+    sim_lo, sim_hi = _sim_range(iter(messages), channels)
+    rec = Recording(
+        path=p,
+        finalised=False,
+        channels=channels,
+        log_start_ns=min((m.log_time for m in messages), default=0),
+        log_end_ns=max((m.log_time for m in messages), default=0),
+        sim_start_s=sim_lo,
+        sim_end_s=sim_hi,
+        metadata=metadata,
+        attachments=attachments,
+        note=note,
+        _messages=messages,
+    )
+    rec._schema_data = schema_data
+    return rec
+
+
+def _sim_range(
+    msgs: Iterator[RawMessage], channels: dict[str, ChannelInfo]
+) -> tuple[float | None, float | None]:
+    lo, hi = math.inf, -math.inf
+    for m in msgs:
+        ch = channels.get(m.topic)
+        if ch is None or ch.schema not in MODEL_BY_SCHEMA:
+            continue
+        t = m.publish_time / 1e9
+        lo, hi = min(lo, t), max(hi, t)
+    if lo > hi:
+        return None, None
+    return lo, hi
+
+
+def _float_or_none(text: str | None) -> float | None:
+    if not text:
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        return None
