@@ -72,7 +72,7 @@ def test_inputs_not_mutated() -> None:
 
 def test_saturate() -> None:
     u = np.array([[0.5, -5.0], [-0.3, 1.0], [math.nan, math.inf]])
-    np.testing.assert_allclose(saturate(u, 0.22, 2.84), [[0.22, -2.84], [-0.22, 1.0], [0, 0]])
+    np.testing.assert_allclose(saturate(u, 0.22, 2.84), [[0.22, -2.84], [-0.22, 1.0], [0.0, 0.0]])
 
 
 def test_bad_shapes_raise_fleet_errors() -> None:
