@@ -233,3 +233,28 @@ def test_stamp_of() -> None:
     msg = Pose(seq=1, stamp=12.345, sender="camera", robot="r1", x=0, y=0, phi=0)
     assert stamp_of(msg.model_dump_json().encode()) == 12.345
     assert stamp_of(b'{"x": 1}') is None
+
+
+def test_inspect_summary(
+    tmp_path: Path, scenario: Scenario, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from fleet.inspect import InspectConfig, main
+
+    msgs = _stream(scenario, steps=200)
+    full = tmp_path / "run.mcap"
+    _write(full, scenario, msgs, chunk_size=4096)
+    assert main(InspectConfig(file=str(full))) == 0
+    out = capsys.readouterr().out
+    assert "scenario:   paper_s1" in out
+    assert "finalised:  yes" in out
+    assert f"messages:   {len(msgs)}" in out
+    assert KEYS.truth() in out and "fleet.Truth" in out
+    assert "0.000 .. 1.990 s" in out
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
+    assert main(InspectConfig(file=str(cut))) == 0
+    assert "finalised:  NO" in capsys.readouterr().out
+
+    assert main(InspectConfig(file=str(tmp_path / "missing.mcap"))) == RecordingError.exit_code
+    assert "cannot open recording" in capsys.readouterr().err
