@@ -64,6 +64,8 @@ H_KEYS = ("formation_upper", "formation_lower", "obstacle", "group", "field")
 FEAS_TOL = 1e-12
 ACCEPT_TOL = 1e-7
 ACTIVE_TOL = 1e-7
+# Rows whose line passes within this distance [m/s] of piqp's answer enter the exact polish.
+POLISH_WINDOW = 1e-4
 # Relaxed QP: penalty rho * sum(s^2) + lin * sum(s) on slacks s >= 0 of the CBF rows.
 RELAX_RHO = 1e6
 RELAX_LIN = 1e3
@@ -558,12 +560,18 @@ def _polish(
     The optimum of min ||u - u_hat||^2 over the polygon is u_hat projected onto the boundary
     line of one active row, or the intersection of two. Rows near-active at the solver's
     answer contain the true active set, so the feasible candidate closest to u_hat among
-    them (and near the solver's answer) is the exact optimum. None if no candidate qualifies.
+    them is the exact optimum (no feasible point is closer to u_hat than the optimum).
+    None if no candidate is feasible.
     """
-    near = [
-        i for i, (ax, ay, b) in enumerate(zip(gx, gy, lo, strict=True))
-        if b - (ax * ux + ay * uy) > -1e-6
-    ]  # fmt: skip
+    # near-active: the solver's answer is within POLISH_WINDOW [m/s] of the row's line
+    # (geometric, so rows of any scale are treated alike; interior-point answers can be a
+    # few 1e-6 off even with tight tolerances)
+    w2 = POLISH_WINDOW * POLISH_WINDOW
+    near = []
+    for i, (ax, ay, b) in enumerate(zip(gx, gy, lo, strict=True)):
+        res = b - (ax * ux + ay * uy)
+        if res >= 0.0 or res * res < w2 * (ax * ax + ay * ay):
+            near.append(i)
     cands: list[tuple[float, float]] = []
     for i in near:
         ax, ay, b = gx[i], gy[i], lo[i]
@@ -581,8 +589,6 @@ def _polish(
     best: tuple[float, float] | None = None
     best_d = _INF
     for cx, cy in cands:
-        if abs(cx - ux) + abs(cy - uy) > 1e-4:
-            continue  # not the point the solver converged to
         d = (cx - hx) ** 2 + (cy - hy) ** 2
         if d >= best_d:
             continue

@@ -1,0 +1,414 @@
+"""Unit tests of agents.cbf: h functions, gradients, class-K, the QP (12) and its fallbacks."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import piqp
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from agents import cbf
+from agents.cbf import (
+    QPWorkspace,
+    build_constraints,
+    class_k,
+    h_box,
+    h_circle,
+    h_ellipse,
+    h_ellipse_grad_centre,
+    h_ellipse_grad_theta,
+    h_formation_lower,
+    h_formation_upper,
+    safe_input,
+)
+
+GAINS = {"gamma_formation": 1000.0, "gamma_obstacle": 1000.0, "gamma_group": 0.1}
+
+
+def _kw(**over: Any) -> dict[str, Any]:
+    kw: dict[str, Any] = {
+        "neighbours": [],
+        "epsilon": 0.05,
+        "obstacles": [],
+        "ellipses": [],
+        **GAINS,
+    }
+    kw.update(over)
+    return kw
+
+
+def _fd_grad(f: Any, x: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """Central finite difference of scalar f at x."""
+    g = np.zeros_like(x)
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = step
+        g[k] = (f(x + e) - f(x - e)) / (2 * step)
+    return g
+
+
+def _exact_qp(G: np.ndarray, lower: np.ndarray, u_hat: np.ndarray) -> np.ndarray | None:
+    """Independent exact 2-D QP: candidates u_hat, projections on each row's boundary and
+    intersections of pairs of boundaries; the feasible one closest to u_hat. None if none."""
+    cands = [u_hat.copy()]
+    for i in range(len(lower)):
+        g = G[i]
+        nn = g @ g
+        if nn > 1e-12:
+            cands.append(u_hat + (lower[i] - g @ u_hat) / nn * g)
+        for j in range(i + 1, len(lower)):
+            M = np.array([G[i], G[j]])
+            if abs(np.linalg.det(M)) > 1e-12:
+                cands.append(np.linalg.solve(M, np.array([lower[i], lower[j]])))
+    best = None
+    for c in cands:
+        feasible = np.all(G @ c >= lower - 1e-9 * (1 + np.abs(lower)))
+        if feasible and (best is None or np.sum((c - u_hat) ** 2) < np.sum((best - u_hat) ** 2)):
+            best = c
+    return best
+
+
+# --- h functions and gradients --------------------------------------------------------
+
+
+def test_formation_h_known_values() -> None:
+    h, g = h_formation_upper([0.0, 0.0], [1.0, 0.0], 1.0, 0.05)
+    assert h == pytest.approx(1.05**2 - 1.0)
+    np.testing.assert_allclose(g, [2.0, 0.0])
+    h, g = h_formation_lower([0.0, 0.0], [1.0, 0.0], 1.0, 0.05)
+    assert h == pytest.approx(1.0 - 0.95**2)
+    np.testing.assert_allclose(g, [-2.0, 0.0])
+
+
+def test_ellipse_h_known_values() -> None:
+    # on the major axis end (rotated by 90 degrees), h = 0; at the centre h = -1
+    assert h_ellipse([0.0, 0.6], [0.0, 0.0], 0.6, 0.4, math.pi / 2)[0] == pytest.approx(0.0)
+    assert h_ellipse([0.0, 0.0], [0.0, 0.0], 0.6, 0.4, 0.3)[0] == pytest.approx(-1.0)
+    assert h_ellipse([0.4, 0.0], [0.0, 0.0], 0.6, 0.4, math.pi / 2)[0] == pytest.approx(0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    p=st.tuples(st.floats(-2, 2), st.floats(-2, 2)),
+    q=st.tuples(st.floats(-2, 2), st.floats(-2, 2)),
+    d=st.floats(0.2, 2.0),
+    a=st.floats(0.2, 1.0),
+    b=st.floats(0.1, 1.0),
+    theta=st.floats(-4, 4),
+)
+def test_gradients_match_finite_differences(
+    p: tuple[float, float], q: tuple[float, float], d: float, a: float, b: float, theta: float
+) -> None:
+    P, Q = np.array(p), np.array(q)
+    for fn in (h_formation_upper, h_formation_lower):
+        fd = _fd_grad(lambda x, fn=fn: fn(x, Q, d, 0.05)[0], P)
+        np.testing.assert_allclose(fn(P, Q, d, 0.05)[1], fd, atol=1e-5)
+    fd = _fd_grad(lambda x: h_circle(x, Q, 0.3)[0], P)
+    np.testing.assert_allclose(h_circle(P, Q, 0.3)[1], fd, atol=1e-5)
+    # ellipse: w.r.t. p, centre and theta (scale-aware tolerance: 1/b^2 can be 100)
+    scale = 1 + 1 / b**2
+    fd = _fd_grad(lambda x: h_ellipse(x, Q, a, b, theta)[0], P)
+    np.testing.assert_allclose(h_ellipse(P, Q, a, b, theta)[1], fd, atol=1e-5 * scale)
+    fd = _fd_grad(lambda c: h_ellipse(P, c, a, b, theta)[0], Q)
+    np.testing.assert_allclose(h_ellipse_grad_centre(P, Q, a, b, theta), fd, atol=1e-5 * scale)
+    fd_t = _fd_grad(lambda t: h_ellipse(P, Q, a, b, float(t[0]))[0], np.array([theta]))
+    assert h_ellipse_grad_theta(P, Q, a, b, theta) == pytest.approx(fd_t[0], abs=1e-5 * scale)
+    fld = (-2.64, 2.64, -1.49, 1.49)
+    hb, gb = h_box(P, fld, 0.1)
+    for k in range(4):
+        fd = _fd_grad(lambda x, k=k: h_box(x, fld, 0.1)[0][k], P)
+        np.testing.assert_allclose(gb[k], fd, atol=1e-6)
+    assert hb[0] == pytest.approx(P[0] + 2.64 - 0.1)
+
+
+def test_class_k_is_extended_class_k() -> None:
+    hs = np.linspace(-2, 2, 41)
+    for power in (1, 3, 2, 0.5, 2.5):
+        vals = [class_k(float(h), 7.0, power) for h in hs]
+        assert np.all(np.diff(vals) > 0), power  # strictly increasing
+        assert class_k(0.0, 7.0, power) == 0.0
+        assert all(np.sign(v) == np.sign(h) for v, h in zip(vals, hs, strict=True))
+    assert class_k(-0.5, 1000.0, 3) == pytest.approx(1000.0 * (-0.5) ** 3)
+
+
+# --- QP: known answers ------------------------------------------------------------------
+
+
+def test_single_half_plane_projection_by_hand() -> None:
+    # obstacle at (0.35, 0) radius 0.3, point at origin: h = 0.35^2 - 0.09 = 0.0325,
+    # row: grad = 2 (p - c) = (-0.7, 0), lower = -1000 h^3.
+    h = 0.35**2 - 0.3**2
+    lower = -1000.0 * h**3
+    u_hat = np.array([0.1, 0.02])
+    # -0.7 u_x >= lower  <=>  u_x <= -lower / 0.7
+    expected = np.array([-lower / 0.7, 0.02])
+    r = safe_input(np.zeros(2), u_hat, **_kw(obstacles=[(np.array([0.35, 0.0]), 0.3)]))
+    assert r.status == "optimal"
+    np.testing.assert_allclose(r.u, expected, atol=1e-12)
+    assert r.active == (("obstacle", 0),)
+    assert r.h["obstacle"][0] == pytest.approx(h)
+    assert r.iterations > 0
+
+
+def test_box_only_clips_like_projection() -> None:
+    r = safe_input(np.zeros(2), np.array([0.3, -0.05]), **_kw(u_box=0.15))
+    np.testing.assert_allclose(r.u, [0.15, -0.05], atol=1e-12)
+    assert ("box", 1) in r.active
+
+
+def test_feasible_nominal_returned_exactly_without_solver() -> None:
+    u_hat = np.array([-0.0312345, 0.0123])
+    r = safe_input(np.zeros(2), u_hat, **_kw(obstacles=[(np.array([0.35, 0.0]), 0.3)]))
+    assert r.status == "optimal"
+    assert r.iterations == 0
+    assert np.array_equal(r.u, u_hat)
+    assert r.slack == 0.0
+
+
+def test_labels_and_h_keys() -> None:
+    kw = _kw(
+        neighbours=[(np.array([1.0, 0.0]), 1.0), (np.array([0.0, 0.5]), 0.5)],
+        obstacles=[(np.array([-1.0, -1.0]), 0.3)],
+        obstacle_ellipses=[(np.array([1.0, -1.0]), 0.3, 0.2, 0.1)],
+        ellipses=[(np.array([-0.5, 0.9]), 0.6, 0.4, 0.3)],
+        field=(-2.64, 2.64, -1.49, 1.49),
+        u_box=0.15,
+    )
+    G, lower, labels = build_constraints(np.zeros(2), **kw)
+    assert G.shape == (2 * 2 + 2 + 1 + 4 + 4, 2)
+    assert labels[:4] == [
+        ("formation_upper", 0),
+        ("formation_upper", 1),
+        ("formation_lower", 0),
+        ("formation_lower", 1),
+    ]
+    assert labels[4:7] == [("obstacle", 0), ("obstacle", 1), ("group", 0)]
+    assert labels[-4:] == [("box", k) for k in range(4)]
+    r = safe_input(np.zeros(2), np.array([0.05, 0.05]), **kw)
+    assert set(r.h) == set(cbf.H_KEYS)
+    assert [len(r.h[k]) for k in cbf.H_KEYS] == [2, 2, 2, 1, 4]
+    G2, lower2, labels2 = r.rows
+    np.testing.assert_array_equal(G2, G)
+    np.testing.assert_array_equal(lower2, lower)
+    assert labels2 == labels
+
+
+def test_moving_rule_shifts_ellipse_row_by_total_derivative() -> None:
+    p = np.array([0.1, -0.2])
+    el = (np.array([-0.5, 0.4]), 0.6, 0.4, 0.3)
+    cdot, thdot = np.array([0.05, -0.02]), 0.2
+    base = build_constraints(p, **_kw(ellipses=[el]))
+    moving = build_constraints(p, **_kw(ellipses=[el], ellipse_rates=[(cdot, thdot)]))
+    dc = h_ellipse_grad_centre(p, *el)
+    dth = h_ellipse_grad_theta(p, *el)
+    assert moving[1][0] == pytest.approx(base[1][0] - (dc @ cdot + dth * thdot), abs=1e-15)
+    np.testing.assert_array_equal(moving[0], base[0])
+    # zero rates: exactly the paper's static rule
+    zero = build_constraints(p, **_kw(ellipses=[el], ellipse_rates=[(np.zeros(2), 0.0)]))
+    np.testing.assert_array_equal(zero[1], base[1])
+
+
+def test_power_mapping_per_family() -> None:
+    p = np.zeros(2)
+    ob = [(np.array([0.35, 0.0]), 0.3)]
+    _, lower, _ = build_constraints(p, **_kw(obstacles=ob), power={"obstacle": 1})
+    assert lower[0] == pytest.approx(-1000.0 * (0.35**2 - 0.09))
+    with pytest.raises(ValueError, match="unknown power families"):
+        build_constraints(p, **_kw(obstacles=ob), power={"obstacles": 1})
+    with pytest.raises(ValueError, match="power"):
+        build_constraints(p, **_kw(obstacles=ob), power=-1)
+
+
+def test_field_rows_and_margin() -> None:
+    p = np.array([2.5, 0.0])
+    _, lower, labels = build_constraints(
+        p, **_kw(field=(-2.64, 2.64, -1.49, 1.49), gamma_field=10.0, field_margin=0.1)
+    )
+    assert labels == [("field", k) for k in range(4)]
+    assert lower[1] == pytest.approx(-10.0 * (2.64 - 0.1 - 2.5) ** 3)
+    r = safe_input(
+        p, np.array([0.1, 0.0]), **_kw(field=(-2.64, 2.64, -1.49, 1.49), field_margin=0.1)
+    )
+    assert r.u[0] < 0.1
+
+
+# --- QP: fallbacks ----------------------------------------------------------------------
+
+
+def _infeasible_kw() -> dict[str, Any]:
+    # formation upper row needs u_x >= 16 m/s, obstacle row needs u_x <= ~0; box 0.15
+    return _kw(
+        neighbours=[(np.array([1.2, 0.0]), 1.0)],
+        obstacles=[(np.array([0.3, 0.0]), 0.31)],
+        u_box=0.15,
+    )
+
+
+def test_infeasible_case_is_relaxed_never_nominal() -> None:
+    u_hat = np.array([0.0, 0.1])
+    r = safe_input(np.zeros(2), u_hat, **_infeasible_kw())
+    assert r.status == "relaxed"
+    assert r.slack > 0.0
+    assert not np.allclose(r.u, u_hat)
+    assert np.all(np.abs(r.u) <= 0.15 + 1e-12)  # the box stays hard
+    G, lower, _ = r.rows
+    viol = np.max(lower[:-4] - G[:-4] @ r.u)
+    assert r.slack == pytest.approx(viol)
+
+
+def test_relaxed_failure_stops(monkeypatch: pytest.MonkeyPatch) -> None:
+    class _Fail:
+        class result:  # noqa: N801 (mimics piqp's attribute)
+            class info:  # noqa: N801
+                iter = 3
+
+            x = np.array([9.0, 9.0])
+
+    monkeypatch.setattr(cbf, "_solve_relaxed", lambda *a: (_Fail(), piqp.PIQP_NUMERICS))
+    r = safe_input(np.zeros(2), np.array([0.0, 0.1]), **_infeasible_kw())
+    assert r.status == "stopped"
+    np.testing.assert_array_equal(r.u, [0.0, 0.0])
+    assert r.slack == 0.0
+
+
+def test_bad_shapes_raise_value_error() -> None:
+    with pytest.raises(ValueError, match="point"):
+        safe_input(np.zeros(3), np.zeros(2), **_kw())
+    with pytest.raises(ValueError, match="u_nominal"):
+        safe_input(np.zeros(2), np.array([np.nan, 0.0]), **_kw())
+    with pytest.raises(ValueError, match=r"neighbours\[0\]"):
+        safe_input(np.zeros(2), np.zeros(2), **_kw(neighbours=[(np.zeros(3), 1.0)]))
+    with pytest.raises(ValueError, match="epsilon"):
+        safe_input(np.zeros(2), np.zeros(2), **_kw(neighbours=[(np.ones(2), 0.01)]))
+    with pytest.raises(ValueError, match="radius"):
+        safe_input(np.zeros(2), np.zeros(2), **_kw(obstacles=[(np.ones(2), -1.0)]))
+    with pytest.raises(ValueError, match="ellipse_rates"):
+        safe_input(
+            np.zeros(2),
+            np.zeros(2),
+            **_kw(ellipses=[(np.ones(2), 0.6, 0.4, 0.0)], ellipse_rates=[]),
+        )
+    with pytest.raises(ValueError, match="gamma"):
+        safe_input(np.zeros(2), np.zeros(2), **{**_kw(), "gamma_group": 0.0})
+
+
+def test_inputs_not_mutated_and_result_read_only() -> None:
+    p = np.array([0.0, 0.0])
+    u_hat = np.array([0.1, 0.0])
+    nb_pt = np.array([1.0, 0.0])
+    ob_c = np.array([0.35, 0.0])
+    copies = [a.copy() for a in (p, u_hat, nb_pt, ob_c)]
+    r = safe_input(p, u_hat, **_kw(neighbours=[(nb_pt, 1.0)], obstacles=[(ob_c, 0.3)]))
+    for a, c in zip((p, u_hat, nb_pt, ob_c), copies, strict=True):
+        np.testing.assert_array_equal(a, c)
+    with pytest.raises(ValueError):
+        r.u[0] = 1.0
+    with pytest.raises(ValueError):
+        r.h["obstacle"][0] = 1.0
+
+
+# --- QP: properties ---------------------------------------------------------------------
+
+coord = st.floats(-1.5, 1.5, allow_nan=False)
+vec2 = st.tuples(coord, coord).map(np.array)
+
+
+@st.composite
+def problems(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    p = draw(vec2)
+    neighbours = []
+    for _ in range(draw(st.integers(0, 3))):
+        q = draw(vec2)
+        dist = float(np.linalg.norm(p - q))
+        if dist < 0.2:
+            continue
+        # desired distance near the current one: mostly inside the +/- eps band
+        neighbours.append((q, dist + draw(st.floats(-0.06, 0.06))))
+    obstacles = []
+    for _ in range(draw(st.integers(0, 2))):
+        c = draw(vec2)
+        if np.linalg.norm(p - c) < 0.05:
+            continue  # a point at an obstacle's centre has no usable gradient
+        obstacles.append((c, draw(st.floats(0.05, 0.5))))
+    ellipses = []
+    for _ in range(draw(st.integers(0, 1))):
+        c = draw(vec2)
+        if np.linalg.norm(p - c) < 0.05:
+            continue
+        ellipses.append(
+            (c, draw(st.floats(0.3, 0.8)), draw(st.floats(0.1, 0.4)), draw(coord))
+        )
+    rates = None
+    if ellipses and draw(st.booleans()):
+        rates = [(draw(vec2) * 0.1, draw(st.floats(-0.5, 0.5)))]
+    kw = _kw(
+        neighbours=neighbours,
+        obstacles=obstacles,
+        ellipses=ellipses,
+        ellipse_rates=rates,
+        u_box=draw(st.one_of(st.none(), st.floats(0.05, 0.3))),
+        field=draw(st.one_of(st.none(), st.just((-2.64, 2.64, -1.49, 1.49)))),
+    )
+    u_hat = draw(st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3)).map(np.array))
+    return p, u_hat, kw
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems())
+def test_qp_properties_against_exact_enumerator(
+    prob: tuple[np.ndarray, np.ndarray, dict[str, Any]],
+) -> None:
+    p, u_hat, kw = prob
+    r = safe_input(p, u_hat, **kw)
+    G, lower, _ = build_constraints(p, **kw)
+    exact = _exact_qp(G, lower, u_hat)
+    if np.all(G @ u_hat >= lower):
+        # feasible nominal: returned exactly
+        assert r.status == "optimal"
+        assert np.array_equal(r.u, u_hat)
+    if r.status == "optimal":
+        # every row holds to 1e-7, and the answer is the exact projection
+        assert np.all(G @ r.u >= lower - 1e-7)
+        assert exact is not None
+        np.testing.assert_allclose(r.u, exact, atol=1e-7)
+        assert r.slack == 0.0
+    else:
+        # infeasible (the enumerator agrees, up to absurd > 10 m/s answers): relaxed
+        assert exact is None or np.linalg.norm(exact) > 10.0
+        assert r.status == "relaxed"
+        assert r.slack > 0.0
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems())
+def test_zero_is_feasible_inside_safe_set(
+    prob: tuple[np.ndarray, np.ndarray, dict[str, Any]],
+) -> None:
+    p, u_hat, kw = prob
+    kw = {**kw, "ellipse_rates": None}  # the guarantee is for the static rule
+    G, lower, _ = build_constraints(p, **kw)
+    r = safe_input(p, u_hat, **kw)
+    if all(np.all(v >= 0) for v in r.h.values()):
+        assert np.all(G @ np.zeros(2) >= lower)
+        assert r.status == "optimal"
+
+
+@settings(max_examples=100, deadline=None)
+@given(problems())
+def test_workspace_gives_the_same_answer(
+    prob: tuple[np.ndarray, np.ndarray, dict[str, Any]],
+) -> None:
+    p, u_hat, kw = prob
+    ws = QPWorkspace()
+    # solve an unrelated problem first so the workspace holds a previous solver
+    ob = [(np.array([0.35, 0.0]), 0.3)]
+    safe_input(np.zeros(2), np.array([0.1, 0.0]), solver=ws, **_kw(obstacles=ob))
+    for _ in range(2):
+        a = safe_input(p, u_hat, solver=ws, **kw)
+        b = safe_input(p, u_hat, **kw)
+        assert a.status == b.status
+        np.testing.assert_allclose(a.u, b.u, atol=1e-9)
