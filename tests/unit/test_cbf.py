@@ -339,9 +339,7 @@ def problems(draw: st.DrawFn) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
         c = draw(vec2)
         if np.linalg.norm(p - c) < 0.05:
             continue
-        ellipses.append(
-            (c, draw(st.floats(0.3, 0.8)), draw(st.floats(0.1, 0.4)), draw(coord))
-        )
+        ellipses.append((c, draw(st.floats(0.3, 0.8)), draw(st.floats(0.1, 0.4)), draw(coord)))
     rates = None
     if ellipses and draw(st.booleans()):
         rates = [(draw(vec2) * 0.1, draw(st.floats(-0.5, 0.5)))]
