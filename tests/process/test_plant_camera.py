@@ -84,6 +84,7 @@ class Harness:
         self.hold: Callable[[str, int], bool] = lambda rid, tick: False
         self.held: list[tuple[str, int]] = []
         self.answered: dict[int, float] = {}
+        self.per_tick: dict[int, int] = {}  # poses received per tick
         self._ents: list[Any] = []
         self.cmd_pubs = {
             r.id: session.declare_publisher(self.keys.command(g.id, r.id))
@@ -127,9 +128,8 @@ class Harness:
         with self.cond:
             self.poses.append(p)
             tick = p.tick
-            complete = tick not in self.answered and (
-                sum(1 for q in self.poses if q.tick == tick) >= len(self.ids)
-            )
+            self.per_tick[tick] = self.per_tick.get(tick, 0) + 1
+            complete = tick not in self.answered and self.per_tick[tick] >= len(self.ids)
             if complete:
                 self.answered[tick] = time.monotonic()
             self.cond.notify_all()
