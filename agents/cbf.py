@@ -365,8 +365,7 @@ def _build_rows(
         d = float(dist)
         if not (d > eps and math.isfinite(d)):
             raise ValueError(
-                f"neighbours[{j}] desired distance must be finite and > epsilon={eps}, "
-                f"got {dist!r}"
+                f"neighbours[{j}] desired distance must be finite and > epsilon={eps}, got {dist!r}"
             )
         dx, dy = px - qx, py - qy
         d2 = dx * dx + dy * dy
@@ -552,8 +551,13 @@ def _max_violation(
 
 
 def _polish(
-    gx: list[float], gy: list[float], lo: list[float], ux: float, uy: float,
-    hx: float, hy: float,
+    gx: list[float],
+    gy: list[float],
+    lo: list[float],
+    ux: float,
+    uy: float,
+    hx: float,
+    hy: float,
 ) -> tuple[float, float] | None:
     """Exact 2-D active-set step from an interior-point answer (ux, uy).
 

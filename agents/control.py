@@ -262,9 +262,7 @@ def consensus_step(
         raise ValueError(f"x_self must be a 1-D array, got shape {x.shape}")
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (len(x_neighbours),):
-        raise ValueError(
-            f"weights must have shape ({len(x_neighbours)},), got {w.shape}"
-        )
+        raise ValueError(f"weights must have shape ({len(x_neighbours)},), got {w.shape}")
     acc = np.zeros_like(x)
     for wj, xj in zip(w, x_neighbours, strict=True):
         xa = np.asarray(xj, dtype=np.float64)
@@ -274,9 +272,7 @@ def consensus_step(
     return x + acc
 
 
-def apply_reference_increment(
-    x: ArrayLike, r_new: ArrayLike, r_old: ArrayLike
-) -> FloatArray:
+def apply_reference_increment(x: ArrayLike, r_new: ArrayLike, r_old: ArrayLike) -> FloatArray:
     """Dynamic-consensus reference step at the start of a tick: x + (r(k) - r(k-1)).
 
     All arguments (d,); returns a new (d,) array."""
@@ -291,9 +287,7 @@ def apply_reference_increment(
 # --- deadlock resolution ------------------------------------------------------------------
 
 
-def update_still_timer(
-    still_s: float, speed: float, dt: float, speed_threshold: float
-) -> float:
+def update_still_timer(still_s: float, speed: float, dt: float, speed_threshold: float) -> float:
     """Time [s] the robot has been nearly still: still_s + dt if speed [m/s] is below
     speed_threshold [m/s], else 0. The caller keeps the returned value for the next tick."""
     return float(still_s) + float(dt) if float(speed) < float(speed_threshold) else 0.0
