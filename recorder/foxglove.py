@@ -135,12 +135,20 @@ def scene_schema_bytes() -> bytes:
     return (SCHEMA_DIR / "SceneUpdate.json").read_bytes()
 
 
+@cache
 def h_schema_bytes() -> bytes:
     return json.dumps(H_PLOT_SCHEMA).encode()
 
 
+@cache
 def edges_schema_bytes() -> bytes:
     return json.dumps(EDGES_PLOT_SCHEMA).encode()
+
+
+@cache
+def _field_name(family: str) -> str:
+    """An h family name as a plot field chunk: [A-Za-z0-9_] only."""
+    return "".join(ch if ch.isalnum() or ch == "_" else "_" for ch in family)
 
 
 def h_topic(robot: str) -> str:
@@ -439,7 +447,7 @@ def h_plot(tel: Telemetry) -> dict[str, Any]:
     }
     for fam, vals in tel.h.items():
         finite = [v for v in vals if math.isfinite(v)]
-        safe = "".join(ch if ch.isalnum() or ch == "_" else "_" for ch in fam)
+        safe = _field_name(fam)
         if finite and safe:
             out[f"{safe}_min"] = min(finite)
     if not math.isfinite(out["u_norm"]):

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import pydantic_core
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Metadata, Schema
@@ -188,7 +189,9 @@ class RecordingWriter:
         """Record a derived JSON message `obj` on `topic` with the given schema."""
         sid = self.schema(schema_name, schema_data)
         cid = self.channel(topic, sid, {"category": DERIVED_CATEGORY})
-        data = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+        # pydantic_core's Rust encoder: several times faster than json.dumps on scene dicts.
+        # Non-finite floats become null (valid JSON; a view never needs them).
+        data = pydantic_core.to_json(obj, inf_nan_mode="null")
         self._add(cid, log_ns, publish_ns, data, DERIVED_CATEGORY)
 
     def write_model(self, key: str, msg: BaseModel, log_ns: int) -> None:

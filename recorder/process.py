@@ -9,7 +9,9 @@ writer, derives the visual topics (see `recorder.foxglove`) and writes. The file
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
+import os
 import queue
 import re
 import threading
@@ -46,7 +48,9 @@ class RecorderConfig:
     scene_hz: rate of ``/scene`` and ``/plot/edges`` [Hz of simulated time] (0 = off);
     linger_s: after stop/signal, keep recording late messages (e.g. other processes'
     metrics) until `quiet_s` [s, wall] pass without one, at most `linger_s` [s, wall];
-    queue_max: bound of the receive queue [messages]."""
+    queue_max: bound of the receive queue [messages]; nice: added to the process's
+    scheduling niceness (the recorder is an observer: under CPU contention the control loop's
+    processes go first, the recorder catches up while they wait; 0 = unchanged)."""
 
     process: ProcessConfig
     out_dir: str
@@ -54,6 +58,7 @@ class RecorderConfig:
     linger_s: float = 1.0
     quiet_s: float = 0.2
     queue_max: int = 100_000
+    nice: int = 10
 
     @property
     def path(self) -> Path:
@@ -224,6 +229,7 @@ class Recorder:
             "dropped": self.dropped,
             "max_queue": self.max_queue,
             "error": repr(self.error) if self.error else None,
+            "cpu_s": time.process_time(),
         }
 
 
@@ -234,6 +240,10 @@ def main(config: RecorderConfig) -> int:
     scenario = pc.load_scenario()
     if config.scene_hz < 0 or config.linger_s < 0 or config.quiet_s < 0:
         raise ConfigError("recorder: --scene-hz, --linger and --quiet must be >= 0")
+    if config.nice > 0:
+        # Best effort: a platform without nice() only loses the priority hint.
+        with contextlib.suppress(OSError, AttributeError):
+            os.nice(config.nice)
     with ProcessRuntime(pc, role="recorder") as rt:
         writer = RecordingWriter(
             config.path,
@@ -281,6 +291,7 @@ def build_recorder_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene-hz", type=float, default=10.0, help="/scene rate [Hz sim time]")
     p.add_argument("--linger", type=float, default=1.0, help="max wait for late messages [s]")
     p.add_argument("--quiet", type=float, default=0.2, help="quiet period ending the wait [s]")
+    p.add_argument("--nice", type=int, default=10, help="niceness increment (0 = none)")
     return p
 
 
@@ -291,6 +302,7 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
         scene_hz=args.scene_hz,
         linger_s=args.linger,
         quiet_s=args.quiet,
+        nice=args.nice,
     )
 
 
