@@ -20,7 +20,7 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
-from agents.cbf import safe_input
+from agents.cbf import QPWorkspace, safe_input
 from agents.control import (
     apply_reference_increment,
     consensus_step,
@@ -108,6 +108,10 @@ class Robot:
             ctl.consensus_rounds,
             ctl.dissemination_rounds if (self.path == "consensus" and not self.all_pairs) else 1,
         )
+        # The centroid only serves the ellipse: with no other group to avoid (or in the
+        # all_pairs baseline) there is nothing to estimate, so no consensus traffic.
+        self.needs_consensus = bool(self.others) and not self.all_pairs
+        self.qp = QPWorkspace()
         self.leader: LeaderRole | None = None
         if self.is_leader:
             lr = scenario.robot_by_id(self.group.leader)  # type: ignore[arg-type]
@@ -165,7 +169,9 @@ class Robot:
         self.pubs["tel"] = node.publisher(keys.telemetry(gid, rid), Category.TELEMETRY, "recorder")
         must_match = [self.pubs["cmd"]]
         if self.neigh_ids:
-            must_match += [self.pubs["state"], self.pubs["cons"]]
+            must_match.append(self.pubs["state"])
+            if self.needs_consensus:
+                must_match.append(self.pubs["cons"])
 
         def on_pose(msg: Pose) -> None:
             mb.push_event((msg, time.perf_counter()))
@@ -173,9 +179,10 @@ class Robot:
         node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", on_pose)
         for nid in self.neigh_ids:
             self._sub_slot(keys.state(gid, nid), State, Category.STATE, nid, ("state", nid))
-            self._sub_slot(
-                keys.consensus(gid, nid), Consensus, Category.CONSENSUS, nid, ("cons", nid)
-            )
+            if self.needs_consensus:
+                self._sub_slot(
+                    keys.consensus(gid, nid), Consensus, Category.CONSENSUS, nid, ("cons", nid)
+                )
             self._watch(f"robot-{nid}")
         if self.all_pairs:
             self.pubs["ap"] = node.publisher(
@@ -190,10 +197,9 @@ class Robot:
                         ("ap", r.id),
                     )
                     self._watch(f"robot-{r.id}")
-        elif self.is_leader:
+        elif self.is_leader and self.others:
             self.pubs["ell"] = node.publisher(keys.ellipse(gid), Category.ELLIPSE, "leaders")
-            if self.others:
-                must_match.append(self.pubs["ell"])
+            must_match.append(self.pubs["ell"])
             for og in self.others:
                 self._sub_slot(
                     keys.ellipse(og.id), Ellipse, Category.ELLIPSE, f"leader:{og.id}",
@@ -365,6 +371,7 @@ class Robot:
             field=self.field,
             gamma_field=g.boundary.gamma,
             field_margin=self.sc.field.margin_m,
+            solver=self.qp,
         )
         u = np.asarray(res.u)
         v, w = unicycle_from_point_velocity(u, pose.phi, self.sc.robot.lookahead_m)
@@ -417,7 +424,7 @@ class Robot:
                 for gid, r in r_z.items()
             }
         self.r_c_prev, self.r_z_prev = p.copy(), r_z
-        if not self.neigh_ids:
+        if not self.neigh_ids or not self.needs_consensus:
             return self.x_c
         mb = self.rt.mailbox
         cp = self.pubs["cons"]

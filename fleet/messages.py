@@ -36,11 +36,18 @@ class Truth(Message):
     commands: (N, 2) [v m/s, omega rad/s] applied during the step that ends at `stamp`;
     braked: ids whose commands timed out and were braked to zero. `control_tick` is true on
     steps where the robots are asked for a new command; `final` on the last step of a run.
+
+    Truth is published once per camera image (and on the final step); `substeps` holds the
+    poses (each (N, 3)) of the plant steps since the previous Truth, oldest first, at times
+    stamp - (len(substeps) - j) * plant_dt, so ground truth keeps the plant's full resolution
+    with one message per camera image instead of one per plant step.
     """
 
     robots: list[str]
     poses: list[tuple[float, float, float]]
     commands: list[Vec2]
+    substeps: list[list[tuple[float, float, float]]] = []
+    plant_dt: float = 0.0
     braked: list[str] = []
     control_tick: bool = False
     final: bool = False

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from fleet.messages import ProcessMetrics, Truth
-from fleet.safety import SafetyMonitor
+from fleet.safety import SafetyMonitor, SafetySample
 from fleet.scenario import Scenario
 
 
@@ -86,6 +86,7 @@ def build_report(
     metrics: dict[str, ProcessMetrics],
     final: Truth | None,
     last_truth: Truth | None,
+    last_sample: SafetySample | None,
     wall_time_s: float,
     startup_s: float | None,
     processes: list[dict[str, Any]],
@@ -125,7 +126,8 @@ def build_report(
             "reached": reached,
             "time_s": goal_extra.get("time_s", round(sim_t, 6) if reached else None),
             "final_max_error_m": goal_extra.get(
-                "final_max_error_m", monitor.final_goal_error()
+                "final_max_error_m",
+                float(np.max(last_sample.goal_error)) if last_sample is not None else None,
             ),
         },
         "safety": safety,
@@ -140,5 +142,7 @@ def build_report(
         },
         "control_latency_ms": _stats(lat_ms, 4),
         "communication": communication(metrics, sim_t),
+        "plant": {k: v for k, v in (plant.extra if plant is not None else {}).items()
+                  if k != "goal"},
         "metrics_from": sorted(metrics),
     }

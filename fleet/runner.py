@@ -38,7 +38,7 @@ from fleet.errors import (
 from fleet.keys import Category, Keys
 from fleet.messages import Control, ProcessMetrics, Truth, decode
 from fleet.report import build_report
-from fleet.safety import SafetyMonitor
+from fleet.safety import SafetyMonitor, SafetySample
 from fleet.scenario import Scenario, load_scenario
 from fleet.transport import (
     Node,
@@ -131,6 +131,7 @@ class Fleet:
         self.t_launch = time.monotonic()
         self.t_first_tick: float | None = None
         self.on_truth_hooks: list[Callable[[Truth], None]] = []
+        self.last_sample: SafetySample | None = None
 
     # -- Zenoh --------------------------------------------------------------------------
     def open(self) -> None:
@@ -173,7 +174,11 @@ class Fleet:
 
     def _on_truth(self, msg: Truth) -> None:
         st = self.state
-        self.monitor.update(msg.stamp, np.asarray(msg.poses, dtype=float))
+        n_sub = len(msg.substeps)
+        for j, sub in enumerate(msg.substeps):
+            t_j = msg.stamp - (n_sub - j) * msg.plant_dt
+            self.monitor.update(t_j, np.asarray(sub, dtype=float))
+        self.last_sample = self.monitor.update(msg.stamp, np.asarray(msg.poses, dtype=float))
         for hook in self.on_truth_hooks:
             hook(msg)
         with st.lock:
@@ -350,15 +355,16 @@ class _Progress:
         st = self.fleet.state
         with st.lock:
             tr = st.last_truth
-        if tr is None:
+        smp = self.fleet.last_sample
+        if tr is None or smp is None:
             return
         t, dur = tr.stamp, self.fleet.sc.duration_s
         step = 0.0 if self.tty else dur / 10
         if not force and t - self._last < max(step, 0.2):
             return
         self._last = t
-        err = self.fleet.monitor.last_goal_error()
-        margin = self.fleet.monitor.last_min_h()
+        err = float(np.max(smp.goal_error)) if smp.goal_error.size else 0.0
+        margin = min((v for v in smp.min_h.values() if v is not None), default=float("nan"))
         frac = min(1.0, t / dur)
         bar = "#" * int(frac * 30)
         line = (f"[{bar:<30}] t={t:6.1f}/{dur:.0f}s  goal err={err:6.3f} m  "
@@ -436,7 +442,7 @@ def main(cfg: RunConfig) -> int:
     report = build_report(
         scenario=scenario, cfg=cfg, run_id=fleet.run_id, monitor=fleet.monitor,
         metrics=dict(fleet.state.metrics), final=fleet.state.final,
-        last_truth=fleet.state.last_truth, wall_time_s=wall,
+        last_truth=fleet.state.last_truth, last_sample=fleet.last_sample, wall_time_s=wall,
         startup_s=(first - fleet.t_launch) if first is not None else None,
         processes=[{"name": c.name, "role": c.role,
                     "pid": c.proc.pid if c.proc else None, "exit_code": c.exit_code}

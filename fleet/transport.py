@@ -157,7 +157,8 @@ class Publisher:
         return len(payload)
 
     def has_subscribers(self) -> bool:
-        return bool(self._pub.matching_status.matching)
+        # the stubs type matching_status as bool; at run time it is a MatchingStatus
+        return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]
 
     def undeclare(self) -> None:
         self._pub.undeclare()

@@ -116,7 +116,9 @@ class Plant:
         self.plant_hz = rates.plant_hz
         self.dt = 1.0 / rates.plant_hz
         self.steps_per_control = steps_per(rates.plant_hz, rates.control_hz, "plant/control")
-        steps_per(rates.plant_hz, rates.camera_hz, "plant/camera")
+        self.steps_per_camera = steps_per(rates.plant_hz, rates.camera_hz, "plant/camera")
+        # poses of the plant steps since the last Truth (sent with the next one as substeps)
+        self._substeps: list[list[list[float]]] = []
         steps_per(rates.camera_hz, rates.control_hz, "camera/control")
         self.final_step = max(1, round(scenario.duration_s * rates.plant_hz))
         self.poses = np.array(
@@ -179,12 +181,15 @@ class Plant:
             robots=self.ids,
             poses=self.poses.tolist(),  # type: ignore[arg-type]
             commands=self.commands.tolist(),  # type: ignore[arg-type]
+            substeps=self._substeps,  # type: ignore[arg-type]
+            plant_dt=self.dt,
             braked=braked,
             control_tick=control_tick,
             final=final,
             goal_reached=goal_reached,
         )
         pub.put(msg)
+        self._substeps = []
         self.stats.truth_messages += 1
 
     def _goal_errors(self) -> np.ndarray:
@@ -303,7 +308,10 @@ class Plant:
                 tick += 1
                 self.stats.control_ticks += 1
             final, reached = self._end_check(step, control)
-            self._publish_truth(step, tick, control, final, reached)
+            if final or step % self.steps_per_camera == 0:
+                self._publish_truth(step, tick, control, final, reached)
+            else:
+                self._substeps.append(self.poses.tolist())
             if final:
                 break
 

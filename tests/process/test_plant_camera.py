@@ -68,6 +68,7 @@ class Harness:
         self.endpoint = endpoint
         self.tmp = tmp
         self.sc = sc
+        self.spc = round(sc.rates.plant_hz / sc.rates.control_hz)
         self.run = f"t{os.getpid()}x{free_loopback_port()}"
         self.keys = Keys(self.run)
         self.ids = sc.robot_ids()
@@ -114,7 +115,7 @@ class Harness:
     def _on_truth(self, sample: zenoh.Sample) -> None:
         t = decode(Truth, sample.payload.to_bytes())
         with self.cond:
-            self.truths.append(t)
+            self.truths.extend(expand_truth(t, self.spc))
             self.cond.notify_all()
 
     def _on_metrics(self, sample: zenoh.Sample) -> None:
@@ -249,6 +250,23 @@ def make_harness(
     finally:
         for h in made:
             h.close()
+
+
+def expand_truth(t: Truth, spc: int) -> list[Truth]:
+    """One Truth per plant step: the message's substeps (the plant batches the steps between
+    camera images into one message) become their own Truth with the message's commands,
+    which were held over the whole interval (camera images include every control tick)."""
+    out = []
+    n = len(t.substeps)
+    for j, poses in enumerate(t.substeps):
+        step = round((t.stamp - (n - j) * t.plant_dt) / t.plant_dt)
+        out.append(t.model_copy(update={
+            "poses": poses, "substeps": [], "stamp": step * t.plant_dt,
+            "seq": t.seq * 1000 + j, "control_tick": step % spc == 0, "tick": step // spc,
+            "final": False, "goal_reached": False,
+        }))
+    out.append(t.model_copy(update={"substeps": [], "seq": t.seq * 1000 + n}))
+    return out
 
 
 def replay(sc: Scenario, truths: list[Truth]) -> np.ndarray:
