@@ -11,14 +11,15 @@ from typing import Any
 
 import numpy as np
 
-from fleet.messages import ProcessMetrics, Truth
+from fleet.keys import Category
+from fleet.messages import ProcessMetrics, TrafficCount, Truth
 from fleet.safety import SafetyMonitor, SafetySample
 from fleet.scenario import Scenario
 
 
 def _stats(samples: list[float], digits: int = 3) -> dict[str, float | None]:
     if not samples:
-        return {"median": None, "p99": None, "max": None, "n": 0}  # type: ignore[dict-item]
+        return {"median": None, "p99": None, "max": None, "n": 0}
     a = np.asarray(samples, dtype=float)
     return {
         "median": round(float(np.median(a)), digits),
@@ -28,16 +29,28 @@ def _stats(samples: list[float], digits: int = 3) -> dict[str, float | None]:
     }
 
 
-def communication(metrics: dict[str, ProcessMetrics], sim_time_s: float) -> dict[str, Any]:
+def communication(
+    metrics: dict[str, ProcessMetrics],
+    sim_time_s: float,
+    *,
+    scenario: Scenario | None = None,
+    orchestrator_traffic: list[TrafficCount] | None = None,
+) -> dict[str, Any]:
     """Totals, per category and per (receiver, sender) edge, from every process's counters.
 
     `messages`/`bytes` count publications (what was put on the network once); `delivered_*`
     count receptions (one publication reaching 3 neighbours counts 3); `dropped` what fault
-    filters discarded on reception; `missing` deliveries a process waited for in vain."""
+    filters discarded on reception; `missing` deliveries a process waited for in vain.
+    `orchestrator_traffic`: the orchestrator's own counters (its control messages, the truth
+    it watches). With `scenario`, also `by_graph_edge`, `by_leader_pair` and `inter_group`
+    (see `inter_group_summary`)."""
     cats: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     edges: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
-    for name, m in metrics.items():
-        for tc in m.traffic:
+    sources = [(name, m.traffic) for name, m in metrics.items()]
+    if orchestrator_traffic is not None:
+        sources.append(("orchestrator", orchestrator_traffic))
+    for name, traffic in sources:
+        for tc in traffic:
             c = cats[tc.category]
             if tc.direction == "sent":
                 c["messages"] += tc.messages
@@ -69,11 +82,118 @@ def communication(metrics: dict[str, ProcessMetrics], sim_time_s: float) -> dict
             }
             for cat, c in sorted(cats.items())
         }
-    return {
+    out: dict[str, Any] = {
         "total": total,
         "by_category": {k: dict(v) for k, v in sorted(cats.items())},
         "by_edge": {k: dict(v) for k, v in sorted(edges.items())},
         "per_second": per_s,
+    }
+    if scenario is not None:
+        out["by_graph_edge"] = _by_graph_edge(scenario, out["by_edge"])
+        out["by_leader_pair"] = _by_leader_pair(scenario, out["by_edge"])
+        out["inter_group"] = inter_group_summary(scenario, metrics)
+    return out
+
+
+def _by_graph_edge(scenario: Scenario, by_edge: dict[str, dict[str, int]]) -> dict[str, Any]:
+    """Each formation edge "<group>:<a>-<b>": deliveries both ways of state and consensus."""
+    out: dict[str, Any] = {}
+    for g in scenario.groups:
+        for a, b in g.edge_list():
+            e: dict[str, int] = defaultdict(int)
+            for src, dst in ((a, b), (b, a)):
+                for k, v in by_edge.get(f"{src}->robot-{dst}", {}).items():
+                    if k in (Category.STATE, Category.CONSENSUS) or k.startswith(
+                        ("dropped:", "missing:")
+                    ):
+                        e[k] += v
+            out[f"{g.id}:{a}-{b}"] = dict(e)
+    return out
+
+
+def _by_leader_pair(scenario: Scenario, by_edge: dict[str, dict[str, int]]) -> dict[str, Any]:
+    """Each ordered leader pair "<g>-><h>": ellipses of g's leader delivered to h's leader."""
+    out: dict[str, Any] = {}
+    if scenario.controller.inter_group != "leaders":
+        return out
+    for g in scenario.groups:
+        for h in scenario.groups:
+            if g.id == h.id:
+                continue
+            edge = by_edge.get(f"leader:{g.id}->robot-{h.leader}", {})
+            out[f"{g.id}->{h.id}"] = {
+                k: v for k, v in edge.items() if Category.ELLIPSE in k
+            }
+    return out
+
+
+def expected_inter_group_per_step(scenario: Scenario) -> float:
+    """Deliveries per control step that carry information across or about other groups,
+    as the scheme's design predicts (fault-free, every robot alive).
+
+    leaders: c(c-1) ellipses between leaders, plus per group with the direct path n_k - 1
+    disseminations, plus per group on the consensus path every consensus delivery
+    (2|E_k| per round, max(consensus_rounds, dissemination_rounds) rounds: each round
+    carries zeta); all_pairs: sum over robots of N - n_k, i.e. N(N - n) for equal groups."""
+    groups = scenario.groups
+    c = len(groups)
+    if c < 2:
+        return 0.0
+    ctl = scenario.controller
+    if ctl.inter_group == "all_pairs":
+        n_total = sum(len(g.robots) for g in groups)
+        return float(sum(len(g.robots) * (n_total - len(g.robots)) for g in groups))
+    total = c * (c - 1)
+    for g in groups:
+        n_k = len(g.robots)
+        if g.dissemination_path(ctl) == "direct":
+            total += n_k - 1
+        else:
+            rounds = max(ctl.consensus_rounds, ctl.dissemination_rounds)
+            total += 2 * len(g.edge_list()) * rounds
+    return float(total)
+
+
+def inter_group_summary(scenario: Scenario, metrics: dict[str, ProcessMetrics]) -> dict[str, Any]:
+    """Messages received across or about other groups, per control step.
+
+    Counted at the receivers (deliveries): leaders scheme: leader_ellipse (leader <- other
+    leaders), leader_dissemination (members <- own leader) and, for a group on the consensus
+    dissemination path, every consensus delivery (each round carries the zeta estimates of
+    the other groups, so the whole round counts, centroid included: an upper bound that
+    favours the baseline); all_pairs: allpairs_state deliveries. control_steps: the most
+    control ticks any robot executed."""
+    scheme = scenario.controller.inter_group
+    robots = {n: m for n, m in metrics.items() if m.role in ("robot", "leader")}
+    steps = max((int(m.counters.get("ticks", 0)) for m in robots.values()), default=0)
+    counted: dict[str, int] = defaultdict(int)
+    nbytes = 0
+    for m in robots.values():
+        consensus_path = m.extra.get("dissemination") == "consensus"
+        for tc in m.traffic:
+            if tc.direction != "received":
+                continue
+            cat = tc.category
+            inter = (
+                cat == Category.ALL_PAIRS
+                if scheme == "all_pairs"
+                else cat in (Category.ELLIPSE, Category.DISSEMINATION)
+                or (cat == Category.CONSENSUS and consensus_path and len(scenario.groups) > 1)
+            )
+            if inter:
+                key = "consensus_zeta" if cat == Category.CONSENSUS else str(cat)
+                counted[key] += tc.messages
+                nbytes += tc.bytes
+    total = sum(counted.values())
+    return {
+        "scheme": scheme,
+        "control_steps": steps,
+        "deliveries": dict(sorted(counted.items())),
+        "total_deliveries": total,
+        "total_bytes": nbytes,
+        "per_control_step": round(total / steps, 3) if steps else None,
+        "bytes_per_control_step": round(nbytes / steps, 1) if steps else None,
+        "expected_per_control_step": expected_inter_group_per_step(scenario),
     }
 
 
@@ -93,6 +213,7 @@ def build_report(
     failure: str | None,
     failed: list[dict[str, Any]],
     interrupted: bool,
+    orchestrator_traffic: list[TrafficCount] | None = None,
 ) -> dict[str, Any]:
     """The report.json dictionary (names fixed by the runtime issue; others add keys)."""
     sim_t = float(last_truth.stamp) if last_truth is not None else 0.0
@@ -141,7 +262,9 @@ def build_report(
             "solve_time_us": _stats(solve_us, 2),
         },
         "control_latency_ms": _stats(lat_ms, 4),
-        "communication": communication(metrics, sim_t),
+        "communication": communication(
+            metrics, sim_t, scenario=scenario, orchestrator_traffic=orchestrator_traffic
+        ),
         "plant": {k: v for k, v in (plant.extra if plant is not None else {}).items()
                   if k != "goal"},
         "metrics_from": sorted(metrics),

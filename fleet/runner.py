@@ -35,9 +35,11 @@ from fleet.errors import (
     ConfigError,
     ProcessFailureError,
 )
+from fleet.figures import Trajectory
 from fleet.keys import Category, Keys
-from fleet.messages import Control, ProcessMetrics, Truth, decode
+from fleet.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
 from fleet.report import build_report
+from fleet.report_md import write_outputs
 from fleet.safety import SafetyMonitor, SafetySample
 from fleet.scenario import Scenario, load_scenario
 from fleet.transport import (
@@ -71,6 +73,7 @@ class RunConfig:
     startup_timeout_s: float = 30.0
     run_id: str | None = None
     extra_faults: tuple[str, ...] = ()
+    figures: bool = True
 
 
 @dataclass
@@ -132,6 +135,7 @@ class Fleet:
         self.t_first_tick: float | None = None
         self.on_truth_hooks: list[Callable[[Truth], None]] = []
         self.last_sample: SafetySample | None = None
+        self.own_traffic: list[TrafficCount] | None = None
 
     # -- Zenoh --------------------------------------------------------------------------
     def open(self) -> None:
@@ -310,6 +314,7 @@ class Fleet:
 
     def close(self) -> None:
         if self.node is not None:
+            self.own_traffic = self.node.traffic()
             with contextlib.suppress(Exception):
                 self._live_sub.undeclare()
             self.node.close()
@@ -390,6 +395,9 @@ def main(cfg: RunConfig) -> int:
     out.mkdir(parents=True, exist_ok=True)
     fleet = Fleet(cfg, scenario, out)
     progress = _Progress(fleet, cfg.progress)
+    trajectory = Trajectory()
+    if cfg.figures:
+        fleet.on_truth_hooks.append(trajectory.add)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         fleet.interrupt()
@@ -448,8 +456,12 @@ def main(cfg: RunConfig) -> int:
                     "pid": c.proc.pid if c.proc else None, "exit_code": c.exit_code}
                    for c in fleet.children.values()],
         failure=failure, failed=failed, interrupted=fleet._interrupted.is_set(),
+        orchestrator_traffic=fleet.own_traffic,
     )
     (out / "report.json").write_text(json.dumps(report, indent=2))
+    # after report.json: a figure that fails to draw is a warning, never a lost report
+    write_outputs(out, scenario, report, fleet.monitor.time_series() if cfg.figures else None,
+                  trajectory.arrays(), figures=cfg.figures)
     code = _exit_code(report)
     _print_summary(report, out, code)
     return code

@@ -1,0 +1,159 @@
+"""`DIR/report.md`: a run's numbers and figures laid out for a person to read.
+
+`markdown(report, figures)` is pure (report.json dictionary in, text out);
+`write_outputs` draws the figures (fleet.figures) and writes report.md, and never raises: a
+figure that cannot be drawn is reported on stderr and in report.md, report.json is untouched.
+"""
+
+from __future__ import annotations
+
+import sys
+import traceback
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet.scenario import Scenario
+
+_CAPTIONS = {
+    "trajectories.png": "Snapshots: look-ahead point tracks, formation edges, group ellipses, "
+    "obstacles and goals (ground truth).",
+    "distances.png": "Inter-robot distances of the formation edges with the desired value "
+    "and the ±ε band (ground truth).",
+    "h.png": "Safety functions h per family and robot (ground truth; below 0 is a violation).",
+    "communication.png": "Messages per second of simulated time by category.",
+}
+
+
+def _v(x: Any, spec: str = ".4g") -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, float):
+        return format(x, spec)
+    return str(x)
+
+
+def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None = None) -> str:
+    """The report.md text for a report.json dictionary and figure file names (in DIR)."""
+    g, s, q = report["goal"], report["safety"], report.get("qp", {})
+    c = report["communication"]
+    lines = [
+        f"# Run {report.get('run_id', '?')}: {report.get('scenario', '?')}",
+        "",
+        f"Mode {report.get('mode')}, inter-group scheme `{report.get('inter_group')}`, group "
+        f"avoidance `{report.get('group_avoidance')}`, seed {report.get('seed')}. Simulated "
+        f"{_v(report.get('sim_time_s'), '.2f')} s in {_v(report.get('wall_time_s'), '.2f')} s "
+        "of wall time.",
+        "",
+    ]
+    if report.get("failure"):
+        lines += [f"**Failure:** {report['failure']}", ""]
+    lines += [
+        "## Outcome",
+        "",
+        "| quantity | value |",
+        "|---|---:|",
+        f"| goal reached | {_v(g.get('reached'))} |",
+        f"| goal time [s] | {_v(g.get('time_s'), '.2f')} |",
+        f"| final max goal error [m] | {_v(g.get('final_max_error_m'))} |",
+        f"| formation max abs(d - a) [m] | {_v(s.get('formation_max_abs_error_m'))} |",
+        f"| min h formation [m²] | {_v(s.get('min_h_formation'))} |",
+        f"| min h obstacle | {_v(s.get('min_h_obstacle'))} |",
+        f"| min h group [-] | {_v(s.get('min_h_group'))} |",
+        f"| min inter-group distance [m] | {_v(s.get('min_intergroup_distance_m'))} |",
+        f"| violation episodes | {len(s.get('violations', []))} |",
+        f"| QP solves / relaxed / stopped | {q.get('solves')} / {q.get('relaxed')} / "
+        f"{q.get('stopped')} |",
+        f"| QP solve time median [us] | {_v((q.get('solve_time_us') or {}).get('median'))} |",
+        "",
+    ]
+    viol = s.get("violations", [])
+    if viol:
+        lines += ["### Violations (ground truth h < 0)", "",
+                  "| family | who | start [s] | end [s] | worst h |", "|---|---|---:|---:|---:|"]
+        for ep in viol[:20]:
+            lines.append(f"| {ep['family']} | {ep['who']} | {_v(ep['start_s'], '.2f')} | "
+                         f"{_v(ep['end_s'], '.2f')} | {_v(ep['worst'])} |")
+        if len(viol) > 20:
+            lines.append(f"| ... {len(viol) - 20} more | | | | |")
+        lines.append("")
+    faults = report.get("faults") or {}
+    windows = faults.get("windows") if isinstance(faults, dict) else None
+    if windows:
+        lines += ["### Fault windows (shaded in the time plots)", "",
+                  "| kind | start [s] | end [s] |", "|---|---:|---:|"]
+        for w in windows:
+            lines.append(f"| {w.get('kind')} | {_v(w.get('start_s'))} | {_v(w.get('end_s'))} |")
+        lines.append("")
+    lines += [
+        "## Communication",
+        "",
+        f"Total: {c['total']['messages']} publications ({c['total']['bytes']} bytes), "
+        f"{c['total'].get('delivered_messages', 0)} deliveries.",
+        "",
+        "| category | published/s | delivered/s | bytes/s | dropped | missing |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for cat, ps in c.get("per_second", {}).items():
+        bc = c["by_category"].get(cat, {})
+        lines.append(f"| {cat} | {ps['messages_per_s']:.1f} | {ps['delivered_per_s']:.1f} | "
+                     f"{ps['bytes_per_s']:.0f} | {bc.get('dropped', 0)} | "
+                     f"{bc.get('missing', 0)} |")
+    ig = c.get("inter_group")
+    if ig:
+        lines += [
+            "",
+            f"Inter-group traffic ({ig['scheme']}): {_v(ig['per_control_step'], '.2f')} "
+            f"deliveries per control step (design predicts "
+            f"{_v(ig['expected_per_control_step'], '.2f')}), "
+            f"{_v(ig['bytes_per_control_step'], '.0f')} bytes per control step, over "
+            f"{ig['control_steps']} control steps; by kind: "
+            + ", ".join(f"{k} {v}" for k, v in ig["deliveries"].items()) + ".",
+        ]
+    lines.append("")
+    if figures:
+        lines += ["## Figures", ""]
+        for f in figures:
+            lines += [f"![{f}]({f})", "", _CAPTIONS.get(f, ""), ""]
+    for n in notes or []:
+        lines += [f"> {n}", ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def write_outputs(
+    out: Path,
+    scenario: Scenario,
+    report: dict[str, Any],
+    series: dict[str, Any] | None,
+    traj: tuple[NDArray[np.float64], NDArray[np.float64]] | None,
+    *,
+    figures: bool = True,
+) -> list[Path]:
+    """Draw the figures (if `figures`) and write out/report.md. Never raises: errors go to
+    stderr and into report.md. Returns the files written."""
+    written: list[Path] = []
+    names: list[str] = []
+    notes: list[str] = []
+    if figures and series is not None and traj is not None:
+        try:
+            # Imported here: matplotlib is only loaded when figures are wanted.
+            from fleet.figures import write_figures
+
+            paths = write_figures(out, scenario, series, traj[0], traj[1], report)
+            written += paths
+            names = [p.name for p in paths]
+        except Exception as exc:  # a figure must never cost the run its report
+            notes.append(f"figures could not be drawn: {exc!r}")
+            print(f"warning: figures not drawn: {exc!r}", file=sys.stderr)
+            traceback.print_exc(file=sys.stderr)
+    try:
+        md = out / "report.md"
+        md.write_text(markdown(report, names, notes), encoding="utf-8")
+        written.append(md)
+    except Exception as exc:
+        print(f"warning: report.md not written: {exc!r}", file=sys.stderr)
+    return written
