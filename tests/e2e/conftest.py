@@ -1,0 +1,60 @@
+"""Shared helpers of the end-to-end tier: run `orchestrator.py` as a user would."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIOS = ROOT / "scenarios"
+
+# Fields of report.json that depend on the wall clock or the OS, not on the simulation.
+WALL_CLOCK_FIELDS = {"wall_time_s", "startup_s", "run_wall_s", "processes", "run_id",
+                     "solve_time_us", "control_latency_ms", "lockstep_wait_s", "cpu_s",
+                     "detection_latency_s", "paths", "out_dir", "figures"}
+
+
+@dataclass
+class Run:
+    code: int
+    stdout: str
+    stderr: str
+    out: Path
+
+    @property
+    def report(self) -> dict[str, Any]:
+        return json.loads((self.out / "report.json").read_text())
+
+
+def run_orchestrator(out: Path, *args: str, timeout: float = 600.0) -> Run:
+    """`python orchestrator.py run ...` in a subprocess; never raises on a non-zero exit."""
+    cmd = [sys.executable, str(ROOT / "orchestrator.py"), *args]
+    if args and args[0] == "run":
+        cmd += ["--out", str(out), "--no-progress"]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+    return Run(p.returncode, p.stdout, p.stderr, out)
+
+
+def strip_wall_clock(obj: Any) -> Any:
+    """A copy of a report without the fields that legitimately differ between two runs."""
+    if isinstance(obj, dict):
+        return {k: strip_wall_clock(v) for k, v in obj.items() if k not in WALL_CLOCK_FIELDS}
+    if isinstance(obj, list):
+        return [strip_wall_clock(v) for v in obj]
+    return obj
+
+
+@pytest.fixture
+def run_fleet(tmp_path: Path):  # type: ignore[no-untyped-def]
+    counter = iter(range(1000))
+
+    def _run(*args: str, timeout: float = 600.0) -> Run:
+        return run_orchestrator(tmp_path / f"run{next(counter)}", *args, timeout=timeout)
+
+    return _run

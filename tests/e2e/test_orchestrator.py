@@ -1,0 +1,164 @@
+"""The orchestrator as a user meets it: bad input, overrides, signals, dying processes,
+realtime mode, start-up."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from fleet.transport import free_loopback_port
+from tests.e2e.conftest import ROOT, SCENARIOS
+
+pytestmark = pytest.mark.e2e
+
+S1 = str(SCENARIOS / "paper_s1.toml")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0): look at its state
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_bad_override_is_one_clear_error(run_fleet) -> None:  # type: ignore[no-untyped-def]
+    run = run_fleet("run", S1, "--set", "groups.0.epsilon=-1")
+    assert run.code == 2
+    assert "Traceback" not in run.stderr
+    assert "epsilon" in run.stderr and "-1" in run.stderr
+    run = run_fleet("run", S1, "--set", "controller.no_such_field=1")
+    assert run.code == 2 and "no_such_field" in run.stderr and "Traceback" not in run.stderr
+
+
+def test_missing_scenario_file(run_fleet) -> None:  # type: ignore[no-untyped-def]
+    run = run_fleet("run", "/nonexistent/s.toml")
+    assert run.code == 2 and "Traceback" not in run.stderr and "/nonexistent/s.toml" in run.stderr
+
+
+def test_override_reaches_the_processes(run_fleet) -> None:  # type: ignore[no-untyped-def]
+    run = run_fleet("run", S1, "--no-record", "--set", "duration_s=3", "--set", "seed=11")
+    r = run.report
+    assert r["seed"] == 11
+    assert r["sim_time_s"] == pytest.approx(3.0)
+    assert run.code == 4  # goal not reached in 3 s: its own exit code
+    assert r["goal"]["reached"] is False
+
+
+def test_realtime_mode_follows_the_wall_clock(run_fleet) -> None:  # type: ignore[no-untyped-def]
+    run = run_fleet("run", S1, "--no-record", "--mode", "realtime", "--rate-factor", "4",
+                    "--set", "duration_s=8")
+    r = run.report
+    assert r["mode"] == "realtime"
+    assert r["sim_time_s"] == pytest.approx(8.0)
+    # 8 s of simulated time at 4x take about 2 s; allow a loaded machine generous room
+    run_s = r["wall_time_s"] - (r["startup_s"] or 0.0)
+    assert 1.5 <= run_s <= 8.0
+    assert r["safety"]["violations"] == []
+    assert r["qp"]["solves"] > 0
+
+
+def _start(out: Path, port: int, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, str(ROOT / "orchestrator.py"), "run", S1, "--out", str(out),
+         "--no-progress", "--listen", f"tcp/127.0.0.1:{port}", *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def _wait_sim_time(port: int, stamp_s: float, timeout_s: float = 60.0) -> None:
+    """Block until the run's ground truth reaches `stamp_s` of simulated time: a Zenoh client
+    of the run's router watches `fleet/*/plant/truth` (an event, not a guess)."""
+    from fleet.messages import Truth, decode
+    from fleet.transport import ZenohEndpoints, open_session
+
+    reached = threading.Event()
+
+    def on_truth(sample: zenoh.Sample) -> None:
+        if decode(Truth, sample.payload.to_bytes()).stamp >= stamp_s:
+            reached.set()
+
+    deadline = time.monotonic() + timeout_s
+    session = None
+    while session is None:
+        try:
+            session = open_session(ZenohEndpoints(connect=(f"tcp/127.0.0.1:{port}",)))
+        except Exception:
+            if time.monotonic() > deadline:
+                raise
+            reached.wait(0.1)  # the router is not listening yet
+    try:
+        session.declare_subscriber("fleet/*/plant/truth", on_truth)
+        assert reached.wait(max(0.0, deadline - time.monotonic())), "run did not progress"
+    finally:
+        session.close()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_cleanly_and_keeps_the_data(tmp_path: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "run"
+    port = free_loopback_port()
+    p = _start(out, port, "--lockstep-timeout", "5")
+    _wait_sim_time(port, 5.0)
+    p.send_signal(sig)
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stderr[-2000:]
+    assert "Traceback" not in stderr
+    import json
+
+    r = json.loads((out / "report.json").read_text())
+    assert r["interrupted"] is True
+    assert r["sim_time_s"] > 0.0
+    assert len(r["metrics_from"]) >= 6  # the processes' counters made it into the report
+    for proc in r["processes"]:
+        assert not _pid_alive(proc["pid"]), proc
+    # the recording was finalised too
+    from recorder.mcap_io import read_recording
+
+    rec = read_recording(out / "run.mcap")
+    assert rec.finalised and rec.message_count > 0
+
+
+def test_a_dying_process_is_named(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    port = free_loopback_port()
+    p = _start(out, port, "--no-record", "--lockstep-timeout", "5")
+    _wait_sim_time(port, 3.0)
+    import json
+
+    # find robot r3's pid from the process table: its command line names it
+    pid = None
+    deadline = time.monotonic() + 10
+    while pid is None and time.monotonic() < deadline:
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agents" in cmd and b"r3" in cmd and str(out).encode() in b" ".join(cmd):
+                pid = int(d.name)
+                break
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 5, stderr[-2000:]
+    assert "robot-r3" in stderr and "SIGKILL" in stderr
+    r = json.loads((out / "report.json").read_text())
+    assert "robot-r3" in r["failure"]
+    for proc in r["processes"]:
+        assert not _pid_alive(proc["pid"]), proc
