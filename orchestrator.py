@@ -42,6 +42,34 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep-timeout", type=float, default=10.0,
                    help="seconds a lockstep wait may block before a peer counts as lost")
     r.add_argument("--run-id", default=None, help="key-expression chunk naming the run")
+    r.add_argument("--no-figures", action="store_true",
+                   help="no PNG figures (report.md is still written)")
+
+    cp = sub.add_parser("compare", help="run a scenario under both inter-group schemes "
+                        "(leaders vs all_pairs) and compare communication and safety")
+    cp.add_argument("scenario")
+    cp.add_argument("--out", default=None, help="output folder (default runs/compare-...)")
+    cp.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="PATH=VALUE", help="override a scenario field in both runs")
+    cp.add_argument("--record", action="store_true", help="also write run.mcap per run")
+    cp.add_argument("--no-figures", action="store_true", help="no PNG figures per run")
+
+    sw = sub.add_parser("sweep", help="generated c x n scenarios under both schemes: "
+                        "inter-group traffic vs fleet size")
+    sw.add_argument("--sizes", default="2x2,4x4,8x4",
+                    help="comma-separated CxN (groups x robots per group), e.g. 2x2,4x4,16x4")
+    sw.add_argument("--duration", type=float, default=2.0,
+                    help="simulated seconds per run (traffic per control step is what counts)")
+    sw.add_argument("--out", default=None, help="output folder (default runs/sweep-<time>)")
+
+    ins = sub.add_parser("inspect", help="summarise a recording (run.mcap)")
+    ins.add_argument("file")
+
+    rp = sub.add_parser("report", help="rebuild the report numbers and figures from a "
+                        "recording alone")
+    rp.add_argument("file", help="a run.mcap")
+    rp.add_argument("--out", required=True, help="output folder for report.json, figures")
+    rp.add_argument("--no-figures", action="store_true", help="numbers only")
 
     return p
 
@@ -54,6 +82,7 @@ def _run_config(args: argparse.Namespace) -> object:
         rate_factor=args.rate_factor, out_dir=args.out, connect=tuple(args.connect),
         listen=tuple(args.listen), record=not args.no_record, progress=not args.no_progress,
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
+        figures=not args.no_figures,
     )
 
 
@@ -69,6 +98,31 @@ def cli(argv: Sequence[str] | None = None) -> int:
             from fleet.runner import main as run_main
 
             return run_main(_run_config(args))  # type: ignore[arg-type]
+        if args.command == "compare":
+            from fleet.compare import CompareConfig
+            from fleet.compare import main as compare_main
+
+            return compare_main(CompareConfig(
+                scenario=args.scenario, overrides=tuple(args.overrides), out_dir=args.out,
+                record=args.record, figures=not args.no_figures,
+            ))
+        if args.command == "sweep":
+            from fleet.sweep import SweepConfig, parse_sizes
+            from fleet.sweep import main as sweep_main
+
+            return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
+                                          duration_s=args.duration, out_dir=args.out))
+        if args.command == "inspect":
+            from fleet.inspect import InspectConfig
+            from fleet.inspect import main as inspect_main
+
+            return inspect_main(InspectConfig(file=args.file))
+        if args.command == "report":
+            from fleet.rebuild import RebuildConfig
+            from fleet.rebuild import main as rebuild_main
+
+            return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
+                                              figures=not args.no_figures))
     except FleetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code

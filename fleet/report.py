@@ -162,7 +162,9 @@ def inter_group_summary(scenario: Scenario, metrics: dict[str, ProcessMetrics]) 
     dissemination path, every consensus delivery (each round carries the zeta estimates of
     the other groups, so the whole round counts, centroid included: an upper bound that
     favours the baseline); all_pairs: allpairs_state deliveries. control_steps: the most
-    control ticks any robot executed."""
+    control ticks any robot executed. The run's last tick may be cut short by the stop, so
+    a fault-free run has expected * (steps - 1) <= total <= expected * steps
+    (`matches_expected`)."""
     scheme = scenario.controller.inter_group
     robots = {n: m for n, m in metrics.items() if m.role in ("robot", "leader")}
     steps = max((int(m.counters.get("ticks", 0)) for m in robots.values()), default=0)
@@ -185,6 +187,7 @@ def inter_group_summary(scenario: Scenario, metrics: dict[str, ProcessMetrics]) 
                 counted[key] += tc.messages
                 nbytes += tc.bytes
     total = sum(counted.values())
+    expected = expected_inter_group_per_step(scenario)
     return {
         "scheme": scheme,
         "control_steps": steps,
@@ -193,7 +196,8 @@ def inter_group_summary(scenario: Scenario, metrics: dict[str, ProcessMetrics]) 
         "total_bytes": nbytes,
         "per_control_step": round(total / steps, 3) if steps else None,
         "bytes_per_control_step": round(nbytes / steps, 1) if steps else None,
-        "expected_per_control_step": expected_inter_group_per_step(scenario),
+        "expected_per_control_step": expected,
+        "matches_expected": expected * (steps - 1) <= total <= expected * steps,
     }
 
 

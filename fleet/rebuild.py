@@ -1,0 +1,112 @@
+"""`orchestrator.py report FILE --out DIR`: the report and figures of a run from its recording
+alone.
+
+The recording holds the resolved scenario (metadata), every ground-truth message (each with
+the plant substeps since the previous one: fed to a fresh `SafetyMonitor` exactly as the
+runner does), every process's final ProcessMetrics (communication, QP, goal) and the control
+messages (the orchestrator's own publications). From these `DIR/report.json` is rebuilt with
+the runner's `build_report`, plus the figures and `DIR/report.md`. Wall-clock figures that a
+recording cannot know (start-up, process exit codes) are null; `rebuilt_from` names the file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fleet.errors import ConfigError, RecordingError
+from fleet.figures import Trajectory
+from fleet.keys import Category
+from fleet.messages import ProcessMetrics, TrafficCount, Truth
+from fleet.report import build_report
+from fleet.report_md import write_outputs
+from fleet.safety import SafetyMonitor, SafetySample
+
+
+@dataclass(frozen=True)
+class RebuildConfig:
+    """file: a run.mcap; out_dir: where report.json, report.md and the PNGs go (must not be
+    the recording's own run directory if that holds the original report.json)."""
+
+    file: str
+    out_dir: str
+    figures: bool = True
+
+
+@dataclass(frozen=True)
+class _RunInfo:
+    mode: str
+    rate_factor: float | None
+
+
+def rebuild(file: str) -> tuple[dict[str, Any], Any, dict[str, Any], Trajectory]:
+    """(report dict, scenario, safety time series, trajectory) from a recording."""
+    from recorder.mcap_io import read_recording
+
+    rec = read_recording(file)
+    sc = rec.scenario()
+    if sc is None:
+        raise RecordingError(f"{file}: no scenario metadata in the recording")
+    monitor = SafetyMonitor(sc)
+    traj = Trajectory()
+    final: Truth | None = None
+    last: Truth | None = None
+    last_sample: SafetySample | None = None
+    for _topic, msg in rec.iter_messages(category=Category.TRUTH):
+        if not isinstance(msg, Truth):
+            continue
+        if last is not None and msg.stamp <= last.stamp:
+            continue  # a duplicate delivery must not run time backwards
+        n_sub = len(msg.substeps)
+        for j, sub in enumerate(msg.substeps):
+            monitor.update(msg.stamp - (n_sub - j) * msg.plant_dt, np.asarray(sub, dtype=float))
+        last_sample = monitor.update(msg.stamp, np.asarray(msg.poses, dtype=float))
+        traj.add(msg)
+        last = msg
+        if msg.final:
+            final = msg
+    metrics: dict[str, ProcessMetrics] = {}
+    for _topic, m in rec.iter_messages(category=Category.METRICS):
+        if isinstance(m, ProcessMetrics):
+            metrics[m.name] = m
+    ctl = [r for r in rec.iter_raw(rec.topics(Category.CONTROL))]
+    own = [TrafficCount(direction="sent", category=Category.CONTROL, peer="all",
+                        messages=len(ctl), bytes=sum(len(r.data) for r in ctl))] if ctl else []
+    report = build_report(
+        scenario=sc, cfg=_RunInfo(mode="unknown", rate_factor=None), run_id=rec.run or "?",
+        monitor=monitor, metrics=metrics, final=final, last_truth=last, last_sample=last_sample,
+        wall_time_s=rec.wall_duration_s, startup_s=None, processes=[], failure=None,
+        failed=[], interrupted=not rec.finalised, orchestrator_traffic=own,
+    )
+    report["rebuilt_from"] = str(Path(file))
+    report["recording_finalised"] = rec.finalised
+    plant = metrics.get("plant")
+    if plant is not None and "mode" in plant.extra:
+        report["mode"] = plant.extra["mode"]
+    return report, sc, monitor.time_series(), traj
+
+
+def main(cfg: RebuildConfig) -> int:
+    """Rebuild; writes DIR/report.json (+ report.md, figures). Returns 0, or the error's
+    exit code (the CLI prints `error: ...`)."""
+    src = Path(cfg.file)
+    out = Path(cfg.out_dir)
+    if out.resolve() == src.resolve().parent and (out / "report.json").exists():
+        raise ConfigError(
+            f"--out {out}: holds the run's own report.json; choose another directory"
+        )
+    report, sc, series, traj = rebuild(cfg.file)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "report.json").write_text(json.dumps(report, indent=2))
+    written = write_outputs(out, sc, report, series, traj.arrays(), figures=cfg.figures)
+    s = report["safety"]
+    print(f"rebuilt {report['run_id']} ({report['scenario']}) from {src}: sim "
+          f"{report['sim_time_s']:.2f} s, min h formation {s['min_h_formation']}, group "
+          f"{s['min_h_group']}, violations {len(s['violations'])}; "
+          f"{report['communication']['total']['messages']} messages")
+    print(f"written: {out / 'report.json'}" + "".join(f", {p.name}" for p in written))
+    return 0
