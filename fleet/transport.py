@@ -324,6 +324,25 @@ class Mailbox:
         with self._cond:
             return self._by_tick.get((slot, tick, rnd))
 
+    def latest_at_most(self, slot: Hashable, tick: int, rnd: int = 10**9) -> Any:
+        """The newest message of `slot` whose (tick, round) <= (tick, rnd), or None.
+
+        Unlike `latest`, the answer cannot depend on how far a faster peer has already got
+        (e.g. another leader's ellipse of tick k while we need k-1), so lockstep runs stay
+        deterministic even when the exact (tick, round) message was lost."""
+        with self._cond:
+            best: Any = None
+            best_key = (-(10**9), -1)
+            for (s, t, r), msg in self._by_tick.items():
+                if s == slot and (t, r) <= (tick, rnd) and (t, r) > best_key:
+                    best, best_key = msg, (t, r)
+            if best is not None:
+                return best
+            m = self._latest.get(slot)
+            if m is not None and (m.tick, getattr(m, "round", 0)) <= (tick, rnd):
+                return m
+            return None
+
     def wait_settled(
         self,
         slots: Iterable[Hashable],

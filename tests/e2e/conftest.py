@@ -41,12 +41,31 @@ def run_orchestrator(out: Path, *args: str, timeout: float = 600.0) -> Run:
     return Run(p.returncode, p.stdout, p.stderr, out)
 
 
-def strip_wall_clock(obj: Any) -> Any:
+# Categories whose payloads carry wall-clock measurements (telemetry: solve times; metrics:
+# latency samples), so their byte counts (not their message counts) vary between runs.
+WALL_CLOCK_PAYLOADS = ("telemetry", "metrics")
+
+
+def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
     """A copy of a report without the fields that legitimately differ between two runs."""
+    if _top and isinstance(obj, dict) and "communication" in obj:
+        obj = dict(obj)
+        comm = dict(obj["communication"])
+        comm["total"] = {k: v for k, v in comm["total"].items() if "bytes" not in k}
+        comm["by_category"] = {
+            c: ({k: v for k, v in d.items() if "bytes" not in k}
+                if c in WALL_CLOCK_PAYLOADS else d)
+            for c, d in comm["by_category"].items()
+        }
+        comm.pop("per_second", None)
+        comm["by_edge"] = {e: {k: v for k, v in d.items() if k != "bytes"}
+                           for e, d in comm.get("by_edge", {}).items()}
+        obj["communication"] = comm
     if isinstance(obj, dict):
-        return {k: strip_wall_clock(v) for k, v in obj.items() if k not in WALL_CLOCK_FIELDS}
+        return {k: strip_wall_clock(v, False) for k, v in obj.items()
+                if k not in WALL_CLOCK_FIELDS}
     if isinstance(obj, list):
-        return [strip_wall_clock(v) for v in obj]
+        return [strip_wall_clock(v, False) for v in obj]
     return obj
 
 
