@@ -117,7 +117,7 @@ class Robot:
             lr = scenario.robot_by_id(self.group.leader)  # type: ignore[arg-type]
             self.leader = LeaderRole(
                 self.group.id, float(lr.theta_form or 0.0), float(self.group.ellipse.a or 0),
-                float(self.group.ellipse.b or 0),
+                float(self.group.ellipse.b or 0), rate_window=ctl.ellipse_rate_window,
             )
         self.goal = np.asarray(self.me.goal, dtype=float)
         self.dt = 1.0 / scenario.rates.control_hz
@@ -301,7 +301,7 @@ class Robot:
                 slots: dict[Hashable, str] = {("ell", g.id): str(g.leader) for g in self.others}
                 self._wait(slots, k - 1, 0, deadline, Category.ELLIPSE)
                 for g in self.others:
-                    m = mb.latest(("ell", g.id))
+                    m = mb.latest_at_most(("ell", g.id), k - 1)
                     if m is not None:
                         self.leader.receive(m.ellipse, m.tick)
             self.known = dict(self.leader.known)
@@ -312,7 +312,7 @@ class Robot:
         elif self.path == "direct" and self.others and not self.all_pairs:
             self._wait({("dis",): str(self.group.leader)}, k, 0, deadline,
                        Category.DISSEMINATION)
-            m = mb.latest(("dis",))
+            m = mb.latest_at_most(("dis",), k)
             if m is not None:
                 self.known = {e.group: e for e in m.ellipses}
 
@@ -330,7 +330,7 @@ class Robot:
             self._wait({("state", n): n for n in self.neigh_ids}, k, 0, deadline,
                        Category.STATE)
             for nid, dist in self.neigh:
-                m = mb.get(("state", nid), k) or mb.latest(("state", nid))
+                m = mb.latest_at_most(("state", nid), k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
 
@@ -440,7 +440,7 @@ class Robot:
             xs_c: list[FloatArray] = []
             xs_z: dict[str, list[FloatArray]] = {gid: [] for gid in self.x_z}
             for nid in self.neigh_ids:
-                m = mb.get(("cons", nid), k, rnd) or mb.latest(("cons", nid))
+                m = mb.latest_at_most(("cons", nid), k, rnd)
                 if m is None:  # nothing ever heard: treat as agreeing with us
                     xs_c.append(self.x_c)
                     for gid in xs_z:
@@ -469,7 +469,7 @@ class Robot:
                 self._wait(slots, k, 0, deadline, Category.ALL_PAIRS)
             rad = self.sc.controller.robot_avoid_radius_m
             for slot in slots:
-                m = self.rt.mailbox.get(slot, k) or self.rt.mailbox.latest(slot)
+                m = self.rt.mailbox.latest_at_most(slot, k)
                 if m is None:
                     continue
                 ellipses.append(((m.point[0], m.point[1]), rad, rad, 0.0))

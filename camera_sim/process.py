@@ -97,6 +97,10 @@ class Camera:
     def handle(self, truth: Truth) -> None:
         """Take an image if `truth` is on the camera schedule and publish every robot's pose."""
         self.truth_received += 1
+        if truth.final:
+            # Nobody acts on the last step (the plant stops there); an image would only make
+            # the robots' tick counts depend on how fast Control(stop) arrives.
+            return
         step = round(truth.stamp * self.plant_hz)
         if step % self.every != 0:
             return

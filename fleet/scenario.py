@@ -129,6 +129,9 @@ class Controller(_Model):
     deadlock_resolution: SBool = True
     deadlock_speed_m_s: SFloat = Field(default=0.01, gt=0)
     deadlock_time_s: SFloat = Field(default=2.0, gt=0)
+    # `moving` rule: a leader estimates its ellipse's velocity by least squares over this
+    # many control ticks; longer windows filter camera and consensus noise out of theta_rate
+    ellipse_rate_window: SInt = Field(default=10, ge=2)
 
     @field_validator("u_box", mode="before")
     @classmethod
