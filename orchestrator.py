@@ -44,6 +44,16 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--run-id", default=None, help="key-expression chunk naming the run")
     r.add_argument("--no-figures", action="store_true",
                    help="no PNG figures (report.md is still written)")
+    r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
+                   help="add a fault (repeatable), e.g. link_outage:edge=r1-r2,at=15,for=5 "
+                   "(docs/FAULTS.md)")
+
+    ij = sub.add_parser("inject", help="apply a fault to a running fleet (docs/FAULTS.md)")
+    ij.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                    required=True, help="the run's router, e.g. tcp/127.0.0.1:7447")
+    ij.add_argument("--run", required=True, help="the run id (run --run-id)")
+    ij.add_argument("--scenario", default=None, help="validate SPEC against this scenario")
+    ij.add_argument("spec", metavar="SPEC", help="e.g. random_loss:p=0.2,links=all,for=10")
 
     cp = sub.add_parser("compare", help="run a scenario under both inter-group schemes "
                         "(leaders vs all_pairs) and compare communication and safety")
@@ -82,7 +92,7 @@ def _run_config(args: argparse.Namespace) -> object:
         rate_factor=args.rate_factor, out_dir=args.out, connect=tuple(args.connect),
         listen=tuple(args.listen), record=not args.no_record, progress=not args.no_progress,
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
-        figures=not args.no_figures,
+        figures=not args.no_figures, extra_faults=tuple(args.faults),
     )
 
 
@@ -98,6 +108,12 @@ def cli(argv: Sequence[str] | None = None) -> int:
             from fleet.runner import main as run_main
 
             return run_main(_run_config(args))  # type: ignore[arg-type]
+        if args.command == "inject":
+            from fleet.inject import InjectConfig
+            from fleet.inject import main as inject_main
+
+            return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
+                                            spec=args.spec, scenario=args.scenario))
         if args.command == "compare":
             from fleet.compare import CompareConfig
             from fleet.compare import main as compare_main

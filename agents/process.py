@@ -53,6 +53,15 @@ from leader.role import PACK_LEN, LeaderRole, pack, unpack
 FloatArray = NDArray[np.float64]
 
 
+@dataclass(frozen=True)
+class PoseMissed:
+    """The camera pose of control tick `tick` (image time `stamp` [s]) was dropped or
+    delayed by a fault: the robot still acts on that tick, with the newest pose it holds."""
+
+    tick: int
+    stamp: float
+
+
 def scale_to_limits(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:
     """Scale (v [m/s], omega [rad/s]) by one factor so |v| <= v_max and |omega| <= omega_max.
 
@@ -123,6 +132,11 @@ class Robot:
         self.dt = 1.0 / scenario.rates.control_hz
         self.stats = _Stats()
         self.dead: set[str] = set()
+        # newest camera pose received (by image stamp); the start pose until the first one
+        x0, y0, phi0 = self.me.start
+        self.last_pose = Pose(seq=0, stamp=0.0, tick=-1, sender="scenario", robot=robot_id,
+                              x=x0, y=y0, phi=phi0)
+        self._pose_lock = threading.Lock()
         self._dead_version = 0
         self._dead_lock = threading.Lock()
         self.still_s = 0.0
@@ -174,9 +188,17 @@ class Robot:
                 must_match.append(self.pubs["cons"])
 
         def on_pose(msg: Pose) -> None:
+            with self._pose_lock:
+                if msg.stamp >= self.last_pose.stamp:
+                    self.last_pose = msg
             mb.push_event((msg, time.perf_counter()))
 
-        node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", on_pose)
+        def on_pose_lost(msg: Pose) -> None:
+            # A pose dropped (or delayed) by a fault: the tick still happens, with older data.
+            mb.push_event((PoseMissed(msg.tick, msg.stamp), time.perf_counter()))
+
+        node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", on_pose,
+                       on_drop=on_pose_lost)
         for nid in self.neigh_ids:
             self._sub_slot(keys.state(gid, nid), State, Category.STATE, nid, ("state", nid))
             if self.needs_consensus:
@@ -495,18 +517,30 @@ class Robot:
         mb = self.rt.mailbox
         while not self.rt.stopping:
             events = mb.wait_event(0.5)
-            poses = [e for e in events if isinstance(e, tuple) and isinstance(e[0], Pose)]
+            poses = [e for e in events
+                     if isinstance(e, tuple) and isinstance(e[0], Pose | PoseMissed)]
             fresh = [e for e in poses if e[0].tick > last_tick]
             if not fresh:
                 continue
             # lockstep: the plant waits for us, so there is exactly one new tick; realtime:
             # act on the newest pose only, stale ones are worthless.
-            todo: Sequence[tuple[Pose, float]] = fresh if self.lockstep else fresh[-1:]
-            for pose, t_recv in todo:
-                if pose.tick <= last_tick or self.rt.stopping:
+            todo: Sequence[tuple[Pose | PoseMissed, float]] = (
+                fresh if self.lockstep else fresh[-1:]
+            )
+            for ev, t_recv in todo:
+                if ev.tick <= last_tick or self.rt.stopping:
                     continue
+                # delayed messages due by this tick's simulated time reach the mailbox first
+                self.rt.node.release_due(ev.tick * self.dt)
+                if isinstance(ev, PoseMissed):
+                    # no fresh pose for this tick: act on the newest one held (its stamp
+                    # tells its age)
+                    with self._pose_lock:
+                        pose = self.last_pose.model_copy(update={"tick": ev.tick})
+                else:
+                    pose = ev
                 self.step(pose, t_recv)
-                last_tick = pose.tick
+                last_tick = ev.tick
 
     def metrics(self) -> dict[str, object]:
         s = self.stats
@@ -533,6 +567,7 @@ def main(config: ProcessConfig) -> int:
         print(f"robot-{config.ident}: {exc}", file=sys.stderr)
         return exc.exit_code
     with ProcessRuntime(config, role="robot") as rt:
+        rt.install_faults(scenario)
         robot = Robot(rt, scenario, config.ident)
         must_match = robot.declare()
         unmatched = rt.ready(must_match, timeout_s=10.0)

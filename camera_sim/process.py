@@ -155,6 +155,9 @@ def main(config: ProcessConfig) -> int:
     """Run the camera until Control(stop) or a signal."""
     scenario = config.load_scenario()
     with ProcessRuntime(config, role="camera") as rt:
+        # Camera dropouts act at the robot's pose subscription (so a lockstep tick settles);
+        # the camera's own input (ground truth) is never faulted: installed for uniformity.
+        rt.install_faults(scenario)
         cam = Camera(rt, scenario)
         cam.declare()
         unmatched = rt.ready(cam.pubs)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Sequence
@@ -29,7 +30,8 @@ from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any, Literal
 
-from fleet.errors import ConfigError
+from fleet.errors import ConfigError, FleetError
+from fleet.faults import FaultInjector, injector_for, validate_fault
 from fleet.keys import Category, Keys
 from fleet.messages import Control, ProcessMetrics
 from fleet.scenario import Scenario
@@ -112,6 +114,8 @@ class ProcessRuntime:
         self._start = threading.Event()
         self.start_payload: dict[str, Any] = {}
         self.control_messages: list[Control] = []
+        self.faults: FaultInjector | None = None
+        self._fault_scenario: Scenario | None = None
         self.node: Node
         self._metrics_pub: Publisher | None = None
         self._old_handlers: dict[int, Any] = {}
@@ -154,9 +158,32 @@ class ProcessRuntime:
             self._stop.set()
             self._start.set()
         else:
+            if msg.command == "fault":
+                self._inject(msg)
             self.control_messages.append(msg)
             self.mailbox.push_event(msg)
         self.mailbox.notify()
+
+    def install_faults(self, scenario: Scenario) -> FaultInjector:
+        """Filter every subscription of this process through the scenario's faults (see
+        fleet.faults); Control(fault) messages add faults at run time from then on."""
+        inj = injector_for(scenario, self.name)
+        self._fault_scenario = scenario
+        self.faults = inj
+        self.node.fault_filter = inj
+        return inj
+
+    def _inject(self, msg: Control) -> None:
+        """A fault injected at run time (orchestrator.py inject): validated against the
+        scenario, applied from the latest simulated time this process has seen."""
+        if self.faults is None or self._fault_scenario is None:
+            return
+        try:
+            fault = validate_fault(self._fault_scenario, msg.payload)
+        except FleetError as exc:
+            print(f"{self.name}: injected fault rejected: {exc}", file=sys.stderr, flush=True)
+            return
+        self.faults.add(fault, start_s=self.faults.now_s)
 
     @property
     def stopping(self) -> bool:
@@ -203,7 +230,8 @@ class ProcessRuntime:
             traffic=self.node.traffic(),
             samples=samples or {},
             counters=counters or {},
-            extra=extra or {},
+            extra={**(extra or {}),
+                   **({"faults": self.faults.stats()} if self.faults is not None else {})},
         )
         self._metrics_pub.put(msg)
 

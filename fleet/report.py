@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from fleet.faults import AnyFault, faults_report
 from fleet.keys import Category
 from fleet.messages import ProcessMetrics, TrafficCount, Truth
 from fleet.safety import SafetyMonitor, SafetySample
@@ -218,6 +219,7 @@ def build_report(
     failed: list[dict[str, Any]],
     interrupted: bool,
     orchestrator_traffic: list[TrafficCount] | None = None,
+    injected: list[tuple[AnyFault, float]] | None = None,
 ) -> dict[str, Any]:
     """The report.json dictionary (names fixed by the runtime issue; others add keys)."""
     sim_t = float(last_truth.stamp) if last_truth is not None else 0.0
@@ -270,6 +272,12 @@ def build_report(
             metrics, sim_t, scenario=scenario, orchestrator_traffic=orchestrator_traffic
         ),
         "plant": {k: v for k, v in (plant.extra if plant is not None else {}).items()
-                  if k != "goal"},
+                  if k not in ("goal", "faults")},
         "metrics_from": sorted(metrics),
+        # scheduled faults, then those injected at run time (with the time they arrived)
+        "faults": faults_report(
+            [*scenario.faults, *(f for f, _ in injected or [])], metrics,
+            monitor.time_series(), monitor.edge_a, sim_t,
+            starts={len(scenario.faults) + j: t for j, (_, t) in enumerate(injected or [])},
+        ),
     }

@@ -33,8 +33,10 @@ from fleet.errors import (
     EXIT_PROCESS_FAILED,
     EXIT_SAFETY_VIOLATION,
     ConfigError,
+    FleetError,
     ProcessFailureError,
 )
+from fleet.faults import AnyFault, format_spec, validate_fault
 from fleet.figures import Trajectory
 from fleet.keys import Category, Keys
 from fleet.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
@@ -135,6 +137,8 @@ class Fleet:
         self.t_first_tick: float | None = None
         self.on_truth_hooks: list[Callable[[Truth], None]] = []
         self.last_sample: SafetySample | None = None
+        # faults injected at run time (orchestrator.py inject) and the sim time they arrived
+        self.injected: list[tuple[AnyFault, float]] = []
         self.own_traffic: list[TrafficCount] | None = None
 
     # -- Zenoh --------------------------------------------------------------------------
@@ -174,6 +178,8 @@ class Fleet:
         self.node.subscribe_raw(f"{self.keys.root}/metrics/*", on_metrics)
         self.node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
         self.ctl_pub = self.node.publisher(self.keys.control(), Category.CONTROL, "all")
+        self.node.subscribe(self.keys.control(), Control, Category.CONTROL, "inject",
+                            self._on_control)
         self.node.declare_alive()
 
     def _on_truth(self, msg: Truth) -> None:
@@ -193,6 +199,20 @@ class Fleet:
                 st.final = msg
         if msg.final:
             st.changed.set()
+
+    def _on_control(self, msg: Control) -> None:
+        """Record a fault injected at run time, from the latest simulated time (report)."""
+        if msg.command != "fault":
+            return
+        try:
+            fault = validate_fault(self.sc, msg.payload)
+        except FleetError as exc:
+            print(f"\ninjected fault rejected: {exc}", file=sys.stderr)
+            return
+        with self.state.lock:
+            now = self.state.last_truth.stamp if self.state.last_truth is not None else 0.0
+            self.injected.append((fault, float(now)))
+        print(f"\ninjected at t={now:.2f} s: {format_spec(fault)}", file=sys.stderr)
 
     def control(self, command: Literal["start", "stop", "fault"], **payload: Any) -> None:
         msg = Control(seq=self.ctl_pub.next_seq(), stamp=0.0, sender="orchestrator",
@@ -390,7 +410,7 @@ def main(cfg: RunConfig) -> int:
     3 safety violation, 4 goal not reached, 5 a process failed, 130 interrupted)."""
     if cfg.rate_factor <= 0:
         raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be > 0")
-    scenario = load_scenario(cfg.scenario, cfg.overrides)
+    scenario = load_scenario(cfg.scenario, cfg.overrides, cfg.extra_faults)
     out = Path(cfg.out_dir) if cfg.out_dir else default_out_dir(scenario)
     out.mkdir(parents=True, exist_ok=True)
     fleet = Fleet(cfg, scenario, out)
@@ -408,6 +428,10 @@ def main(cfg: RunConfig) -> int:
     t0 = time.monotonic()
     try:
         fleet.open()
+        if cfg.listen:
+            # what another terminal needs for `orchestrator.py inject` (docs/FAULTS.md)
+            print(f"run id {fleet.run_id}; router listening on {', '.join(cfg.listen)}",
+                  file=sys.stderr, flush=True)
         fleet.plan()
         fleet.launch()
         try:
@@ -457,6 +481,7 @@ def main(cfg: RunConfig) -> int:
                    for c in fleet.children.values()],
         failure=failure, failed=failed, interrupted=fleet._interrupted.is_set(),
         orchestrator_traffic=fleet.own_traffic,
+        injected=list(fleet.injected),
     )
     (out / "report.json").write_text(json.dumps(report, indent=2))
     # after report.json: a figure that fails to draw is a warning, never a lost report

@@ -37,6 +37,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, field_validator
 
 from fleet.errors import ScenarioError
+from fleet.faults import FAULT_KINDS, Fault, check_faults, parse_spec  # Fault: union on kind
 
 # Strict numbers: an int is a fine float, but a bool or a string is an error, never coerced.
 SFloat = Annotated[float, Strict()]
@@ -233,15 +234,6 @@ class Group(_Model):
         if controller.dissemination == "auto":
             return "direct" if self.leader_adjacent_to_all() else "consensus"
         return controller.dissemination
-
-
-class Fault(_Model):
-    """One scheduled fault (see docs/FAULTS.md; filled in by the faults work)."""
-
-    model_config = ConfigDict(extra="allow")
-    kind: str
-    at_s: SFloat = Field(default=0.0, ge=0)
-    duration_s: SFloat | None = None
 
 
 class Scenario(_Model):
@@ -533,6 +525,13 @@ def _from_validation_error(source: str, exc: ValidationError) -> ScenarioError:
     ctx = {k: (f"{v:g}" if isinstance(v, float) else v) for k, v in ctx.items()}
     rule = template.format(**ctx) if template else first["msg"]
     rule = rule.removeprefix("Value error, ")
+    # A fault's kind tag (faults[i].random_loss.p) is not a field: drop it from the path.
+    if len(loc) > 2 and loc[0] == "faults" and loc[2] in FAULT_KINDS:
+        loc = loc[:2] + loc[3:]
+    if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        loc = [*loc, "kind"]
+        first = {**first, "input": ctx.get("tag")}
+        rule = f"must be one of {list(FAULT_KINDS)}"
     path = _fmt_loc(loc)
     more = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
     if first["type"] == "missing":
@@ -647,8 +646,11 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str], source: str)
 # ------------------------------------------------------------------------------- loading
 
 
-def load_scenario(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
-    """Read a TOML scenario file, apply `--set PATH=VALUE` overrides, validate, derive.
+def load_scenario(
+    path: str | Path, overrides: Iterable[str] = (), faults: Iterable[str] = ()
+) -> Scenario:
+    """Read a TOML scenario file, apply `--set PATH=VALUE` overrides, append `--fault SPEC`
+    faults (fleet.faults.parse_spec), validate, derive.
     Every problem is a ScenarioError naming the file, the field, the value and the rule."""
     source = str(path)
     try:
@@ -662,6 +664,9 @@ def load_scenario(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
     data = apply_overrides(data, overrides, source)
+    specs = list(faults)
+    if specs:
+        data["faults"] = [*data.get("faults", []), *(parse_spec(s) for s in specs)]
     return scenario_from_data(data, source)
 
 
@@ -700,6 +705,7 @@ def resolve(scn: Scenario, source: str = "<scenario>") -> Scenario:
     groups = [_resolve_group(scn, g, k, fail) for k, g in enumerate(scn.groups)]
     out = scn.model_copy(update={"groups": groups})
     _check_placement(out, fail)
+    check_faults(out, fail)
     return out
 
 

@@ -20,6 +20,7 @@ import zenoh
 from pydantic import BaseModel
 
 from fleet.errors import TransportError
+from fleet.faults import DelayLine
 from fleet.keys import Category, Keys, qos
 from fleet.messages import Message, TrafficCount, decode, encode
 
@@ -183,6 +184,8 @@ class Node:
         self.keys = keys
         self.counters = Counters()
         self.fault_filter: FaultFilter = fault_filter or _AdmitAll()
+        # messages a delay fault holds back until this process's clock reaches them
+        self.delays = DelayLine()
         self._entities: list[Any] = []
         self._token: Any = None
 
@@ -204,7 +207,9 @@ class Node:
     ) -> None:
         """Subscribe to exactly `key`; decoded messages pass the fault filter, then reach
         `on_message`. Dropped ones are counted and given to `on_drop` (so a lockstep wait can
-        settle); delayed ones to `on_delay(msg, delay_s)` (the process schedules them)."""
+        settle); delayed ones to `on_delay(msg, delay_s)` when given, else they count as not
+        yet arrived (`on_drop` now) and reach `on_message` once `release_due(now_s)` passes
+        their stamp + delay (simulated time)."""
 
         def _cb(sample: zenoh.Sample) -> None:
             payload = sample.payload.to_bytes()
@@ -222,11 +227,23 @@ class Node:
             self.counters.add("received", category, peer, len(payload))
             if verdict > 0.0 and on_delay is not None:
                 on_delay(msg, verdict)
+            elif verdict > 0.0:
+                if on_drop is not None:
+                    on_drop(msg)
+                self.delays.hold(msg.stamp + verdict, on_message, msg)
             else:
                 on_message(msg)
 
         sub = self.session.declare_subscriber(key, _cb)
         self._entities.append(sub)
+
+    def release_due(self, now_s: float) -> int:
+        """Deliver every delayed message whose release time [s of simulated time] is at or
+        before now_s (the caller's clock), in release order. Returns how many."""
+        due = self.delays.due(now_s)
+        for deliver, msg in due:
+            deliver(msg)
+        return len(due)
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """A plain subscriber (recorder, traffic check): no decoding, no counting."""

@@ -288,6 +288,9 @@ class Plant:
         while not rt.stopping:
             if lockstep and step % spc == 0:
                 # Control tick `tick` just published: decide the commands held until the next.
+                # Commands a delay fault held back and now due count first (lockstep: they
+                # were received before this tick's wait could settle, so this is deterministic).
+                self.rt.node.release_due(step * self.dt)
                 self._lockstep_wait(tick)
                 if rt.stopping:
                     break
@@ -297,6 +300,7 @@ class Plant:
                 delay = wall0 + (step + 1) * step_wall - time.monotonic()
                 if delay > 0 and rt.wait_stop(delay):
                     break
+                self.rt.node.release_due(step * self.dt)
                 self._commands_at(step * self.dt, None)
                 if step % spc == 0 and tick >= 2:
                     self.rt.mailbox.forget_before(tick - 1)
@@ -360,6 +364,7 @@ def main(config: ProcessConfig) -> int:
     """Run the plant until the run ends and Control(stop) (or a signal) arrives."""
     scenario = config.load_scenario()
     with ProcessRuntime(config, role="plant") as rt:
+        rt.install_faults(scenario)
         plant = Plant(rt, scenario)
         plant.declare()
         rt.ready()

@@ -1,0 +1,72 @@
+"""`orchestrator.py inject`: apply a fault to a fleet that is already running (realtime).
+
+Connects to the run's Zenoh router, checks that the run exists (the orchestrator's
+liveliness token), validates the SPEC (fleet.faults.parse_spec; against the scenario too when
+given), and publishes Control(fault, {"spec": SPEC}) on the run's control key. Every process
+adds the fault to its filter from the latest simulated time it has seen; the orchestrator
+records it for the report (docs/FAULTS.md).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass
+
+from pydantic import TypeAdapter, ValidationError
+
+from fleet.errors import ConfigError, ScenarioError, TransportError
+from fleet.faults import Fault, format_spec, parse_spec, validate_fault
+from fleet.keys import Category, Keys
+from fleet.messages import Control
+from fleet.transport import Node, ZenohEndpoints, open_session, wait_matching
+
+# How long to wait for the run's processes to be matched by the control publisher [s].
+_MATCH_TIMEOUT_S = 5.0
+
+
+@dataclass(frozen=True)
+class InjectConfig:
+    """connect: router endpoints of the run (its `run --listen`); run: the run id; spec: the
+    fault in the compact syntax; scenario: optional scenario file to validate against."""
+
+    connect: tuple[str, ...]
+    run: str
+    spec: str
+    scenario: str | None = None
+
+
+def main(cfg: InjectConfig) -> int:
+    """Publish the fault; 0 on success, FleetError (exit 2/5) on bad input or no run."""
+    if not cfg.connect:
+        raise ConfigError("inject: --connect ENDPOINT is required (the run's --listen)")
+    data = parse_spec(cfg.spec)
+    if cfg.scenario is not None:
+        from fleet.scenario import load_scenario
+
+        fault = validate_fault(load_scenario(cfg.scenario), {"spec": cfg.spec}, "--fault")
+    else:
+        try:
+            fault = TypeAdapter(Fault).validate_python(data)
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            where = ".".join(str(p) for p in err["loc"][1:]) or "spec"
+            raise ScenarioError(f"--fault {cfg.spec!r}: {where}: {err['msg']}") from None
+    keys = Keys(cfg.run)
+    session = open_session(ZenohEndpoints(mode="client", connect=cfg.connect))
+    node = Node("inject", "inject", session, keys)
+    try:
+        replies = list(session.liveliness().get(keys.alive("orchestrator"), timeout=3.0))
+        if not any(r.ok is not None for r in replies):
+            raise TransportError(f"no run {cfg.run!r} behind {list(cfg.connect)} "
+                                 "(is `orchestrator.py run --run-id ... --listen ...` up?)")
+        pub = node.publisher(keys.control(), Category.CONTROL, "all")
+        wait_matching([pub], _MATCH_TIMEOUT_S)
+        pub.put(Control(seq=pub.next_seq(), stamp=0.0, sender="inject", command="fault",
+                        payload={"spec": cfg.spec}))
+        # BLOCK congestion control queues the put; give it a moment to leave the session.
+        time.sleep(0.2)
+    finally:
+        node.close()
+    print(f"injected into run {cfg.run}: {format_spec(fault)}", file=sys.stderr)
+    return 0
