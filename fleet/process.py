@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import signal
 import sys
 import threading
@@ -62,9 +63,9 @@ class ProcessConfig:
             text = Path(self.scenario_json).read_text()
         except OSError as exc:
             raise ConfigError(f"--scenario-json {self.scenario_json}: cannot read: {exc}") from exc
-        from fleet.scenario import scenario_from_json
+        from fleet.scenario import scenario_from_resolved_json
 
-        return scenario_from_json(text)
+        return scenario_from_resolved_json(text, source=self.scenario_json)
 
 
 def build_parser(prog: str, *, with_ident: bool = False) -> argparse.ArgumentParser:
@@ -229,11 +230,26 @@ class ProcessRuntime:
             pid=os.getpid(),
             traffic=self.node.traffic(),
             samples=samples or {},
-            counters=counters or {},
+            counters={**(counters or {}), "max_rss_kb": _max_rss_kb()},
             extra={**(extra or {}),
                    **({"faults": self.faults.stats()} if self.faults is not None else {})},
         )
         self._metrics_pub.put(msg)
+
+
+def _max_rss_kb() -> int:
+    """Peak resident memory of this process [KiB]: VmHWM of /proc/self/status.
+
+    Not getrusage's ru_maxrss: Linux carries that across fork+exec, so every child would
+    report the orchestrator's peak."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 def monotonic() -> float:

@@ -30,6 +30,18 @@ def _stats(samples: list[float], digits: int = 3) -> dict[str, float | None]:
     }
 
 
+def _memory(metrics: dict[str, ProcessMetrics]) -> dict[str, Any]:
+    """Peak resident memory [MiB] per process and the robot processes' median and max."""
+    per = {n: round(m.counters["max_rss_kb"] / 1024, 1)
+           for n, m in sorted(metrics.items()) if "max_rss_kb" in m.counters}
+    robots = [v for n, v in per.items() if n.startswith("robot-")]
+    return {
+        "max_rss_mib": per,
+        "robot_median_mib": round(float(np.median(robots)), 1) if robots else None,
+        "robot_max_mib": max(robots) if robots else None,
+    }
+
+
 def communication(
     metrics: dict[str, ProcessMetrics],
     sim_time_s: float,
@@ -214,6 +226,7 @@ def build_report(
     last_sample: SafetySample | None,
     wall_time_s: float,
     startup_s: float | None,
+    run_wall_s: float | None = None,
     processes: list[dict[str, Any]],
     failure: str | None,
     failed: list[dict[str, Any]],
@@ -245,6 +258,10 @@ def build_report(
         "sim_time_s": round(sim_t, 6),
         "wall_time_s": round(wall_time_s, 3),
         "startup_s": round(startup_s, 3) if startup_s is not None else None,
+        # Control(start) to the final ground truth: the speed of the simulation itself
+        "run_wall_s": round(run_wall_s, 3) if run_wall_s is not None else None,
+        "realtime_factor": round(sim_t / run_wall_s, 2) if run_wall_s else None,
+        "memory": _memory(metrics),
         "interrupted": interrupted,
         "failure": failure,
         "failed_processes": failed,

@@ -135,6 +135,8 @@ class Fleet:
         self._interrupted = threading.Event()
         self.t_launch = time.monotonic()
         self.t_first_tick: float | None = None
+        self.t_start: float | None = None  # Control(start) sent [monotonic s]
+        self.t_final: float | None = None  # final Truth received [monotonic s]
         self.on_truth_hooks: list[Callable[[Truth], None]] = []
         self.last_sample: SafetySample | None = None
         # faults injected at run time (orchestrator.py inject) and the sim time they arrived
@@ -197,6 +199,7 @@ class Fleet:
                 st.first_truth_wall = time.monotonic()
             if msg.final:
                 st.final = msg
+                self.t_final = time.monotonic()
         if msg.final:
             st.changed.set()
 
@@ -440,6 +443,7 @@ def main(cfg: RunConfig) -> int:
             failure = str(exc)
         if failure is None and not fleet._interrupted.is_set():
             t_up = time.monotonic()
+            fleet.t_start = t_up
             fleet.control("start")
             wall_budget = _wall_budget(cfg, scenario)
             while True:
@@ -476,6 +480,8 @@ def main(cfg: RunConfig) -> int:
         metrics=dict(fleet.state.metrics), final=fleet.state.final,
         last_truth=fleet.state.last_truth, last_sample=fleet.last_sample, wall_time_s=wall,
         startup_s=(first - fleet.t_launch) if first is not None else None,
+        run_wall_s=(fleet.t_final - fleet.t_start)
+        if fleet.t_final is not None and fleet.t_start is not None else None,
         processes=[{"name": c.name, "role": c.role,
                     "pid": c.proc.pid if c.proc else None, "exit_code": c.exit_code}
                    for c in fleet.children.values()],

@@ -691,6 +691,32 @@ def scenario_from_json(text: str | bytes, source: str = "<scenario json>") -> Sc
     return scenario_from_data(data, source)
 
 
+def scenario_from_resolved_json(text: str | bytes, source: str = "<resolved scenario>") -> Scenario:
+    """Load a scenario the orchestrator already resolved (fleet processes do this at start).
+
+    The schema is validated again (pydantic), but the derivations are not redone: they were
+    checked when the orchestrator loaded the file, and redoing them in every one of 100+
+    processes costs tens of MB of peak memory (the margin-ellipse search) and start-up time.
+    A file without its derived values is refused."""
+    try:
+        scn = Scenario.model_validate_json(text)
+    except ValidationError as exc:
+        raise _from_validation_error(source, exc) from None
+    for k, g in enumerate(scn.groups):
+        missing = [
+            name for name, v in (("edges", None if g.edges == "complete" else g.edges),
+                                 ("distances", g.distances), ("leader", g.leader),
+                                 ("ellipse.a", g.ellipse.a), ("ellipse.b", g.ellipse.b))
+            if v is None
+        ] + [f"robots.{r.id}.goal" for r in g.robots if r.goal is None]
+        if missing:
+            raise ScenarioError(
+                f"{source}: groups[{k}] ({g.id}) lacks derived values {missing}: "
+                "not a resolved scenario (write it with the orchestrator)"
+            )
+    return scn
+
+
 # ------------------------------------------------------------------------------ derivation
 
 
