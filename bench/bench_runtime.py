@@ -1,0 +1,99 @@
+"""Runtime benchmark: lockstep speed, control latency, start-up and memory of a whole fleet.
+
+Runs `orchestrator.py run` (real processes, real Zenoh) several times on one scenario and
+reports medians over the repetitions:
+- realtime factor: simulated seconds per wall second from Control(start) to the final truth
+  (target for paper_s1 lockstep: >= 10x);
+- control latency: own pose received to command published, p50/p99 over every control step
+  of every robot (target p99 <= 2 ms);
+- start-up: launch to the first ground-truth message (target <= 3 s);
+- peak resident memory of each robot process (VmHWM; target <= 60 MB).
+
+    .venv/bin/python -m bench.bench_runtime --runs 5 --write BENCHMARKS.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from bench._md import machine, replace_section
+
+ROOT = Path(__file__).resolve().parent.parent
+HEADING = "Runtime (lockstep fleet)"
+
+
+def one_run(scenario: str, out: Path, record: bool, extra: list[str]) -> dict[str, Any]:
+    cmd = [sys.executable, str(ROOT / "orchestrator.py"), "run", scenario, "--out", str(out),
+           "--no-progress", *([] if record else ["--no-record"]), *extra]
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
+    if p.returncode != 0:
+        raise SystemExit(f"run failed ({p.returncode}): {p.stderr[-2000:]}")
+    return dict(json.loads((out / "report.json").read_text()))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="scenarios/paper_s1.toml")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--record", action="store_true", help="keep the recorder on")
+    ap.add_argument("--write", type=Path, default=None)
+    a = ap.parse_args(argv)
+    info = machine()
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        for i in range(a.runs):
+            r = one_run(a.scenario, Path(d) / f"r{i}", a.record, [])
+            rows.append(r)
+            print(f"run {i}: factor {r['realtime_factor']}x, start-up {r['startup_s']} s, "
+                  f"latency p99 {r['control_latency_ms']['p99']} ms", file=sys.stderr)
+
+    def med(key: str, sub: str | None = None) -> float:
+        vals = [r[key][sub] if sub else r[key] for r in rows]
+        return float(statistics.median(vals))
+
+    factor = med("realtime_factor")
+    lat50 = med("control_latency_ms", "median")
+    lat99 = med("control_latency_ms", "p99")
+    start = med("startup_s")
+    mem = med("memory", "robot_max_mib")
+    sim = rows[0]["sim_time_s"]
+    verdict = {
+        "factor": "met" if factor >= 10 else "NOT met",
+        "latency": "met" if lat99 <= 2.0 else "NOT met",
+        "startup": "met" if start <= 3.0 else "NOT met",
+        "memory": "met" if mem <= 60 else "NOT met",
+    }
+    body = f"""Command: `.venv/bin/python -m bench.bench_runtime --scenario {a.scenario} --runs \
+{a.runs}{' --record' if a.record else ''} --write BENCHMARKS.md`
+
+Machine: {info}. Shared and noisy: medians over {a.runs} runs made one after another.
+Each run: {len(rows[0]['processes'])} OS processes, {sim:.1f} s of simulated time, lockstep,
+recorder {'on' if a.record else 'off'}.
+
+| figure | median over runs | target | |
+|---|---:|---:|---|
+| realtime factor (sim s / wall s, start to goal) | {factor:.1f}x | >= 10x | {verdict['factor']} |
+| control latency p50 (pose in -> command out) | {lat50:.2f} ms | | |
+| control latency p99 | {lat99:.2f} ms | <= 2 ms | {verdict['latency']} |
+| start-up (launch -> first ground truth) | {start:.2f} s | <= 3 s | {verdict['startup']} |
+| peak RSS of a robot process (VmHWM) | {mem:.1f} MiB | <= 60 MB | {verdict['memory']} |
+
+Per run (factor, start-up s, latency p99 ms): {', '.join(
+    f"({r['realtime_factor']}, {r['startup_s']}, {r['control_latency_ms']['p99']})"
+    for r in rows)}.
+"""
+    print(body)
+    if a.write is not None:
+        replace_section(a.write, HEADING, body)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
