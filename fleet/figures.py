@@ -180,6 +180,10 @@ def plot_trajectories(sc: Scenario, t: FloatArray, poses: FloatArray, path: Path
         if k == 0:
             handles, labels = ax.get_legend_handles_labels()
     if times.size:
+        # groups first, then the shared symbols
+        gids = {g.id for g in sc.groups}
+        order = sorted(range(len(labels)), key=lambda i: (labels[i] not in gids, i))
+        handles, labels = [handles[i] for i in order], [labels[i] for i in order]
         fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8,
                    frameon=False)
     fig.suptitle(f"{sc.name}: look-ahead point tracks and formations (solid), goal formations "

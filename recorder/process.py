@@ -1,9 +1,13 @@
 """The recorder process: every message of a run into ``<out>/run.mcap``, plus Foxglove views.
 
-One raw subscriber on ``fleet/<run>/**`` (the only process allowed one). The Zenoh callback
-only copies (key, payload, receive time) into a bounded queue; a writer thread owns the MCAP
-writer, derives the visual topics (see `recorder.foxglove`) and writes. The file is finalised
-(summary and footer) on Control(stop), SIGINT or SIGTERM; a peer dying does not stop it.
+One raw subscriber on ``fleet/<run>/**`` (the only process allowed one), with a Zenoh FIFO
+channel instead of a Python callback: Zenoh's threads queue samples without taking the GIL,
+and the writer thread drains the channel in batches every `poll_s` (tens of wake-ups per
+second instead of one per message). The writer thread owns the MCAP writer and writes every
+message as received; the visual topics (see `recorder.foxglove`) are derived from the kept
+truth/telemetry payloads when the file is finalised (`defer_views`), so the run itself pays
+only for raw writes. The file is finalised (views, summary, footer) on Control(stop), SIGINT
+or SIGTERM; a peer dying does not stop it.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 
@@ -33,8 +37,9 @@ RECORDING_NAME = "run.mcap"
 # A Zenoh callback waits at most this long for room in a full queue before dropping [s]:
 # back-pressure instead of unbounded memory, but never a hang at shutdown.
 _PUT_TIMEOUT_S = 1.0
-# How long the writer thread sleeps waiting for work before checking for shutdown [s].
-_POLL_S = 0.1
+# How long the writer thread sleeps between drains of the receive channel [s]: batching is
+# what makes the recorder cheap; log_time is therefore the drain time (<= this after receipt).
+_POLL_S = 0.02
 # `"stamp":<number>` in a fleet message: read without parsing the whole JSON.
 _STAMP_RE = re.compile(rb'"stamp":(-?[0-9.eE+-]+)')
 _SENTINEL = None
@@ -50,7 +55,10 @@ class RecorderConfig:
     metrics) until `quiet_s` [s, wall] pass without one, at most `linger_s` [s, wall];
     queue_max: bound of the receive queue [messages]; nice: added to the process's
     scheduling niceness (the recorder is an observer: under CPU contention the control loop's
-    processes go first, the recorder catches up while they wait; 0 = unchanged)."""
+    processes go first, the recorder catches up while they wait; 0 = unchanged);
+    defer_views: derive /scene and the plots at finalisation instead of during the run;
+    poll_s: period of the batch drain [s, wall]; intake: "fifo" (Zenoh FIFO channel drained
+    in batches) or "callback" (a Python callback per message into a queue; for comparison)."""
 
     process: ProcessConfig
     out_dir: str
@@ -59,6 +67,9 @@ class RecorderConfig:
     quiet_s: float = 0.2
     queue_max: int = 100_000
     nice: int = 10
+    defer_views: bool = True
+    poll_s: float = _POLL_S
+    intake: Literal["fifo", "callback"] = "fifo"
 
     @property
     def path(self) -> Path:
@@ -90,6 +101,8 @@ class Recorder:
         *,
         scene_hz: float,
         queue_max: int,
+        defer_views: bool = False,
+        poll_s: float = _POLL_S,
     ) -> None:
         self.writer = writer
         self.keys = writer.keys
@@ -104,6 +117,15 @@ class Recorder:
         self.derived = 0
         self.max_queue = 0
         self.error: BaseException | None = None
+        self.defer_views = defer_views
+        self._poll_s = poll_s
+        # (key, payload, log_ns) of the truth/telemetry messages the views need, kept until
+        # finalisation when defer_views is set
+        self._deferred: list[tuple[str, bytes, int, float | None]] = []
+        self._channel: Any = None
+        self._subscriber: Any = None
+        self._closing = threading.Event()
+        self.metrics_seen: set[str] = set()
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
 
     # -- Zenoh side ------------------------------------------------------------------------
@@ -117,6 +139,32 @@ class Recorder:
         except queue.Full:
             self.dropped += 1
 
+    def attach(self, subscriber: Any) -> None:
+        """Pull from a Zenoh subscriber declared with a FifoChannel handler (`try_recv`)
+        instead of receiving `on_sample` callbacks. Call before `start`."""
+        self._subscriber = subscriber
+        # the handler outlives the subscriber: after undeclare it still yields what was queued
+        self._channel = subscriber.handler
+
+    def _drain(self, max_n: int | None = 2000) -> int:
+        """Handle what is queued in the attached channel (at most `max_n`, so that a
+        saturated channel still lets the loop see a close); returns how many."""
+        n = 0
+        ch = self._channel
+        while max_n is None or n < max_n:
+            try:
+                sample = ch.try_recv()
+            except zenoh.ZError:  # empty and closed (subscriber undeclared)
+                break
+            if sample is None:
+                break
+            self.handle(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+            n += 1
+        if n:
+            self.last_rx = time.monotonic()
+            self.max_queue = max(self.max_queue, n)
+        return n
+
     # -- writer thread ---------------------------------------------------------------------
     def start(self) -> None:
         self._thread.start()
@@ -126,6 +174,15 @@ class Recorder:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        if self._channel is not None:
+            try:
+                while not self._closing.is_set():
+                    if not self._drain():
+                        self._closing.wait(self._poll_s)
+                self._drain(max_n=None)
+            except BaseException as exc:  # recorded; the main thread still finalises the file
+                self.error = exc
+            return
         try:
             while True:
                 try:
@@ -144,16 +201,41 @@ class Recorder:
         stamp = stamp_of(payload)
         cat = self.writer.write_sample(key, payload, log_ns, stamp)
         self.received += 1
+        if cat == Category.METRICS:
+            self.metrics_seen.add(key.rsplit("/", 1)[-1])
+        if self.builder is None:
+            return
+        if self.defer_views:
+            if cat == Category.TELEMETRY or (
+                cat == Category.TRUTH
+                and stamp is not None
+                and (stamp >= self._next_scene or b'"final":true' in payload)
+            ):
+                if cat == Category.TRUTH and stamp is not None:
+                    self._next_scene = stamp + self._scene_period * (1 - 1e-6)
+                self._deferred.append((key, payload, log_ns, stamp))
+            return
+        self._derive(key, payload, log_ns, stamp, cat)
+
+    def _derive(
+        self, key: str, payload: bytes, log_ns: int, stamp: float | None, cat: str,
+        *, decimate: bool = True,
+    ) -> None:
+        """Write the views one truth/telemetry message triggers (`decimate`: apply the scene
+        rate here; deferred messages were decimated when they were kept)."""
         if self.builder is None:
             return
         if cat == Category.TRUTH:
-            if stamp is None or (stamp < self._next_scene and b'"final":true' not in payload):
+            if decimate and (
+                stamp is None or (stamp < self._next_scene and b'"final":true' not in payload)
+            ):
                 return
             try:
                 truth = decode(Truth, payload, key=key)
             except TransportError:
                 return
-            self._next_scene = truth.stamp + self._scene_period * (1 - 1e-6)
+            if decimate:
+                self._next_scene = truth.stamp + self._scene_period * (1 - 1e-6)
             pub = sim_ns(truth.stamp)
             self.writer.write_json(
                 foxglove.SCENE_TOPIC,
@@ -188,12 +270,20 @@ class Recorder:
             self.derived += 1
 
     # -- end -------------------------------------------------------------------------------
-    def linger(self, quiet_s: float, max_s: float) -> None:
-        """Keep recording until `quiet_s` pass without a message, at most `max_s` [s]."""
+    def linger(self, quiet_s: float, max_s: float, expected: set[str] | None = None) -> None:
+        """Keep recording at most `max_s` [s]: until the metrics of every process in
+        `expected` are recorded or, without `expected`, until `quiet_s` pass without a
+        message. (Processes publish metrics when their loop notices the stop, which can take
+        longer than a quiet period; a dead one never does, hence the bound.)"""
         deadline = time.monotonic() + max_s
         while True:
             now = time.monotonic()
-            if now >= deadline or now - self.last_rx >= quiet_s:
+            if now >= deadline:
+                return
+            if expected is not None:
+                if expected <= self.metrics_seen:
+                    return
+            elif now - self.last_rx >= quiet_s:
                 return
             time.sleep(min(quiet_s / 4, deadline - now))
 
@@ -201,7 +291,16 @@ class Recorder:
         """Stop accepting, write what is queued, finalise the file (always closes it)."""
         self._accepting = False
         try:
-            if self._thread.is_alive():
+            if self._channel is not None:
+                # no new samples from here on; the thread drains what is queued, then ends
+                with contextlib.suppress(Exception):
+                    self._subscriber.undeclare()
+                self._closing.set()
+                if self._thread.is_alive():
+                    self._thread.join()
+                else:
+                    self._drain(max_n=None)
+            elif self._thread.is_alive():
                 # The sentinel queues behind everything received: nothing is lost.
                 self._queue.put(_SENTINEL)
                 self._thread.join()
@@ -214,8 +313,16 @@ class Recorder:
                         break
                     if item is not _SENTINEL:
                         self.handle(*item)
+            self._derive_deferred()
         finally:
             self.writer.finish(extra)
+
+    def _derive_deferred(self) -> None:
+        """Write the views of the messages kept during the run (defer_views)."""
+        deferred, self._deferred = self._deferred, []
+        for key, payload, log_ns, stamp in deferred:
+            cat = Category.TRUTH if key.endswith("/plant/truth") else Category.TELEMETRY
+            self._derive(key, payload, log_ns, stamp, cat, decimate=False)
 
     def summary(self) -> dict[str, Any]:
         """Counts for the final metrics: messages/bytes by category, drops, queue peak."""
@@ -257,14 +364,27 @@ def main(config: RecorderConfig) -> int:
             foxglove.SceneBuilder(scenario),
             scene_hz=config.scene_hz,
             queue_max=config.queue_max,
+            defer_views=config.defer_views,
+            poll_s=config.poll_s,
         )
-        rec.start()
+        # Every fleet process publishes its metrics at stop; once all are recorded there is
+        # nothing left to wait for.
+        expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
         try:
-            rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
+            if config.intake == "fifo":
+                sub = rt.node.session.declare_subscriber(
+                    rt.keys.everything(), zenoh.handlers.FifoChannel(config.queue_max)
+                )
+                rt.node._entities.append(sub)
+                rec.attach(sub)
+                rec.start()
+            else:
+                rec.start()
+                rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
             rt.ready()
             while not rt.stopping and rec.alive:
                 rt.wait_stop(0.5)
-            rec.linger(config.quiet_s, config.linger_s)
+            rec.linger(config.quiet_s, config.linger_s, expected)
         finally:
             rec.close({"dropped": str(rec.dropped), "ended_by": "stop" if rt.stopping else "error"})
         info = rec.summary()
@@ -292,6 +412,12 @@ def build_recorder_parser() -> argparse.ArgumentParser:
     p.add_argument("--linger", type=float, default=1.0, help="max wait for late messages [s]")
     p.add_argument("--quiet", type=float, default=0.2, help="quiet period ending the wait [s]")
     p.add_argument("--nice", type=int, default=10, help="niceness increment (0 = none)")
+    p.add_argument("--live-views", action="store_true",
+                   help="derive /scene and plots during the run (default: at finalisation)")
+    p.add_argument("--intake", choices=["fifo", "callback"], default="fifo",
+                   help="fifo: Zenoh FIFO channel drained in batches; callback: one Python "
+                   "callback per message")
+    p.add_argument("--poll", type=float, default=_POLL_S, help="batch drain period [s]")
     return p
 
 
@@ -303,6 +429,9 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
         linger_s=args.linger,
         quiet_s=args.quiet,
         nice=args.nice,
+        defer_views=not args.live_views,
+        intake=args.intake,
+        poll_s=args.poll,
     )
 
 

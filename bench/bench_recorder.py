@@ -1,0 +1,124 @@
+"""What the recorder adds to the wall time of a lockstep run: paired runs with and without it.
+
+Each repetition runs the same scenario (`orchestrator.py run ... --no-figures`) once with
+`--no-record` and once recording run.mcap, in alternating order (so a load change on the
+shared machine hits both arms alike), and keeps from each run's report.json:
+- run phase = wall_time_s - startup_s: from the first ground truth to the end of the stop
+  (every process, the recorder included, has exited; its file is finalised);
+- total = the whole `orchestrator.py run` command (start-up included).
+Medians over the repetitions and the overhead (recorder / none - 1) are printed as a markdown
+section; `--write BENCHMARKS.md` replaces the section "Recording overhead".
+`--baseline-rev REV` adds a third arm: the recorder of an older git revision (a temporary
+`git worktree`), to show the change.
+
+Usage: .venv/bin/python -m bench.bench_recorder [--scenario scenarios/paper_s1.toml]
+       [--duration 20] [--reps 5] [--baseline-rev REV] [--write BENCHMARKS.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+SECTION = "## Recording overhead"
+
+
+def _one(root: Path, scenario: str, duration: float, record: bool, out: Path,
+         figures_flag: bool) -> tuple[float, float]:
+    cmd = [sys.executable, str(root / "orchestrator.py"), "run", scenario,
+           "--set", f"duration_s={duration}", "--no-progress", "--out", str(out)]
+    if figures_flag:
+        cmd.append("--no-figures")
+    if not record:
+        cmd.append("--no-record")
+    t0 = time.monotonic()
+    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
+    total = time.monotonic() - t0
+    rp = out / "report.json"
+    if not rp.exists():
+        raise SystemExit(f"run failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    r = json.loads(rp.read_text())
+    if r.get("failure"):
+        raise SystemExit(f"run failed: {r['failure']}")
+    return float(r["wall_time_s"]) - float(r["startup_s"] or 0.0), total
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", default="scenarios/paper_s1.toml")
+    ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
+    ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--baseline-rev", default=None, help="also time this revision's recorder")
+    ap.add_argument("--write", type=Path, default=None, help="markdown file to update")
+    a = ap.parse_args(argv)
+    scenario = str((ROOT / a.scenario).resolve()) if not Path(a.scenario).is_absolute() \
+        else a.scenario
+    tmp = Path(tempfile.mkdtemp(prefix="bench_recorder-"))
+    arms: list[tuple[str, Path, bool, bool]] = [
+        ("no recorder", ROOT, False, True),
+        ("recorder (this revision)", ROOT, True, True),
+    ]
+    if a.baseline_rev:
+        wt = tmp / "baseline"
+        subprocess.run(["git", "worktree", "add", "--detach", str(wt), a.baseline_rev],
+                       cwd=ROOT, check=True, capture_output=True)
+        arms.append((f"recorder at {a.baseline_rev}", wt, True, False))
+    results: dict[str, list[tuple[float, float]]] = {name: [] for name, *_ in arms}
+    try:
+        for rep in range(a.reps):
+            order = arms if rep % 2 == 0 else list(reversed(arms))
+            for name, root, record, fig in order:
+                out = tmp / f"{re.sub(r'[^a-z0-9]+', '_', name)}-{rep}"
+                results[name].append(_one(root, scenario, a.duration, record, out, fig))
+                print(f"rep {rep} {name}: run phase {results[name][-1][0]:.2f} s, total "
+                      f"{results[name][-1][1]:.2f} s", file=sys.stderr, flush=True)
+    finally:
+        if a.baseline_rev:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "baseline")],
+                           cwd=ROOT, capture_output=True)
+    base_run = float(np.median([r[0] for r in results["no recorder"]]))
+    base_tot = float(np.median([r[1] for r in results["no recorder"]]))
+    rows = ["| arm | run phase median [s] | overhead | total median [s] | overhead |",
+            "|---|---:|---:|---:|---:|"]
+    for name, *_ in arms:
+        run_m = float(np.median([r[0] for r in results[name]]))
+        tot_m = float(np.median([r[1] for r in results[name]]))
+        rows.append(f"| {name} | {run_m:.2f} | {100 * (run_m / base_run - 1):+.1f} % | "
+                    f"{tot_m:.2f} | {100 * (tot_m / base_tot - 1):+.1f} % |")
+    rel = a.scenario if not Path(a.scenario).is_absolute() else scenario
+    cmd = (f".venv/bin/python -m bench.bench_recorder --scenario {rel} --duration "
+           f"{a.duration:g} --reps {a.reps}"
+           + (f" --baseline-rev {a.baseline_rev}" if a.baseline_rev else "")
+           + " --write BENCHMARKS.md")
+    section = "\n".join([
+        SECTION, "",
+        f"Command: `{cmd}`", "",
+        f"{time.strftime('%Y-%m-%d')}, lockstep, {Path(rel).name} with {a.duration:g} s of "
+        f"simulated time, {a.reps} paired repetitions (alternating order), 2-core shared "
+        "machine. Run phase = report.json wall_time_s - startup_s (first ground truth to the "
+        "end of the stop, recorder finalised); total = the whole command.", "",
+        *rows, "",
+    ])
+    print(section)
+    if a.write is not None:
+        path = a.write
+        text = path.read_text() if path.exists() else "# Benchmarks\n"
+        pat = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
+        text = pat.sub(lambda _m: section + "\n", text) if pat.search(text) \
+            else text.rstrip("\n") + "\n\n" + section
+        path.write_text(text.rstrip("\n") + "\n")
+        print(f"updated {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
