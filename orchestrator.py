@@ -42,6 +42,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--lockstep-timeout", type=float, default=10.0,
                    help="seconds a lockstep wait may block before a peer counts as lost")
     r.add_argument("--run-id", default=None, help="key-expression chunk naming the run")
+    r.add_argument("--restart", choices=["never", "always", "on-failure"], default="never",
+                   help="restart a robot process that dies during the run (docs/FAILURES.md)")
+    r.add_argument("--max-restarts", type=int, default=3, metavar="N",
+                   help="at most N restarts per robot (default 3)")
     r.add_argument("--no-figures", action="store_true",
                    help="no PNG figures (report.md is still written)")
     r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
@@ -92,6 +96,7 @@ def _run_config(args: argparse.Namespace) -> object:
         rate_factor=args.rate_factor, out_dir=args.out, connect=tuple(args.connect),
         listen=tuple(args.listen), record=not args.no_record, progress=not args.no_progress,
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
+        restart=args.restart, max_restarts=args.max_restarts,
         figures=not args.no_figures, extra_faults=tuple(args.faults),
     )
 

@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Hashable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -30,6 +31,17 @@ from agents.control import (
     nominal_input,
     unicycle_from_point_velocity,
     update_still_timer,
+)
+from agents.trust import (
+    POSE,
+    DataAges,
+    TrustLimits,
+    decide,
+    default_max_age,
+    ellipse_source,
+    enlarge_ellipse,
+    neighbour_source,
+    point_speed_bound,
 )
 from fleet.errors import FleetError
 from fleet.keys import Category
@@ -47,6 +59,7 @@ from fleet.messages import (
 )
 from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
 from fleet.scenario import Scenario
+from fleet.supervision import dissemination_path_after, elect_leader
 from fleet.transport import Publisher
 from leader.role import PACK_LEN, LeaderRole, pack, unpack
 
@@ -86,6 +99,7 @@ class _Stats:
     ticks: int = 0
     max_slack: float = 0.0
     nudges: int = 0
+    held: int = 0
 
 
 class Robot:
@@ -121,13 +135,7 @@ class Robot:
         # all_pairs baseline) there is nothing to estimate, so no consensus traffic.
         self.needs_consensus = bool(self.others) and not self.all_pairs
         self.qp = QPWorkspace()
-        self.leader: LeaderRole | None = None
-        if self.is_leader:
-            lr = scenario.robot_by_id(self.group.leader)  # type: ignore[arg-type]
-            self.leader = LeaderRole(
-                self.group.id, float(lr.theta_form or 0.0), float(self.group.ellipse.a or 0),
-                float(self.group.ellipse.b or 0), rate_window=ctl.ellipse_rate_window,
-            )
+        self.leader: LeaderRole | None = self._leader_role() if self.is_leader else None
         self.goal = np.asarray(self.me.goal, dtype=float)
         self.dt = 1.0 / scenario.rates.control_hz
         self.stats = _Stats()
@@ -139,6 +147,29 @@ class Robot:
         self._pose_lock = threading.Lock()
         self._dead_version = 0
         self._dead_lock = threading.Lock()
+        # failures (docs/FAILURES.md): data ages and the trust policy; peers not waited for
+        # until they answer again; the current leader of every group and since which tick
+        hz, lat = scenario.rates.control_hz, scenario.noise.latency_s
+        rm = scenario.robot
+        self.limits = TrustLimits(
+            max_age_s=ctl.max_data_age_s if ctl.max_data_age_s is not None
+            else default_max_age(hz, lat),
+            expected_ellipse_age_s=lat + 1.0 / hz,
+            speed_bound_m_s=point_speed_bound(rm.v_max, rm.omega_max, rm.lookahead_m, ctl.u_box),
+        )
+        sources = [POSE, *(neighbour_source(n) for n in self.neigh_ids)]
+        if not self.all_pairs:
+            sources += [ellipse_source(g.id) for g in self.others]
+        self.ages = DataAges(sources)
+        self._margins: dict[str, float] = {}
+        self.unresponsive: set[str] = set()
+        self._watched: set[str] = set()
+        self._seen_dead: set[str] = set()
+        self.leaders: dict[str, str | None] = {g.id: g.leader for g in scenario.groups}
+        self._leader_since: dict[str, int] = {}
+        self.leader_changes: list[dict[str, object]] = []
+        self._reset_consensus = False
+        self._leading_subs = False
         self.still_s = 0.0
         # consensus state: centroid (2,) and one packed vector per other group
         self.x_c: FloatArray | None = None
@@ -205,7 +236,6 @@ class Robot:
                 self._sub_slot(
                     keys.consensus(gid, nid), Consensus, Category.CONSENSUS, nid, ("cons", nid)
                 )
-            self._watch(f"robot-{nid}")
         if self.all_pairs:
             self.pubs["ap"] = node.publisher(
                 keys.all_pairs(gid, rid), Category.ALL_PAIRS, "other-groups"
@@ -219,27 +249,50 @@ class Robot:
                         ("ap", r.id),
                     )
                     self._watch(f"robot-{r.id}")
-        elif self.is_leader and self.others:
+        elif self.others:
+            # Every member can become its group's leader (docs/FAILURES.md): the group-level
+            # publishers exist from the start (idle unless leading), so that a new leader's
+            # first ellipse reaches subscribers that already exist on the same key.
             self.pubs["ell"] = node.publisher(keys.ellipse(gid), Category.ELLIPSE, "leaders")
-            must_match.append(self.pubs["ell"])
-            for og in self.others:
-                self._sub_slot(
-                    keys.ellipse(og.id), Ellipse, Category.ELLIPSE, f"leader:{og.id}",
-                    ("ell", og.id),
-                )
-                self._watch(f"robot-{og.leader}")
             if self.path == "direct" and self.n_k > 1:
                 self.pubs["dis"] = node.publisher(
                     keys.dissemination(gid), Category.DISSEMINATION, f"group:{gid}"
                 )
-                must_match.append(self.pubs["dis"])
-        elif self.path == "direct" and self.others:
-            self._sub_slot(
-                keys.dissemination(gid), Dissemination, Category.DISSEMINATION,
-                f"leader:{gid}", ("dis",),
-            )
-            self._watch(f"robot-{self.group.leader}")
+            if self.is_leader:
+                must_match.append(self.pubs["ell"])
+                if "dis" in self.pubs:
+                    must_match.append(self.pubs["dis"])
+                self._lead_subscriptions()
+            elif self.path == "direct":
+                self._sub_slot(
+                    keys.dissemination(gid), Dissemination, Category.DISSEMINATION,
+                    f"leader:{gid}", ("dis",),
+                )
+            for og in self.others:
+                for r in og.robots:
+                    self._watch(f"robot-{r.id}")
+        for r in self.group.robots:
+            if r.id != rid:
+                self._watch(f"robot-{r.id}")
         return must_match
+
+    def _leader_role(self) -> LeaderRole:
+        g = self.group
+        return LeaderRole(
+            g.id, float(self.me.theta_form or 0.0), float(g.ellipse.a or 0),
+            float(g.ellipse.b or 0), rate_window=self.sc.controller.ellipse_rate_window,
+        )
+
+    def _lead_subscriptions(self) -> None:
+        """Subscribe to the other leaders' ellipses (once: kept after stepping down)."""
+        if self._leading_subs:
+            return
+        self._leading_subs = True
+        for og in self.others:
+            self._sub_slot(
+                self.rt.keys.ellipse(og.id), Ellipse, Category.ELLIPSE, f"leader:{og.id}",
+                ("ell", og.id),
+            )
 
     def _sub_slot(
         self, key: str, model: type[Message], cat: Category, peer: str, slot: Hashable
@@ -257,13 +310,23 @@ class Robot:
     def _watch(self, process: str) -> None:
         """Follow a peer's liveliness so lockstep waits never block on a dead process."""
 
+        if process in self._watched:
+            return
+        self._watched.add(process)
+        members = set(self.group.member_ids())
+
         def on_live(sample: zenoh.Sample) -> None:
-            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            rid = str(sample.key_expr).rsplit("/", 1)[-1].removeprefix("robot-")
             with self._dead_lock:
                 if sample.kind == zenoh.SampleKind.DELETE:
-                    self.dead.add(name.removeprefix("robot-"))
-                else:
-                    self.dead.discard(name.removeprefix("robot-"))
+                    self.dead.add(rid)
+                elif rid in self.dead:
+                    # A restarted peer: not waited for until it answers a recent tick; its
+                    # group starts a fresh consensus (its old estimates died with it).
+                    self.dead.discard(rid)
+                    self.unresponsive.add(rid)
+                    if rid in members:
+                        self._reset_consensus = True
                 self._dead_version += 1
             self.rt.mailbox.notify()
 
@@ -280,7 +343,14 @@ class Robot:
         deadline passes or the run stops. Counts and returns what is missing."""
         while True:
             v0 = self._dead_version
-            live = [s for s, peer in slots.items() if peer not in self.dead]
+            with self._dead_lock:
+                for s, peer in slots.items():
+                    if peer in self.unresponsive:
+                        m = self.rt.mailbox.latest(s)
+                        if m is not None and m.tick >= tick - 2:
+                            self.unresponsive.discard(peer)  # answering again: rejoins
+                skip = self.dead | self.unresponsive
+            live = [s for s, peer in slots.items() if peer not in skip]
             missing = self.rt.mailbox.wait_settled(
                 live, tick, rnd, timeout_s=max(0.0, deadline - time.monotonic()),
                 abort=lambda v0=v0: self._dead_version != v0 or self.rt.stopping,  # type: ignore[misc]
@@ -292,10 +362,50 @@ class Robot:
             if missing and self.lockstep and not self.rt.stopping:
                 print(
                     f"{self.rt.name}: tick {tick} round {rnd}: no {cat} from "
-                    f"{[slots[s] for s in missing]} within the lockstep timeout",
+                    f"{[slots[s] for s in missing]} within the lockstep timeout: not "
+                    "waiting for them until they answer again",
                     file=sys.stderr,
                 )
+                with self._dead_lock:
+                    self.unresponsive.update(slots[s] for s in missing)
             return missing
+
+    def _settled(self, group: str, k: int) -> bool:
+        """False for the first ticks after `group`'s leader changed: the new leader's
+        messages are not waited for yet (its subscriptions may be younger than them)."""
+        return k >= self._leader_since.get(group, -(10**9)) + 3
+
+    def _supervise(self, k: int, now: float) -> None:
+        """Re-elect leaders when the set of dead robots changed (docs/FAILURES.md)."""
+        with self._dead_lock:
+            dead = set(self.dead)
+        if dead != self._seen_dead and not self.all_pairs:
+            self._seen_dead = dead
+            for g in self.sc.groups:
+                new = elect_leader(g, dead, self.sc.robot.lookahead_m)
+                if new != self.leaders[g.id]:
+                    self.leader_changes.append({"group": g.id, "from": self.leaders[g.id],
+                                                "to": new, "tick": k, "sim_time_s": now})
+                    self.leaders[g.id] = new
+                    self._leader_since[g.id] = k
+            mine = self.leaders[self.group.id] == self.id
+            if mine and self.leader is None and self.others:
+                self.leader = self._leader_role()
+                for e in self.known.values():
+                    self.leader.receive(e, -1)
+                self._lead_subscriptions()
+            elif not mine:
+                self.leader = None
+            self.is_leader = mine
+            own = self.leaders[self.group.id]
+            if own is not None and self.path != "consensus":
+                self.path = dissemination_path_after(self.group, own, dead, self.sc.controller)
+        for g in self.others:
+            if self.leaders.get(g.id) is None:
+                # every robot of g is dead, hence braked by the plant: its last ellipse stays
+                # valid (a margin of one control period of motion)
+                self.ages.seen(ellipse_source(g.id),
+                               now - self.limits.expected_ellipse_age_s - self.dt)
 
     def _deadline(self) -> float:
         if self.lockstep:
@@ -306,10 +416,13 @@ class Robot:
     # -- one control tick -----------------------------------------------------------------
     def step(self, pose: Pose, t_recv: float) -> None:
         k, t = pose.tick, pose.stamp
+        now = k * self.dt
+        self.ages.seen(POSE, t)
+        self._supervise(k, now)
         mb = self.rt.mailbox
         deadline = self._deadline()
         p = lookahead_point((pose.x, pose.y, pose.phi), self.sc.robot.lookahead_m)
-        hdr = {"stamp": t, "tick": k, "sender": self.rt.name}
+        hdr: dict[str, Any] = {"stamp": t, "tick": k, "sender": self.rt.name}
         st = self.pubs["state"]
         st.put(State(seq=st.next_seq(), robot=self.id, point=(p[0], p[1]), **hdr))
         if self.all_pairs:
@@ -320,23 +433,34 @@ class Robot:
         # 2-3: inter-group knowledge (ellipses of tick k-1) and dissemination
         if self.leader is not None:
             if k >= 1 and self.others:
-                slots: dict[Hashable, str] = {("ell", g.id): str(g.leader) for g in self.others}
+                slots: dict[Hashable, str] = {
+                    ("ell", g.id): str(self.leaders[g.id]) for g in self.others
+                    if self._settled(g.id, k) and self._settled(self.group.id, k)
+                }
                 self._wait(slots, k - 1, 0, deadline, Category.ELLIPSE)
                 for g in self.others:
                     m = mb.latest_at_most(("ell", g.id), k - 1)
                     if m is not None:
                         self.leader.receive(m.ellipse, m.tick)
             self.known = dict(self.leader.known)
-            if "dis" in self.pubs:
+            for ke in self.known.values():
+                self.ages.seen(ellipse_source(ke.group),
+                               ke.stamp if ke.stamp is not None else 0.0)
+            if "dis" in self.pubs and self.path == "direct":
                 dp = self.pubs["dis"]
                 dp.put(Dissemination(seq=dp.next_seq(), group=self.group.id,
                                      ellipses=list(self.known.values()), **hdr))
         elif self.path == "direct" and self.others and not self.all_pairs:
-            self._wait({("dis",): str(self.group.leader)}, k, 0, deadline,
-                       Category.DISSEMINATION)
+            gid = self.group.id
+            if self._settled(gid, k):
+                self._wait({("dis",): str(self.leaders[gid])}, k, 0, deadline,
+                           Category.DISSEMINATION)
             m = mb.latest_at_most(("dis",), k)
             if m is not None:
-                self.known = {e.group: e for e in m.ellipses}
+                self.known = {es.group: es for es in m.ellipses}
+                for es in m.ellipses:
+                    self.ages.seen(ellipse_source(es.group),
+                                   es.stamp if es.stamp is not None else m.stamp)
 
         centroid = self._consensus(k, p, hdr, deadline)
         if self.path == "consensus" and not self.is_leader and not self.all_pairs:
@@ -345,6 +469,7 @@ class Robot:
                 e = unpack(g.id, self.x_z[g.id], float(g.ellipse.a or 0), float(g.ellipse.b or 0))
                 if e is not None:
                     self.known[g.id] = e
+                    self.ages.seen(ellipse_source(g.id), e.stamp or 0.0)
 
         # 4: neighbours' points
         neighbours: list[tuple[FloatArray, float]] = []
@@ -355,6 +480,7 @@ class Robot:
                 m = mb.latest_at_most(("state", nid), k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
+                    self.ages.seen(neighbour_source(nid), m.stamp)
 
         # 5: own ellipse for the other leaders
         if self.leader is not None and "ell" in self.pubs:
@@ -362,6 +488,9 @@ class Robot:
             ep = self.pubs["ell"]
             ep.put(Ellipse(seq=ep.next_seq(), ellipse=own, **hdr))
 
+        # trust policy (agents/trust.py): hold on stale data, enlarge aged ellipses
+        decision = decide(self.ages.ages(now), self.limits)
+        self._margins = dict(decision.ellipse_margin_m)
         ellipses, rates = self._inter_group(k, deadline)
 
         # 6: nominal input, safety filter, unicycle map, command
@@ -376,41 +505,56 @@ class Robot:
             if not np.array_equal(u_nom2, u_nom):
                 self.stats.nudges += 1
             u_nom = u_nom2
-        g = self.sc.gains
-        res = safe_input(
-            p, u_nom,
-            neighbours=neighbours,
-            epsilon=self.group.epsilon,
-            obstacles=self.obstacles,
-            ellipses=ellipses,
-            gamma_formation=g.formation.gamma,
-            gamma_obstacle=g.obstacle.gamma,
-            gamma_group=(g.robot if self.all_pairs else g.group).gamma,
-            power=self.power,
-            u_box=ctl.u_box,
-            ellipse_rates=rates if ctl.group_avoidance == "moving" else None,
-            obstacle_ellipses=self.obstacle_ellipses,
-            field=self.field,
-            gamma_field=g.boundary.gamma,
-            field_margin=self.sc.field.margin_m,
-            solver=self.qp,
-        )
-        u = np.asarray(res.u)
+        gains = self.sc.gains
+        hold = decision.hold
+        if hold:
+            # u = 0: feasible inside the safe set, and keeps a stale edge rigid (trust.py)
+            res = None
+            u = np.zeros(2)
+        else:
+            res = safe_input(
+                p, u_nom,
+                neighbours=neighbours,
+                epsilon=self.group.epsilon,
+                obstacles=self.obstacles,
+                ellipses=ellipses,
+                gamma_formation=gains.formation.gamma,
+                gamma_obstacle=gains.obstacle.gamma,
+                gamma_group=(gains.robot if self.all_pairs else gains.group).gamma,
+                power=self.power,
+                u_box=ctl.u_box,
+                ellipse_rates=rates if ctl.group_avoidance == "moving" else None,
+                obstacle_ellipses=self.obstacle_ellipses,
+                field=self.field,
+                gamma_field=gains.boundary.gamma,
+                field_margin=self.sc.field.margin_m,
+                solver=self.qp,
+            )
+            u = np.asarray(res.u)
         v, w = unicycle_from_point_velocity(u, pose.phi, self.sc.robot.lookahead_m)
         v, w = scale_to_limits(v, w, self.sc.robot.v_max, self.sc.robot.omega_max)
         cp = self.pubs["cmd"]
         cp.put(Command(seq=cp.next_seq(), robot=self.id, v=v, omega=w, **hdr))
         self.stats.latency_ms.append((time.perf_counter() - t_recv) * 1e3)
-        self._last_speed = float(math.hypot(u[0], u[1]))
-        self.still_s = update_still_timer(self.still_s, self._last_speed, self.dt,
-                                          ctl.deadlock_speed_m_s)
-        self._account(res)
+        self.ages.account(hold, self.dt)
+        if res is not None:
+            # holding is not a deadlock: the still timer only runs while the QP decides
+            self._last_speed = float(math.hypot(u[0], u[1]))
+            self.still_s = update_still_timer(self.still_s, self._last_speed, self.dt,
+                                              ctl.deadlock_speed_m_s)
+            self._account(res)
+        else:
+            self.stats.ticks += 1
+            self.stats.held += 1
         tp = self.pubs["tel"]
         tp.put(Telemetry(
-            seq=tp.next_seq(), robot=self.id, status=res.status, u=(float(u[0]), float(u[1])),
-            u_nominal=(float(u_nom[0]), float(u_nom[1])), slack=float(res.slack),
-            h={k2: [float(x) for x in v2] for k2, v2 in res.h.items()},
-            solve_time_us=res.solve_time_s * 1e6, point=(p[0], p[1]), **hdr,
+            seq=tp.next_seq(), robot=self.id, status=res.status if res else "hold",
+            u=(float(u[0]), float(u[1])),
+            u_nominal=(float(u_nom[0]), float(u_nom[1])),
+            slack=float(res.slack) if res else 0.0,
+            h={k2: [float(x) for x in v2] for k2, v2 in res.h.items()} if res else {},
+            solve_time_us=res.solve_time_s * 1e6 if res else 0.0, point=(p[0], p[1]),
+            holding=hold, **hdr,
         ))
         mb.forget_before(k - 2)
 
@@ -436,13 +580,17 @@ class Robot:
             for g in self.others:
                 e = self.known.get(g.id) if self.is_leader else None
                 r_z[g.id] = pack(e, float(self.n_k)) if e is not None else np.zeros(PACK_LEN)
-        if self.x_c is None or self.r_c_prev is None:
+        if self.x_c is None or self.r_c_prev is None or self._reset_consensus:
+            # start, or a group member restarted: everybody starts afresh (x = reference),
+            # which restores the sum invariant of dynamic average consensus
+            self._reset_consensus = False
             self.x_c = p.copy()
             self.x_z = {gid: r.copy() for gid, r in r_z.items()}
         else:
             self.x_c = apply_reference_increment(self.x_c, p, self.r_c_prev)
             self.x_z = {
                 gid: apply_reference_increment(self.x_z[gid], r, self.r_z_prev[gid])
+                if gid in self.x_z and gid in self.r_z_prev else r.copy()
                 for gid, r in r_z.items()
             }
         self.r_c_prev, self.r_z_prev = p.copy(), r_z
@@ -469,8 +617,13 @@ class Robot:
                         xs_z[gid].append(self.x_z[gid])
                     continue
                 xs_c.append(np.asarray(m.centroid))
+                # A dead neighbour's frozen ellipse estimates would act as a stubborn agent
+                # and pull everyone to a stale ellipse: count it as agreeing with us. (Its
+                # frozen centroid is kept: it is where the braked robot's share still is.)
+                gone = nid in self.dead
                 for gid in xs_z:
-                    xs_z[gid].append(np.asarray(m.zeta.get(gid, self.x_z[gid])))
+                    xs_z[gid].append(self.x_z[gid] if gone
+                                     else np.asarray(m.zeta.get(gid, self.x_z[gid])))
             self.x_c = consensus_step(self.x_c, xs_c, self.weights)
             self.x_z = {gid: consensus_step(self.x_z[gid], xs_z[gid], self.weights)
                         for gid in self.x_z}
@@ -498,7 +651,9 @@ class Robot:
                 rates.append(self._point_rate(slot, m))
             return ellipses, rates
         for e in self.known.values():
-            ellipses.append((e.centre, e.a, e.b, e.theta))
+            # aged ellipses grown by speed bound x excess age (agents/trust.py)
+            ellipses.append(enlarge_ellipse(e.centre, e.a, e.b, e.theta,
+                                            self._margins.get(e.group, 0.0)))
             rates.append((e.centre_velocity, e.theta_rate))
         return ellipses, rates
 
@@ -524,9 +679,8 @@ class Robot:
                 continue
             # lockstep: the plant waits for us, so there is exactly one new tick; realtime:
             # act on the newest pose only, stale ones are worthless.
-            todo: Sequence[tuple[Pose | PoseMissed, float]] = (
-                fresh if self.lockstep else fresh[-1:]
-            )
+            # (after a freeze, SIGSTOP then SIGCONT, lockstep too: catch up on the newest)
+            todo: Sequence[tuple[Pose | PoseMissed, float]] = fresh[-1:]
             for ev, t_recv in todo:
                 if ev.tick <= last_tick or self.rt.stopping:
                     continue
@@ -548,9 +702,11 @@ class Robot:
             "samples": {"qp_solve_us": s.solve_us, "control_latency_ms": s.latency_ms},
             "counters": {
                 "qp_solves": s.solves, "qp_relaxed": s.relaxed, "qp_stopped": s.stopped,
-                "ticks": s.ticks, "deadlock_nudges": s.nudges,
+                "ticks": s.ticks, "deadlock_nudges": s.nudges, "hold_ticks": s.held,
             },
             "extra": {"max_slack": s.max_slack, "leader": self.is_leader,
+                      "trust": {**self.ages.summary(), "max_age_limit_s": self.limits.max_age_s},
+                      "leader_changes": self.leader_changes,
                       "group": self.group.id, "dissemination": self.path},
         }
 

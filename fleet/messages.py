@@ -84,6 +84,9 @@ class EllipseState(BaseModel):
     theta: float
     centre_velocity: Vec2 = (0.0, 0.0)
     theta_rate: float = 0.0
+    # simulated time [s] of the leader's pose this ellipse was computed from (its age is
+    # what the trust policy of docs/FAILURES.md looks at); None when unknown
+    stamp: float | None = None
 
 
 class Consensus(Message):

@@ -233,6 +233,7 @@ def build_report(
     interrupted: bool,
     orchestrator_traffic: list[TrafficCount] | None = None,
     injected: list[tuple[AnyFault, float]] | None = None,
+    survival: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The report.json dictionary (names fixed by the runtime issue; others add keys)."""
     sim_t = float(last_truth.stamp) if last_truth is not None else 0.0
@@ -292,9 +293,11 @@ def build_report(
                   if k not in ("goal", "faults")},
         "metrics_from": sorted(metrics),
         # scheduled faults, then those injected at run time (with the time they arrived)
-        "faults": faults_report(
+        # `survival` (fleet.supervision.survival_report): data ages, holding, detections,
+        # restarts, leader changes (docs/FAILURES.md)
+        "faults": {**faults_report(
             [*scenario.faults, *(f for f, _ in injected or [])], metrics,
             monitor.time_series(), monitor.edge_a, sim_t,
             starts={len(scenario.faults) + j: t for j, (_, t) in enumerate(injected or [])},
-        ),
+        ), **({"survival": survival} if survival is not None else {})},
     }

@@ -44,6 +44,15 @@ from fleet.report import build_report
 from fleet.report_md import write_outputs
 from fleet.safety import SafetyMonitor, SafetySample
 from fleet.scenario import Scenario, load_scenario
+from fleet.supervision import (
+    DeathLog,
+    ProcessFaultExecutor,
+    RestartMode,
+    RestartPolicy,
+    elect_leader,
+    process_actions,
+    survival_report,
+)
 from fleet.transport import (
     Node,
     ZenohEndpoints,
@@ -76,6 +85,9 @@ class RunConfig:
     run_id: str | None = None
     extra_faults: tuple[str, ...] = ()
     figures: bool = True
+    # what to do when a robot process dies during the run (docs/FAILURES.md)
+    restart: RestartMode = "never"
+    max_restarts: int = 3
 
 
 @dataclass
@@ -142,6 +154,22 @@ class Fleet:
         # faults injected at run time (orchestrator.py inject) and the sim time they arrived
         self.injected: list[tuple[AnyFault, float]] = []
         self.own_traffic: list[TrafficCount] | None = None
+        # failures (docs/FAILURES.md): kill/freeze faults executed from ground truth,
+        # deaths seen through liveliness, restarts, leader changes
+        self.restart = RestartPolicy(cfg.restart, cfg.max_restarts)
+        self.deaths = DeathLog()
+        self.restarts: dict[str, int] = {}
+        self.rejoining: dict[str, float] = {}  # name -> wall time of its restart
+        self.put_wall: dict[str, float] = {}  # name -> wall time of its latest token PUT
+        self.running = False
+        self.dead_robots: set[str] = set()
+        self.leaders: dict[str, str | None] = {g.id: g.leader for g in scenario.groups}
+        self.leader_changes: list[dict[str, Any]] = []
+        self.proc_faults = ProcessFaultExecutor(
+            process_actions(scenario.faults), self._robot_pid, self.deaths, time.monotonic,
+            os.kill,
+        )
+        self._fault_session: zenoh.Session | None = None
 
     # -- Zenoh --------------------------------------------------------------------------
     def open(self) -> None:
@@ -159,12 +187,18 @@ class Fleet:
 
         def on_alive(sample: zenoh.Sample) -> None:
             name = str(sample.key_expr).rsplit("/", 1)[-1]
+            gone = sample.kind == zenoh.SampleKind.DELETE
             with st.lock:
-                if sample.kind == zenoh.SampleKind.DELETE:
+                if gone:
                     st.alive.discard(name)
                 else:
                     st.alive.add(name)
                     st.ever_alive.add(name)
+                    self.put_wall[name] = time.monotonic()
+                sim = st.last_truth.stamp if st.last_truth is not None else 0.0
+            sim = max(sim, self.proc_faults.now_s)  # the faults' clock does not lag
+            if self.running and name.startswith("robot-"):
+                self._robot_liveliness(name, gone, sim)
             st.changed.set()
 
         self._live_sub = session.liveliness().declare_subscriber(
@@ -183,6 +217,22 @@ class Fleet:
         self.node.subscribe(self.keys.control(), Control, Category.CONTROL, "inject",
                             self._on_control)
         self.node.declare_alive()
+        if self.proc_faults.pending():
+            self._open_fault_clock()
+
+    def _open_fault_clock(self) -> None:
+        """Kill/freeze faults run off their own session's truth subscriber: the main truth
+        callback (safety monitor, figures) can lag the plant by a second of simulated time
+        under load, which would put the kill that much late (measured: 1.3 s)."""
+        ep = self.endpoints
+        self._fault_session = open_session(ZenohEndpoints(mode="client", connect=ep.connect))
+        pf = self.proc_faults
+
+        def on_truth(sample: zenoh.Sample) -> None:
+            with contextlib.suppress(Exception):
+                pf.on_truth(float(json.loads(sample.payload.to_bytes())["stamp"]))
+
+        self._fault_session.declare_subscriber(self.keys.truth(), on_truth)
 
     def _on_truth(self, msg: Truth) -> None:
         st = self.state
@@ -216,6 +266,67 @@ class Fleet:
             now = self.state.last_truth.stamp if self.state.last_truth is not None else 0.0
             self.injected.append((fault, float(now)))
         print(f"\ninjected at t={now:.2f} s: {format_spec(fault)}", file=sys.stderr)
+
+    # -- failures ---------------------------------------------------------------------------
+    def _robot_pid(self, robot: str) -> int | None:
+        ch = self.children.get(f"robot-{robot}")
+        if ch is None or ch.proc is None or ch.proc.poll() is not None:
+            return None
+        return ch.proc.pid
+
+    def _robot_liveliness(self, name: str, gone: bool, sim: float) -> None:
+        """A robot's token vanished (detection, with its latency) or came back; the leader
+        of every group follows the same rule as the robots (fleet.supervision)."""
+        rid = name.removeprefix("robot-")
+        if gone:
+            self.deaths.token_gone(name, time.monotonic(), sim)
+            self.dead_robots.add(rid)
+        else:
+            self.dead_robots.discard(rid)
+        if self.sc.controller.inter_group != "leaders":
+            return
+        for g in self.sc.groups:
+            new = elect_leader(g, self.dead_robots, self.sc.robot.lookahead_m)
+            if new != self.leaders[g.id]:
+                self.leader_changes.append({"group": g.id, "from": self.leaders[g.id],
+                                            "to": new, "sim_time_s": round(sim, 6)})
+                self.leaders[g.id] = new
+
+    def handle_deaths(self, dead: list[_Child]) -> list[_Child]:
+        """Restart dead robots as the policy says; a robot killed by a kill fault and not
+        restarted stays dead (the run goes on). Returns the deaths that fail the run."""
+        fatal = []
+        with self.state.lock:
+            sim = self.state.last_truth.stamp if self.state.last_truth is not None else 0.0
+        sim = max(sim, self.proc_faults.now_s)
+        for ch in dead:
+            if ch.name.startswith("robot-"):
+                n = self.restarts.get(ch.name, 0)
+                if self.restart.should_restart(ch.exit_code or 0, n):
+                    print(f"\n{ch.name} died ({ch.why}) at t={sim:.2f} s: restarting "
+                          f"({n + 1}/{self.restart.max_restarts})", file=sys.stderr)
+                    if ch.log is not None:
+                        ch.log.close()
+                    self.restarts[ch.name] = n + 1
+                    self.deaths.restarted(ch.name, sim, ch.exit_code, ch.why)
+                    self.rejoining[ch.name] = time.monotonic()
+                    self._spawn(ch, _child_env())
+                    continue
+                if ch.name in self.deaths.killed:
+                    print(f"\n{ch.name} killed by a fault at t={sim:.2f} s (not restarted: "
+                          f"--restart {self.restart.mode})", file=sys.stderr)
+                    continue
+            fatal.append(ch)
+        return fatal
+
+    def start_rejoined(self) -> None:
+        """Control(start) for restarted robots whose new token is up (the others ignore a
+        second start)."""
+        with self.state.lock:
+            up = [n for n, t in self.rejoining.items() if self.put_wall.get(n, -1.0) > t]
+        for name in up:
+            del self.rejoining[name]
+            self.control("start", rejoin=name)
 
     def control(self, command: Literal["start", "stop", "fault"], **payload: Any) -> None:
         msg = Control(seq=self.ctl_pub.next_seq(), stamp=0.0, sender="orchestrator",
@@ -301,6 +412,8 @@ class Fleet:
 
     def stop(self, grace_s: float = 5.0) -> None:
         """Control(stop), collect metrics, then make sure no child is left running."""
+        self.running = False
+        self.proc_faults.release_all()  # a stopped (frozen) process cannot hear stop
         with contextlib.suppress(Exception):
             self.control("stop")
         deadline = time.monotonic() + grace_s
@@ -336,6 +449,10 @@ class Fleet:
             self.state.changed.clear()
 
     def close(self) -> None:
+        if self._fault_session is not None:
+            with contextlib.suppress(Exception):
+                self._fault_session.close()
+            self._fault_session = None
         if self.node is not None:
             self.own_traffic = self.node.traffic()
             with contextlib.suppress(Exception):
@@ -444,6 +561,7 @@ def main(cfg: RunConfig) -> int:
         if failure is None and not fleet._interrupted.is_set():
             t_up = time.monotonic()
             fleet.t_start = t_up
+            fleet.running = True
             fleet.control("start")
             wall_budget = _wall_budget(cfg, scenario)
             while True:
@@ -451,7 +569,8 @@ def main(cfg: RunConfig) -> int:
                     final = fleet.state.final
                 if final is not None or fleet._interrupted.is_set():
                     break
-                dead = fleet.dead_children()
+                dead = fleet.handle_deaths(fleet.dead_children())
+                fleet.start_rejoined()
                 if dead:
                     failed = [{"name": d.name, "exit_code": d.exit_code, "why": d.why}
                               for d in dead]
@@ -488,6 +607,8 @@ def main(cfg: RunConfig) -> int:
         failure=failure, failed=failed, interrupted=fleet._interrupted.is_set(),
         orchestrator_traffic=fleet.own_traffic,
         injected=list(fleet.injected),
+        survival=survival_report(scenario, dict(fleet.state.metrics), fleet.deaths.summary(),
+                                 fleet.leader_changes, fleet.restart.mode),
     )
     (out / "report.json").write_text(json.dumps(report, indent=2))
     # after report.json: a figure that fails to draw is a warning, never a lost report

@@ -130,6 +130,9 @@ class Controller(_Model):
     deadlock_resolution: SBool = True
     deadlock_speed_m_s: SFloat = Field(default=0.01, gt=0)
     deadlock_time_s: SFloat = Field(default=2.0, gt=0)
+    # data (own pose, neighbours, ellipses) older than this is not trusted: the robot holds
+    # (docs/FAILURES.md) [s]; None = camera latency + 2 control periods
+    max_data_age_s: SFloat | None = Field(default=None, gt=0)
     # `moving` rule: a leader estimates its ellipse's velocity by least squares over this
     # many control ticks; longer windows filter camera and consensus noise out of theta_rate
     ellipse_rate_window: SInt = Field(default=10, ge=2)
@@ -752,6 +755,14 @@ def _check_globals(scn: Scenario, fail: _Fail) -> None:
                 f"must be an integer multiple of rates.{slow} = {sv!r} (got ratio {ratio:g})",
                 fv,
             )
+    age = scn.controller.max_data_age_s
+    if age is not None and age < scn.noise.latency_s + 1.0 / r.control_hz - 1e-9:
+        raise fail(
+            "controller.max_data_age_s",
+            f"must be >= noise.latency_s + 1 / rates.control_hz = "
+            f"{scn.noise.latency_s + 1.0 / r.control_hz:g} s (the age ellipses have by design)",
+            age,
+        )
     seen_groups: set[str] = set()
     seen_robots: dict[str, str] = {}
     for k, g in enumerate(scn.groups):

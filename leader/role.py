@@ -22,14 +22,15 @@ FloatArray = NDArray[np.float64]
 # indicator (the leader's reference is n_k * [1, zeta...]), so estimate / indicator is a
 # ratio estimator that is already right before the consensus has fully converged, and a
 # member can tell "not known yet" (indicator ~ 0) from "ellipse at the origin".
-PACK_LEN = 7  # [1, cx, cy, theta, vcx, vcy, theta_rate]
+PACK_LEN = 8  # [1, cx, cy, theta, vcx, vcy, theta_rate, stamp]
 
 
 def pack(e: EllipseState, scale: float) -> FloatArray:
-    """Dissemination vector (7,) of ellipse `e` times `scale` (n_k at the leader)."""
+    """Dissemination vector (8,) of ellipse `e` times `scale` (n_k at the leader); the stamp
+    [s] rides along so that members can tell the ellipse's age (0 when unknown)."""
     return scale * np.array(
         [1.0, e.centre[0], e.centre[1], e.theta, e.centre_velocity[0], e.centre_velocity[1],
-         e.theta_rate]
+         e.theta_rate, e.stamp if e.stamp is not None else 0.0]
     )
 
 
@@ -44,6 +45,7 @@ def unpack(group: str, v: FloatArray, a: float, b: float, min_indicator: float =
     return EllipseState(
         group=group, centre=(float(z[0]), float(z[1])), a=a, b=b, theta=float(z[2]),
         centre_velocity=(float(z[3]), float(z[4])), theta_rate=float(z[5]),
+        stamp=float(z[6]),
     )
 
 
@@ -82,6 +84,7 @@ class LeaderRole:
         return EllipseState(
             group=self.group, centre=(float(centre[0]), float(centre[1])), a=a, b=b,
             theta=theta, centre_velocity=(float(vel[0]), float(vel[1])), theta_rate=rate,
+            stamp=t,
         )
 
     def receive(self, e: EllipseState, tick: int) -> None:

@@ -59,6 +59,7 @@ class Liveness:
         self._lock = threading.Lock()
         self._known = set(robot_ids)
         self._dead: set[str] = set()
+        self._rejoined: set[str] = set()
         self.version = 0
         self.orchestrator_gone = False
         self._on_change = on_change
@@ -75,9 +76,11 @@ class Liveness:
                 if gone and rid not in self._dead:
                     self._dead.add(rid)
                     self.version += 1
-                elif not gone:
-                    # A restarted robot process rejoins.
+                elif not gone and rid in self._dead:
+                    # A restarted robot process rejoins, from the tick it answers (it may
+                    # not be ready for the tick in progress).
                     self._dead.discard(rid)
+                    self._rejoined.add(rid)
             elif name == "orchestrator" and gone:
                 self.orchestrator_gone = True
         if self.orchestrator_gone:
@@ -88,6 +91,12 @@ class Liveness:
     def dead(self) -> set[str]:
         with self._lock:
             return set(self._dead)
+
+    def take_rejoined(self) -> set[str]:
+        """Robots whose token came back since the last call (restarted processes)."""
+        with self._lock:
+            out, self._rejoined = self._rejoined, set()
+            return out
 
 
 @dataclass
@@ -239,9 +248,13 @@ class Plant:
         mb = self.rt.mailbox
         t0 = time.monotonic()
         deadline = t0 + self.rt.config.lockstep_timeout_s
-        # Robots that timed out earlier rejoin once they answer this tick.
+        # Restarted robots, and robots that timed out earlier (frozen), rejoin the wait once
+        # they answer a recent tick (Command(tick) itself cannot have arrived yet: the
+        # camera pose of this tick is only now being published).
+        self.unresponsive |= self.liveness.take_rejoined()
         for rid in list(self.unresponsive):
-            if mb.get(("cmd", rid), tick) is not None:
+            m = mb.latest(("cmd", rid))
+            if m is not None and m.tick >= tick - 2:
                 self.unresponsive.discard(rid)
         while not self.rt.stopping:
             version = self.liveness.version

@@ -1,0 +1,171 @@
+"""Data ages and the trust/hold policy of one robot (docs/FAILURES.md). Pure: no I/O.
+
+Every control tick a robot knows, for each *source* of data it acts on, the simulated time
+the data refers to (its `stamp`): its own camera pose ("pose"), each formation neighbour's
+look-ahead point ("neighbour:<id>") and each other group's ellipse ("ellipse:<g>"). The age
+of a source at tick time `now` is `now - stamp` [s]; a source never heard counts as heard at
+t = 0 (start-up is not a fault, but a source that never arrives becomes stale).
+
+Policy (why: docs/FAILURES.md):
+- age <= max_age_s: trusted. An ellipse older than the scheme's own delay (one control
+  period plus camera latency, the ellipse of tick k-1 used at tick k) is enlarged by
+  speed_bound * excess age (times a shape factor, `enlarge_ellipse`): a robot of that group
+  moved at most that far.
+- any source older than max_age_s: the robot holds (u = 0). u = 0 is feasible inside the
+  safe set (agents/cbf.py), and it keeps every edge whose data is stale at either end
+  rigid: both ends of a stale edge hold, or the end that holds is seen fresh by the other,
+  whose CBF then works on exact data.
+- it resumes on the first tick at which every source is trusted again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+POSE = "pose"
+
+
+def neighbour_source(robot: str) -> str:
+    return f"neighbour:{robot}"
+
+
+def ellipse_source(group: str) -> str:
+    return f"ellipse:{group}"
+
+
+def default_max_age(control_hz: float, latency_s: float) -> float:
+    """Default trust limit [s]: camera latency plus two control periods (one lost message
+    on any link is tolerated without holding, two in a row are not)."""
+    return latency_s + 2.0 / control_hz
+
+
+def point_speed_bound(
+    v_max: float, omega_max: float, lookahead_m: float, u_box: float | None
+) -> float:
+    """Largest speed [m/s] of a look-ahead point: |p_dot|^2 = v^2 + (l omega)^2 under the
+    unicycle limits, and |u| <= sqrt(2) u_box when the QP has a box (the command is a scaled
+    copy of u, agents/process.scale_to_limits)."""
+    s = math.hypot(v_max, lookahead_m * omega_max)
+    if u_box is not None:
+        s = min(s, math.sqrt(2.0) * u_box)
+    return s
+
+
+@dataclass(frozen=True)
+class TrustLimits:
+    """max_age_s: data older than this [s] is not trusted; expected_ellipse_age_s: the age
+    [s] an ellipse has by design (no enlargement up to it); speed_bound_m_s: largest point
+    speed [m/s] of any robot."""
+
+    max_age_s: float
+    expected_ellipse_age_s: float
+    speed_bound_m_s: float
+
+    def __post_init__(self) -> None:
+        for name in ("max_age_s", "expected_ellipse_age_s", "speed_bound_m_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"TrustLimits.{name} = {v}: must be finite and >= 0")
+
+
+@dataclass(frozen=True)
+class TrustDecision:
+    """What a robot does this tick: hold (u = 0) or not, the sources that made it hold, and
+    the enlargement [m] of each other group's ellipse semi-axes (keyed by group id)."""
+
+    hold: bool
+    stale: tuple[str, ...]
+    ellipse_margin_m: Mapping[str, float]
+
+
+def decide(ages: Mapping[str, float], limits: TrustLimits) -> TrustDecision:
+    """The policy for the ages [s] of this tick's sources (see the module docstring)."""
+    stale = tuple(sorted(s for s, a in ages.items() if a > limits.max_age_s + 1e-9))
+    margins: dict[str, float] = {}
+    for s, a in ages.items():
+        if s.startswith("ellipse:"):
+            excess = max(0.0, a - limits.expected_ellipse_age_s)
+            margins[s.removeprefix("ellipse:")] = limits.speed_bound_m_s * excess
+    return TrustDecision(hold=bool(stale), stale=stale, ellipse_margin_m=margins)
+
+
+def enlarge_ellipse(
+    centre: tuple[float, float], a: float, b: float, theta: float, margin_m: float
+) -> tuple[tuple[float, float], float, float, float]:
+    """An ellipse (centre [m], a [m], b [m], theta [rad]) that contains every point within
+    margin_m [m] >= 0 of the given one: both semi-axes grown by kappa * margin_m with
+    kappa = (a + b) / (2 sqrt(a b)) >= 1.
+
+    Why kappa: E' contains E + disc(r) iff its support function h'(u) >= h(u) + r for every
+    unit u, h(u) = sqrt(a^2 u1^2 + b^2 u2^2). Growing both axes by d adds
+    2 d (a u1^2 + b u2^2) + d^2 to h^2, and h / (a u1^2 + b u2^2) <= kappa, so d = kappa r
+    suffices (a + r, b + r does not: a thin ellipse's tips need more). kappa = 1.02 for the
+    paper's a = 0.6, b = 0.4."""
+    if margin_m < 0 or not math.isfinite(margin_m):
+        raise ValueError(f"margin_m = {margin_m}: must be finite and >= 0")
+    if margin_m == 0.0:
+        return (centre, a, b, theta)
+    d = margin_m * (a + b) / (2.0 * math.sqrt(a * b))
+    return (centre, a + d, b + d, theta)
+
+
+@dataclass
+class DataAges:
+    """Bookkeeping of a robot's sources: the newest stamp of each, the longest age seen and
+    the time spent holding. `sources`: every source the robot needs each tick."""
+
+    sources: Iterable[str]
+    newest: dict[str, float] = field(default_factory=dict)
+    max_age: dict[str, float] = field(default_factory=dict)
+    holding_s: float = 0.0
+    hold_episodes: int = 0
+    _holding: bool = False
+
+    def __post_init__(self) -> None:
+        self.sources = tuple(self.sources)
+        for s in self.sources:
+            self.newest.setdefault(s, 0.0)
+            self.max_age.setdefault(s, 0.0)
+
+    def add_source(self, source: str) -> None:
+        """Start tracking a source (e.g. a group's ellipse after becoming leader)."""
+        if source not in self.sources:
+            self.sources = (*self.sources, source)
+            self.newest.setdefault(source, 0.0)
+            self.max_age.setdefault(source, 0.0)
+
+    def seen(self, source: str, stamp: float) -> None:
+        """Data of `source` referring to time `stamp` [s] was used; keeps the newest."""
+        if stamp > self.newest.get(source, -math.inf):
+            self.newest[source] = stamp
+
+    def reset(self, source: str, now: float) -> None:
+        """Forget a source's history (a peer restarted): it counts as heard at `now`."""
+        self.newest[source] = now
+
+    def ages(self, now: float) -> dict[str, float]:
+        """Age [s] of every source at `now` [s]; updates the longest ages seen."""
+        out = {}
+        for s in self.sources:
+            a = max(0.0, now - self.newest.get(s, 0.0))
+            out[s] = a
+            if a > self.max_age.get(s, 0.0):
+                self.max_age[s] = a
+        return out
+
+    def account(self, holding: bool, dt: float) -> None:
+        """Count one control period dt [s] spent holding or not."""
+        if holding:
+            self.holding_s += dt
+            if not self._holding:
+                self.hold_episodes += 1
+        self._holding = holding
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "max_data_age_s": {s: round(a, 6) for s, a in sorted(self.max_age.items())},
+            "holding_s": round(self.holding_s, 6),
+            "hold_episodes": self.hold_episodes,
+        }

@@ -1,0 +1,293 @@
+"""Surviving robot failures (docs/FAILURES.md): the leader re-election rule, the restart
+policy, the schedule of kill/freeze faults, and the orchestrator-side execution of both.
+
+Pure parts (no OS, no Zenoh): `elect_leader`, `dissemination_path_after`, `RestartPolicy`,
+`process_actions`, `DeathLog`, `survival_report`. Process handling: `ProcessFaultExecutor`
+(signals OS processes when ground truth reaches a fault's time).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+
+from fleet.errors import ConfigError
+from fleet.scenario import (
+    LEADER_CENTROID_MIN_M,
+    Controller,
+    Group,
+    choose_leader,
+)
+
+if TYPE_CHECKING:
+    from fleet.messages import ProcessMetrics
+    from fleet.scenario import Scenario
+
+RestartMode = Literal["never", "always", "on-failure"]
+RESTART_MODES: tuple[str, ...] = ("never", "always", "on-failure")
+
+
+# ------------------------------------------------------------------ leader re-election
+
+
+def elect_leader(group: Group, dead: Iterable[str], lookahead_m: float) -> str | None:
+    """The leader of `group` when the robots in `dead` are gone, or None if none is left.
+
+    Rule: the scenario's leader while it is alive (an explicit `leader` is kept); otherwise
+    the automatic rule of docs/SCENARIO.md (`choose_leader`: adjacent to every other member,
+    else highest degree, then smallest hop sum, then lowest id) applied to the live members
+    and the edges among them, skipping members whose start look-ahead point is closer than
+    LEADER_CENTROID_MIN_M to the start centroid (they cannot define the ellipse angle).
+    Deterministic: every robot that sees the same dead set elects the same leader."""
+    gone = set(dead)
+    ids = [r.id for r in group.robots]
+    live = [i for i in ids if i not in gone]
+    if not live:
+        return None
+    if group.leader is not None and group.leader in live:
+        return group.leader
+    edges = [(a, b) for a, b in group.edge_list() if a in live and b in live]
+    pts = np.array(
+        [[r.start[0] + lookahead_m * math.cos(r.start[2]),
+          r.start[1] + lookahead_m * math.sin(r.start[2])] for r in group.robots]
+    )
+    centroid = pts.mean(axis=0)
+    too_close = [
+        r.id for k, r in enumerate(group.robots)
+        if len(ids) >= 2 and float(np.linalg.norm(pts[k] - centroid)) < LEADER_CENTROID_MIN_M
+    ]
+    if all(i in too_close for i in live):
+        too_close = []
+    return choose_leader(live, edges, too_close)
+
+
+def dissemination_path_after(
+    group: Group, leader: str, dead: Iterable[str], controller: Controller
+) -> Literal["direct", "consensus"]:
+    """Dissemination path of `group` under `leader` with `dead` robots gone: `consensus`
+    if the scenario says so; otherwise direct when the leader is a graph neighbour of every
+    live member, else consensus (the direct path could not reach some member)."""
+    if controller.dissemination == "consensus":
+        return "consensus"
+    gone = set(dead)
+    live = {r.id for r in group.robots} - gone - {leader}
+    adj = {b if a == leader else a for a, b in group.edge_list() if leader in (a, b)}
+    return "direct" if live <= adj else "consensus"
+
+
+# ------------------------------------------------------------------------ restarts
+
+
+@dataclass(frozen=True)
+class RestartPolicy:
+    """When the orchestrator restarts a robot process that died during the run.
+
+    never: a death is a run failure (unless a kill fault caused it); always: any death of a
+    robot before the run ends; on-failure: deaths by a signal or a non-zero exit code.
+    max_restarts: per robot."""
+
+    mode: RestartMode = "never"
+    max_restarts: int = 3
+
+    def __post_init__(self) -> None:
+        if self.mode not in RESTART_MODES:
+            raise ConfigError(f"--restart = {self.mode!r}: must be one of {list(RESTART_MODES)}")
+        if self.max_restarts < 0:
+            raise ConfigError(f"--max-restarts = {self.max_restarts}: must be >= 0")
+
+    def should_restart(self, exit_code: int, restarts_so_far: int) -> bool:
+        """exit_code as subprocess gives it (negative = killed by that signal)."""
+        if self.mode == "never" or restarts_so_far >= self.max_restarts:
+            return False
+        return self.mode == "always" or exit_code != 0
+
+
+# -------------------------------------------------------------- kill / freeze faults
+
+
+@dataclass(frozen=True)
+class ProcessAction:
+    """Signal `robot`'s process with `action` when simulated time reaches at_s [s]."""
+
+    at_s: float
+    action: Literal["kill", "stop", "cont"]
+    robot: str
+    fault_index: int
+
+
+def process_actions(faults: Sequence[Any]) -> list[ProcessAction]:
+    """The kill/freeze faults of a scenario as signal actions, sorted by time (stable).
+
+    faults: objects with `kind`, `robot`, `at_s` and (freeze) `duration_s` [s]; other
+    kinds are ignored (they act in the transport layer)."""
+    out: list[ProcessAction] = []
+    for i, f in enumerate(faults):
+        kind = getattr(f, "kind", None)
+        if kind == "kill":
+            out.append(ProcessAction(float(f.at_s), "kill", str(f.robot), i))
+        elif kind == "freeze":
+            out.append(ProcessAction(float(f.at_s), "stop", str(f.robot), i))
+            out.append(ProcessAction(float(f.at_s) + float(f.duration_s), "cont",
+                                     str(f.robot), i))
+    return sorted(out, key=lambda a: a.at_s)
+
+
+@dataclass
+class DeathLog:
+    """What the orchestrator learns about deaths and restarts (wall times from
+    time.monotonic(), simulated times from ground truth). Thread-safe."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    # process name -> (wall time, sim time) of a kill/stop it sent and not yet seen
+    signalled: dict[str, tuple[float, float]] = field(default_factory=dict)
+    detections: list[dict[str, Any]] = field(default_factory=list)
+    restarts: list[dict[str, Any]] = field(default_factory=list)
+    actions: list[dict[str, Any]] = field(default_factory=list)
+    killed: set[str] = field(default_factory=set)
+
+    def sent(self, name: str, action: str, wall: float, sim: float, fault: int | None) -> None:
+        with self.lock:
+            if action == "kill":
+                self.signalled[name] = (wall, sim)
+                self.killed.add(name)
+            self.actions.append({"process": name, "action": action, "sim_time_s": sim,
+                                 "fault_index": fault})
+
+    def token_gone(self, name: str, wall: float, sim: float) -> None:
+        """A liveliness DELETE of `name` arrived: a detection, with its latency when the
+        orchestrator itself signalled the process."""
+        with self.lock:
+            sig = self.signalled.pop(name, None)
+            self.detections.append({
+                "process": name,
+                "sim_time_s": round(sim, 6),
+                "latency_s": round(wall - sig[0], 6) if sig is not None else None,
+                "latency_sim_s": round(sim - sig[1], 6) if sig is not None else None,
+            })
+
+    def restarted(self, name: str, sim: float, exit_code: int | None, why: str | None) -> None:
+        with self.lock:
+            self.restarts.append({"process": name, "sim_time_s": round(sim, 6),
+                                  "exit_code": exit_code, "why": why})
+
+    def summary(self) -> dict[str, Any]:
+        with self.lock:
+            lat = [d["latency_s"] for d in self.detections if d["latency_s"] is not None]
+            return {
+                "process_actions": list(self.actions),
+                "detections": list(self.detections),
+                "max_detection_latency_s": max(lat) if lat else None,
+                "restarts": list(self.restarts),
+            }
+
+
+def survival_report(
+    scenario: Scenario,
+    metrics: Mapping[str, ProcessMetrics],
+    deaths: Mapping[str, Any],
+    leader_changes: Sequence[Mapping[str, Any]],
+    restart_mode: str,
+) -> dict[str, Any]:
+    """The surviving side of report.json's `faults` (docs/FAILURES.md): per robot the
+    longest age [s] of each data source it saw and the time [s] it spent holding (from the
+    robots' final metrics; a restarted robot reports its last incarnation only), the
+    orchestrator's detections (liveliness DELETE, latency from its own SIGKILL), restarts and
+    leader changes."""
+    robots: dict[str, Any] = {}
+    for name, m in sorted(metrics.items()):
+        tr = m.extra.get("trust")
+        if not name.startswith("robot-") or not isinstance(tr, dict):
+            continue
+        robots[name.removeprefix("robot-")] = {
+            "max_data_age_s": tr.get("max_data_age_s", {}),
+            "holding_s": tr.get("holding_s", 0.0),
+            "hold_episodes": tr.get("hold_episodes", 0),
+            "leader_changes_seen": m.extra.get("leader_changes", []),
+        }
+    longest: dict[str, float] = {}
+    for r in robots.values():
+        for src, a in r["max_data_age_s"].items():
+            kind = src.split(":", 1)[0]
+            longest[kind] = max(longest.get(kind, 0.0), float(a))
+    limits = [float(m.extra["trust"]["max_age_limit_s"]) for m in metrics.values()
+              if isinstance(m.extra.get("trust"), dict) and "max_age_limit_s" in m.extra["trust"]]
+    return {
+        "restart_policy": restart_mode,
+        "max_data_age_limit_s": max(limits) if limits else None,
+        "longest_data_age_s": {k: round(v, 6) for k, v in sorted(longest.items())},
+        "holding_s_total": round(sum(float(r["holding_s"]) for r in robots.values()), 6),
+        "robots": robots,
+        **dict(deaths),
+        "leader_changes": list(leader_changes),
+    }
+
+
+SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}
+
+
+class ProcessFaultExecutor:
+    """Executes kill/freeze actions at simulated time from the truth stream.
+
+    `pid_of(robot)` gives the robot process's current pid (None if not running);
+    `on_truth(stamp)` is called with each truth stamp [s] (from a Zenoh thread) and sends
+    every action that is due. A frozen process is always continued by `release_all` at the
+    end, so nobody is left stopped."""
+
+    def __init__(self, actions: Sequence[ProcessAction], pid_of: Callable[[str], int | None],
+                 log: DeathLog, clock: Callable[[], float],
+                 send: Callable[[int, int], None]) -> None:
+        self._todo = list(actions)
+        self._pid_of = pid_of
+        self._log = log
+        self._clock = clock
+        self._send = send
+        self._lock = threading.Lock()
+        self.stopped: set[str] = set()
+        self.now_s = 0.0  # latest truth stamp seen [s]
+
+    def pending(self) -> bool:
+        """True while some action is still to come."""
+        with self._lock:
+            return bool(self._todo)
+
+    def on_truth(self, stamp: float) -> None:
+        with self._lock:
+            self.now_s = max(self.now_s, stamp)
+            due = [a for a in self._todo if a.at_s <= stamp + 1e-9]
+            if not due:
+                return
+            self._todo = [a for a in self._todo if a.at_s > stamp + 1e-9]
+            for a in due:
+                self._do(a, stamp)
+
+    def _do(self, a: ProcessAction, stamp: float) -> None:
+        name = f"robot-{a.robot}"
+        pid = self._pid_of(a.robot)
+        if pid is None:
+            return
+        self._log.sent(name, a.action, self._clock(), stamp, a.fault_index)
+        try:
+            self._send(pid, SIGNALS[a.action])
+        except ProcessLookupError:
+            return
+        if a.action == "stop":
+            self.stopped.add(a.robot)
+        elif a.action == "cont":
+            self.stopped.discard(a.robot)
+
+    def release_all(self) -> None:
+        """SIGCONT every process still stopped (end of run)."""
+        with self._lock:
+            for rid in list(self.stopped):
+                pid = self._pid_of(rid)
+                if pid is not None:
+                    with contextlib.suppress(ProcessLookupError):
+                        self._send(pid, signal.SIGCONT)
+            self.stopped.clear()
