@@ -271,7 +271,7 @@ def plot_h(sc: Scenario, series: dict[str, Any], path: Path,
                 else:
                     ax.plot(t, h[:, i], color=cols[gi], lw=0.8, alpha=0.8,
                             label=g.id if r_i == 0 and len(sc.groups) <= 8 else None)
-        ax.axhline(0.0, color="red", ls="--", lw=1.0, label="h = 0 (unsafe below)")
+        ax.axhline(0.0, color="black", ls=":", lw=1.5, label="h = 0 (unsafe below)")
         finite = h[np.isfinite(h)]
         if finite.size:
             lo, hi = float(min(finite.min(), 0.0)), float(finite.max())
