@@ -42,6 +42,7 @@ from agents.trust import (
     enlarge_ellipse,
     neighbour_source,
     point_speed_bound,
+    rigid_without,
 )
 from fleet.errors import FleetError
 from fleet.keys import Category
@@ -161,7 +162,12 @@ class Robot:
         if not self.all_pairs:
             sources += [ellipse_source(g.id) for g in self.others]
         self.ages = DataAges(sources)
+        ell = rm.lookahead_m
+        self._shape = np.array([[r.start[0] + ell * math.cos(r.start[2]),
+                                 r.start[1] + ell * math.sin(r.start[2])]
+                                for r in self.group.robots])
         self._margins: dict[str, float] = {}
+        self._booked: tuple[dict[str, float], bool] | None = None
         self.unresponsive: set[str] = set()
         self._watched: set[str] = set()
         self._seen_dead: set[str] = set()
@@ -370,6 +376,24 @@ class Robot:
                     self.unresponsive.update(slots[s] for s in missing)
             return missing
 
+    def _tolerable(self, ages: dict[str, float]) -> set[str]:
+        """Formation neighbours whose stale data does not make us hold: each is alive and
+        answering (a link outage, not a dead or frozen robot), our own pose is fresh, and
+        the group graph without our stale edges is still rigid, so the other edges keep the
+        shape (docs/FAILURES.md). Empty set: hold on any stale neighbour."""
+        lim = self.limits.max_age_s + 1e-9
+        stale = [n for n in self.neigh_ids if ages.get(neighbour_source(n), 0.0) > lim]
+        if not stale or ages.get(POSE, 0.0) > lim:
+            return set()
+        with self._dead_lock:
+            if any(n in self.dead or n in self.unresponsive for n in stale):
+                return set()
+        g = self.group
+        if rigid_without(g.member_ids(), g.edge_list(), self._shape,
+                         [(self.id, n) for n in stale]):
+            return set(stale)
+        return set()
+
     def _settled(self, group: str, k: int) -> bool:
         """False for the first ticks after `group`'s leader changed: the new leader's
         messages are not waited for yet (its subscriptions may be younger than them)."""
@@ -489,7 +513,16 @@ class Robot:
             ep.put(Ellipse(seq=ep.next_seq(), ellipse=own, **hdr))
 
         # trust policy (agents/trust.py): hold on stale data, enlarge aged ellipses
-        decision = decide(self.ages.ages(now), self.limits)
+        ages_now = self.ages.ages(now)
+        # a link outage inside a rigid graph: keep the stale neighbour's last point as a
+        # tether instead of holding (docs/FAILURES.md, measured on the paper_s1 outage)
+        for nid in self._tolerable(ages_now):
+            del ages_now[neighbour_source(nid)]
+        decision = decide(ages_now, self.limits)
+        # book the previous tick now that this one happens (DataAges.record)
+        if self._booked is not None:
+            self.ages.record(*self._booked, self.dt)
+        self._booked = (ages_now, decision.hold)
         self._margins = dict(decision.ellipse_margin_m)
         ellipses, rates = self._inter_group(k, deadline)
 
@@ -536,7 +569,6 @@ class Robot:
         cp = self.pubs["cmd"]
         cp.put(Command(seq=cp.next_seq(), robot=self.id, v=v, omega=w, **hdr))
         self.stats.latency_ms.append((time.perf_counter() - t_recv) * 1e3)
-        self.ages.account(hold, self.dt)
         if res is not None:
             # holding is not a deadlock: the still timer only runs while the QP decides
             self._last_speed = float(math.hypot(u[0], u[1]))

@@ -21,8 +21,13 @@ Policy (why: docs/FAILURES.md):
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from fleet.scenario import is_rigid
 
 POSE = "pose"
 
@@ -91,6 +96,20 @@ def decide(ages: Mapping[str, float], limits: TrustLimits) -> TrustDecision:
     return TrustDecision(hold=bool(stale), stale=stale, ellipse_margin_m=margins)
 
 
+def rigid_without(
+    ids: Sequence[str], edges: Iterable[tuple[str, str]], shape: ArrayLike,
+    removed: Iterable[tuple[str, str]],
+) -> bool:
+    """True when the formation graph (ids, edges) stays infinitesimally rigid at `shape`
+    ((n, 2) [m], the desired positions, rows aligned with ids) without the `removed` edges:
+    the remaining edges then still fix the shape, so a robot may drop the constraints of
+    edges whose data is stale instead of holding (docs/FAILURES.md)."""
+    gone = {frozenset(e) for e in removed}
+    index = {r: k for k, r in enumerate(ids)}
+    kept = [(index[a], index[b]) for a, b in edges if frozenset((a, b)) not in gone]
+    return is_rigid(np.asarray(shape, dtype=float), kept)
+
+
 def enlarge_ellipse(
     centre: tuple[float, float], a: float, b: float, theta: float, margin_m: float
 ) -> tuple[tuple[float, float], float, float, float]:
@@ -146,17 +165,16 @@ class DataAges:
         self.newest[source] = now
 
     def ages(self, now: float) -> dict[str, float]:
-        """Age [s] of every source at `now` [s]; updates the longest ages seen."""
-        out = {}
-        for s in self.sources:
-            a = max(0.0, now - self.newest.get(s, 0.0))
-            out[s] = a
+        """Age [s] of every source at `now` [s] (no bookkeeping: see `record`)."""
+        return {s: max(0.0, now - self.newest.get(s, 0.0)) for s in self.sources}
+
+    def record(self, ages: Mapping[str, float], holding: bool, dt: float) -> None:
+        """Book one control tick of dt [s]: the ages it saw (longest ages) and whether the
+        robot held. (The robot books a tick when the next one starts: whether it acts on a
+        run's final tick races with the stop, and reports must not depend on that.)"""
+        for s, a in ages.items():
             if a > self.max_age.get(s, 0.0):
                 self.max_age[s] = a
-        return out
-
-    def account(self, holding: bool, dt: float) -> None:
-        """Count one control period dt [s] spent holding or not."""
         if holding:
             self.holding_s += dt
             if not self._holding:

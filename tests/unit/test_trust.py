@@ -72,8 +72,8 @@ def test_data_ages_track_newest_longest_and_holding() -> None:
     for k in range(2, 102):
         now = 0.05 * k
         ages.seen(POSE, now)
-        hold = decide(ages.ages(now), LIM).hold
-        ages.account(hold, 0.05)
+        a = ages.ages(now)
+        ages.record(a, decide(a, LIM).hold, 0.05)
     assert ages.max_age["neighbour:r2"] == pytest.approx(5.0)
     assert ages.max_age[POSE] == 0.0
     # holding from the tick its age first exceeds 0.1 s (age 0.15 at k = 4) through k = 101
@@ -81,7 +81,9 @@ def test_data_ages_track_newest_longest_and_holding() -> None:
     assert ages.hold_episodes == 1
     # data returns: trusted again at once
     ages.seen(neighbour_source("r2"), 5.1)
-    assert not decide(ages.ages(5.1), LIM).hold
+    a = ages.ages(5.1)
+    assert not decide(a, LIM).hold
+    ages.record(a, False, 0.05)
     summary = ages.summary()
     assert summary["hold_episodes"] == 1
     assert summary["max_data_age_s"] == {"neighbour:r2": 5.0, "pose": 0.05}
@@ -129,3 +131,18 @@ def test_inputs_not_mutated() -> None:
     arr = np.array([1.0, 2.0])
     enlarge_ellipse((float(arr[0]), float(arr[1])), 1.0, 0.5, 0.0, 0.1)
     np.testing.assert_array_equal(arr, [1.0, 2.0])
+
+
+def test_rigid_without_known_answers() -> None:
+    from agents.trust import rigid_without
+
+    ids = ["r1", "r2", "r3", "r4"]
+    shape = [[0.5, -0.25], [0.5, 0.25], [-0.5, 0.25], [-0.5, -0.25]]  # paper_s1 rectangle
+    k4 = [(a, b) for i, a in enumerate(ids) for b in ids[i + 1:]]
+    assert rigid_without(ids, k4, shape, [])
+    # K4 minus one edge (2n - 3 = 5 edges left) is still rigid: a link outage is tolerable
+    assert rigid_without(ids, k4, shape, [("r2", "r1")])
+    # a robot cut off from two neighbours is not
+    assert not rigid_without(ids, k4, shape, [("r1", "r2"), ("r1", "r3")])
+    # a two-robot group without its only edge is not rigid
+    assert not rigid_without(["a", "b"], [("a", "b")], [[0, 0], [0, 0.5]], [("a", "b")])
