@@ -17,7 +17,8 @@ SCENARIOS = ROOT / "scenarios"
 # Fields of report.json that depend on the wall clock or the OS, not on the simulation.
 WALL_CLOCK_FIELDS = {"wall_time_s", "startup_s", "run_wall_s", "processes", "run_id",
                      "solve_time_us", "control_latency_ms", "lockstep_wait_s", "cpu_s",
-                     "detection_latency_s", "paths", "out_dir", "figures"}
+                     "detection_latency_s", "paths", "out_dir", "figures", "memory",
+                     "realtime_factor"}
 
 
 @dataclass
