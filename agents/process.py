@@ -186,6 +186,7 @@ class Robot:
         self.pubs: dict[str, Publisher] = {}
         self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
         self._last_speed = 1.0
+        self._now_s = 0.0  # simulated time of the tick being processed [s]
         self.obstacles = [
             ((o.centre[0], o.centre[1]), float(o.radius or 0.0))
             for o in scenario.obstacles
@@ -374,6 +375,11 @@ class Robot:
                 )
                 with self._dead_lock:
                     self.unresponsive.update(slots[s] for s in missing)
+            # Delayed messages due by now must count whatever their arrival order: a message
+            # of tick k-1 can reach us after this tick's pose (Zenoh priorities let poses
+            # overtake), but always before the same peer's tick-k message that settled this
+            # wait, so releasing here, not only at the start of the tick, is deterministic.
+            self.rt.node.release_due(self._now_s)
             return missing
 
     def _tolerable(self, ages: dict[str, float]) -> set[str]:
@@ -717,7 +723,8 @@ class Robot:
                 if ev.tick <= last_tick or self.rt.stopping:
                     continue
                 # delayed messages due by this tick's simulated time reach the mailbox first
-                self.rt.node.release_due(ev.tick * self.dt)
+                self._now_s = ev.tick * self.dt
+                self.rt.node.release_due(self._now_s)
                 if isinstance(ev, PoseMissed):
                     # no fresh pose for this tick: act on the newest one held (its stamp
                     # tells its age)
