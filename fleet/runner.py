@@ -587,7 +587,9 @@ def main(cfg: RunConfig) -> int:
             progress.show(force=True)
             progress.done()
     finally:
-        fleet.stop()
+        # 64 robots on 2 cores need more than 5 s to publish metrics and close their
+        # sessions; cutting them off loses their metrics (and the traffic they counted).
+        fleet.stop(grace_s=max(5.0, 0.25 * len(fleet.children)))
         fleet.close()
         for s, h in old.items():
             signal.signal(s, h)

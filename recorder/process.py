@@ -4,10 +4,11 @@ One raw subscriber on ``fleet/<run>/**`` (the only process allowed one), with a 
 channel instead of a Python callback: Zenoh's threads queue samples without taking the GIL,
 and the writer thread drains the channel in batches every `poll_s` (tens of wake-ups per
 second instead of one per message). The writer thread owns the MCAP writer and writes every
-message as received; the visual topics (see `recorder.foxglove`) are derived from the kept
-truth/telemetry payloads when the file is finalised (`defer_views`), so the run itself pays
-only for raw writes. The file is finalised (views, summary, footer) on Control(stop), SIGINT
-or SIGTERM; a peer dying does not stop it.
+message as received, with the visual topics (see `recorder.foxglove`) derived in the same
+batch (or, with `defer_views`, from the kept truth/telemetry payloads when the file is
+finalised: measured slower, because the orchestrator waits for the recorder to finish). The
+file is finalised (summary, footer) on Control(stop), SIGINT or SIGTERM; a peer dying does
+not stop it.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ class RecorderConfig:
     quiet_s: float = 0.2
     queue_max: int = 100_000
     nice: int = 10
-    defer_views: bool = True
+    defer_views: bool = False
     poll_s: float = _POLL_S
     intake: Literal["fifo", "callback"] = "fifo"
 
@@ -412,8 +413,8 @@ def build_recorder_parser() -> argparse.ArgumentParser:
     p.add_argument("--linger", type=float, default=1.0, help="max wait for late messages [s]")
     p.add_argument("--quiet", type=float, default=0.2, help="quiet period ending the wait [s]")
     p.add_argument("--nice", type=int, default=10, help="niceness increment (0 = none)")
-    p.add_argument("--live-views", action="store_true",
-                   help="derive /scene and plots during the run (default: at finalisation)")
+    p.add_argument("--defer-views", action="store_true",
+                   help="derive /scene and plots at finalisation (default: during the run)")
     p.add_argument("--intake", choices=["fifo", "callback"], default="fifo",
                    help="fifo: Zenoh FIFO channel drained in batches; callback: one Python "
                    "callback per message")
@@ -429,7 +430,7 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
         linger_s=args.linger,
         quiet_s=args.quiet,
         nice=args.nice,
-        defer_views=not args.live_views,
+        defer_views=args.defer_views,
         intake=args.intake,
         poll_s=args.poll,
     )
