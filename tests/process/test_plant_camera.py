@@ -310,30 +310,31 @@ def test_lockstep_trajectory_camera_rate_noise_and_metrics(make_harness: Any) ->
     np.testing.assert_allclose(got, expected, atol=1e-9)
     assert truths[1].commands[0][0] == pytest.approx(sc.robot.v_max)
 
-    # Camera: one image every 5 plant steps (20 Hz), tick = last control tick.
+    # Camera: one image every 5 plant steps (20 Hz), tick = last control tick; none on the
+    # final step (nobody acts on it).
     by_robot: dict[str, list[Pose]] = {}
     for p in h.poses:
         by_robot.setdefault(p.robot, []).append(p)
     for rid in h.ids:
         ps = sorted(by_robot[rid], key=lambda p: p.seq)
-        assert [round(p.stamp * 100) for p in ps] == list(range(0, 301, 5))
+        assert [round(p.stamp * 100) for p in ps] == list(range(0, 300, 5))
         assert [p.tick for p in ps] == [round(p.stamp * 100) // 10 for p in ps]
     # Noise: exactly the seeded stream, and of the configured std.
     rng = camera_rng(sc.seed)
     err = []
-    for s in range(0, 301, 5):
+    for s in range(0, 300, 5):
         meas = noisy_poses(np.array(truths[s].poses), rng, 0.01, 0.02)
         for i, rid in enumerate(h.ids):
             p = next(q for q in by_robot[rid] if round(q.stamp * 100) == s)
             np.testing.assert_allclose([p.x, p.y, p.phi], meas[i], atol=1e-12)
             err.append([p.x - truths[s].poses[i][0], p.y - truths[s].poses[i][1]])
-    e = np.array(err).ravel()  # 488 samples: std estimate within ~3 %; allow 15 %
+    e = np.array(err).ravel()  # 480 samples: std estimate within ~3 %; allow 15 %
     assert np.std(e) == pytest.approx(0.01, rel=0.15)
 
     plant, camera = h.metrics["plant"], h.metrics["camera"]
     assert plant.extra["steps"] == 300 and plant.extra["sim_time_s"] == pytest.approx(3.0)
     assert plant.extra["command_timeouts"] == dict.fromkeys(h.ids, 0)
-    assert camera.counters["poses_published"] == 61 * 4
+    assert camera.counters["poses_published"] == 60 * 4
     assert up < 10.0
 
 
@@ -344,7 +345,7 @@ def test_camera_latency_publishes_older_images_at_current_tick(make_harness: Any
     h.wait_final()
     h.stop_and_collect({"plant", "camera"})
     ps = sorted((p for p in h.poses if p.robot == "r1"), key=lambda p: p.seq)
-    published_step = list(range(0, 101, 5))
+    published_step = list(range(0, 100, 5))  # no image on the final step
     assert [round(p.stamp * 100) for p in ps] == [max(0, s - 10) for s in published_step]
     assert [p.tick for p in ps] == [s // 10 for s in published_step]
 
