@@ -347,7 +347,12 @@ class Robot:
         self, slots: dict[Hashable, str], tick: int, rnd: int, deadline: float, cat: Category
     ) -> list[Hashable]:
         """Wait until each slot's message for (tick, rnd) is settled, its peer is dead, the
-        deadline passes or the run stops. Counts and returns what is missing."""
+        deadline passes or the run stops. Counts and returns what is missing.
+
+        realtime: the deadline is half a control period of wall time for the whole tick,
+        then the robot acts on whatever has arrived. (Not waiting at all was tried: this
+        tick's neighbour states and ellipses are then one to three ticks old, the trust
+        policy holds often, and paper_s2 lost group separation on ground truth.)"""
         while True:
             v0 = self._dead_version
             with self._dead_lock:
@@ -709,7 +714,7 @@ class Robot:
         last_tick = -1
         mb = self.rt.mailbox
         while not self.rt.stopping:
-            events = mb.wait_event(0.5)
+            events = mb.wait_event(0.5, abort=lambda: self.rt.stopping)
             poses = [e for e in events
                      if isinstance(e, tuple) and isinstance(e[0], Pose | PoseMissed)]
             fresh = [e for e in poses if e[0].tick > last_tick]

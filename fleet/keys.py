@@ -77,7 +77,9 @@ _QOS: dict[Category, QoS] = {
     Category.ALL_PAIRS: QoS(zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.BLOCK, True),
     Category.CONTROL: QoS(zenoh.Priority.INTERACTIVE_LOW, zenoh.CongestionControl.BLOCK, True),
     Category.TRUTH: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, True),
-    Category.METRICS: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, False),
+    # express: the final account is published just before the session closes, and a batched
+    # message could still sit in the send queue then
+    Category.METRICS: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, True),
     Category.TELEMETRY: QoS(zenoh.Priority.DATA_LOW, zenoh.CongestionControl.BLOCK, False),
 }
 

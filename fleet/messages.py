@@ -149,9 +149,11 @@ class Telemetry(Message):
 
 
 class Control(Message):
-    """Orchestrator -> everyone: start, stop, or apply a fault (payload holds its spec)."""
+    """Orchestrator -> everyone: start, stop, apply a fault (payload holds its spec), or ack:
+    payload {"names": [...]} lists the processes whose final metrics it has received (a
+    process waits for that before closing its session, so its account is never lost)."""
 
-    command: Literal["start", "stop", "fault"]
+    command: Literal["start", "stop", "fault", "ack"]
     payload: dict[str, Any] = {}
 
 

@@ -113,6 +113,7 @@ class ProcessRuntime:
         self.mailbox = Mailbox()
         self._stop = threading.Event()
         self._start = threading.Event()
+        self._acked = threading.Event()  # the orchestrator has our final metrics
         self.start_payload: dict[str, Any] = {}
         self.control_messages: list[Control] = []
         self.faults: FaultInjector | None = None
@@ -158,6 +159,9 @@ class ProcessRuntime:
         elif msg.command == "stop":
             self._stop.set()
             self._start.set()
+        elif msg.command == "ack":
+            if self.name in msg.payload.get("names", ()):
+                self._acked.set()
         else:
             if msg.command == "fault":
                 self._inject(msg)
@@ -217,8 +221,10 @@ class ProcessRuntime:
         counters: dict[str, int] | None = None,
         extra: dict[str, Any] | None = None,
         stamp: float = 0.0,
+        ack_timeout_s: float = 2.0,
     ) -> None:
-        """Publish this process's final account on its metrics key."""
+        """Publish this process's final account on its metrics key and wait (at most
+        ack_timeout_s) for the orchestrator to acknowledge it."""
         if self._metrics_pub is None:
             return
         msg = ProcessMetrics(
@@ -235,6 +241,9 @@ class ProcessRuntime:
                    **({"faults": self.faults.stats()} if self.faults is not None else {})},
         )
         self._metrics_pub.put(msg)
+        # Closing the session right after the put could lose the message in flight; the
+        # orchestrator acknowledges what it received (bounded wait: it may be gone).
+        self._acked.wait(ack_timeout_s)
 
 
 def _max_rss_kb() -> int:

@@ -328,7 +328,7 @@ class Fleet:
             del self.rejoining[name]
             self.control("start", rejoin=name)
 
-    def control(self, command: Literal["start", "stop", "fault"], **payload: Any) -> None:
+    def control(self, command: Literal["start", "stop", "fault", "ack"], **payload: Any) -> None:
         msg = Control(seq=self.ctl_pub.next_seq(), stamp=0.0, sender="orchestrator",
                       command=command, payload=payload)
         self.ctl_pub.put(msg)
@@ -417,7 +417,15 @@ class Fleet:
         with contextlib.suppress(Exception):
             self.control("stop")
         deadline = time.monotonic() + grace_s
+        acked: set[str] = set()
         while time.monotonic() < deadline:
+            with self.state.lock:
+                fresh = sorted(set(self.state.metrics) - acked)
+            if fresh:
+                # processes wait for this before closing their sessions (fleet/process.py)
+                with contextlib.suppress(Exception):
+                    self.control("ack", names=fresh)
+                acked.update(fresh)
             running = [c for c in self.children.values()
                        if c.proc is not None and c.proc.poll() is None]
             if not running:

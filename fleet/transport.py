@@ -383,11 +383,14 @@ class Mailbox:
                     return [w[0] for w in missing]
                 self._cond.wait(remaining)
 
-    def wait_event(self, timeout_s: float) -> list[Any]:
-        """Block until at least one event is queued (or the timeout); pop and return them."""
+    def wait_event(self, timeout_s: float, abort: Callable[[], bool] | None = None) -> list[Any]:
+        """Block until at least one event is queued, `abort()` is true (checked on every
+        notify, e.g. a stop) or the timeout; pop and return the events."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while not self._events:
+                if abort is not None and abort():
+                    return []
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return []
