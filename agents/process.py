@@ -187,6 +187,10 @@ class Robot:
         self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
         self._last_speed = 1.0
         self._now_s = 0.0  # simulated time of the tick being processed [s]
+        # Telemetry only feeds observers (the recorder): decided once, at start, from whether
+        # any subscriber matches (declarations reach us before Control(start), so the same
+        # configuration always gives the same traffic).
+        self.telemetry_on = True
         self.obstacles = [
             ((o.centre[0], o.centre[1]), float(o.radius or 0.0))
             for o in scenario.obstacles
@@ -590,6 +594,9 @@ class Robot:
             self.stats.ticks += 1
             self.stats.held += 1
         tp = self.pubs["tel"]
+        if not self.telemetry_on:
+            mb.forget_before(k - 2)
+            return
         tp.put(Telemetry(
             seq=tp.next_seq(), robot=self.id, status=res.status if res else "hold",
             u=(float(u[0]), float(u[1])),
@@ -775,6 +782,7 @@ def main(config: ProcessConfig) -> int:
             print(f"{rt.name}: no subscriber yet for {[p.key for p in unmatched]}",
                   file=sys.stderr)
         rt.wait_start()
+        robot.telemetry_on = robot.pubs["tel"].has_subscribers()
         try:
             robot.run()
         finally:
