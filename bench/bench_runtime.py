@@ -88,6 +88,17 @@ recorder {'on' if a.record else 'off'}.
 Per run (factor, start-up s, latency p99 ms): {', '.join(
     f"({r['realtime_factor']}, {r['startup_s']}, {r['control_latency_ms']['p99']})"
     for r in rows)}.
+
+Reading:
+- The fleet is CPU-bound on 2 cores (6 processes plus the orchestrator's router; the
+  recorder adds a 7th, see "Recording overhead"): per control tick the robots, plant, camera
+  and router together use several ms of CPU, mostly Zenoh puts and callbacks in Python.
+- Control latency in lockstep includes the barrier with the graph neighbours (a robot waits
+  for every neighbour's state of the same tick), so it measures the slowest neighbour's
+  scheduling as well as the robot's own work (median QP call: "Safety filter" above).
+- Peak RSS counts the shared libraries (numpy, zenoh, pydantic, piqp) in every process;
+  during a run, `awk '/^(Rss|Pss):/' /proc/PID/smaps_rollup` for a robot process showed
+  Rss 64 MiB, Pss 33 MiB: the memory each extra robot really costs is about half its RSS.
 """
     print(body)
     if a.write is not None:
