@@ -9,16 +9,20 @@ import time
 from pathlib import Path
 
 
-def machine() -> str:
-    """One line: date, cores, CPU model, Python, load average at the start."""
-    cpu = "unknown"
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo ("unknown" elsewhere)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+                return line.split(":", 1)[1].strip()
     except OSError:
         pass
+    return "unknown"
+
+
+def machine() -> str:
+    """One line: date, cores, CPU model, Python, load average at the start."""
+    cpu = cpu_model()
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"{time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores, {cpu}, Python "
             f"{platform.python_version()}, load average {load:.2f} at start")

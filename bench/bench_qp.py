@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import re
 import subprocess
 import sys
 import time
@@ -27,6 +26,7 @@ import numpy as np
 import piqp
 
 from agents.cbf import QPWorkspace, build_constraints, safe_input
+from bench._md import cpu_model, replace_section
 
 SECTION = "## Safety filter (safe_input)"
 
@@ -62,7 +62,7 @@ def _times(fn: Callable[[], object], calls: int) -> np.ndarray:
 def _cvxopt_solver(u_hat: np.ndarray) -> Callable[[], np.ndarray]:
     """The seed authors' choice: cvxopt.solvers.qp on min ||u - u_hat||^2, rows as G u <= h
     (CBF rows negated, box as 4 rows), matrices built from the same rows per call."""
-    import cvxopt  # type: ignore[import-untyped]
+    import cvxopt
 
     cvxopt.solvers.options["show_progress"] = False
     G, lower, _ = build_constraints(POINT, **KW)  # includes the 4 box rows
@@ -97,14 +97,7 @@ def _piqp_only(u_hat: np.ndarray) -> Callable[[], object]:
 
 
 def _machine() -> dict[str, str]:
-    cpu = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     try:
         nproc = subprocess.run(["nproc"], capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
@@ -199,13 +192,8 @@ safe_input call in the active case.
 
 
 def write_section(path: Path, section: str) -> None:
-    text = path.read_text() if path.exists() else "# Benchmarks\n"
-    pat = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pat.search(text):
-        text = pat.sub(lambda _m: section + "\n", text)
-    else:
-        text = text.rstrip("\n") + "\n\n" + section
-    path.write_text(text.rstrip("\n") + "\n")
+    heading, _, body = section.partition("\n")
+    replace_section(path, heading.removeprefix("## "), body)
 
 
 def main(argv: list[str] | None = None) -> int:
