@@ -2,7 +2,8 @@
 
 Connects to the run's Zenoh router, checks that the run exists (the orchestrator's
 liveliness token), validates the SPEC (fleet.faults.parse_spec; against the scenario too when
-given), and publishes Control(fault, {"spec": SPEC}) on the run's control key. Every process
+given), reads the run's simulated time off its ground truth, and publishes Control(fault)
+with an absolute window (`at`/`for` count from that moment) on the control key. Every process
 adds the fault to its filter from the latest simulated time it has seen; the orchestrator
 records it for the report (docs/FAULTS.md).
 """
@@ -10,15 +11,17 @@ records it for the report (docs/FAULTS.md).
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from dataclasses import dataclass
 
+import zenoh
 from pydantic import TypeAdapter, ValidationError
 
 from fleet.errors import ConfigError, ScenarioError, TransportError
 from fleet.faults import Fault, format_spec, parse_spec, validate_fault
 from fleet.keys import Category, Keys
-from fleet.messages import Control
+from fleet.messages import Control, Truth, decode
 from fleet.transport import Node, ZenohEndpoints, open_session, wait_matching
 
 # How long to wait for the run's processes to be matched by the control publisher [s].
@@ -34,6 +37,26 @@ class InjectConfig:
     run: str
     spec: str
     scenario: str | None = None
+
+
+def _sim_time(session: zenoh.Session, keys: Keys, timeout_s: float = 3.0) -> float:
+    """The run's current simulated time [s]: the stamp of the next ground-truth message."""
+    got: list[float] = []
+    ev = threading.Event()
+
+    def on_truth(sample: zenoh.Sample) -> None:
+        if not got:
+            got.append(decode(Truth, sample.payload.to_bytes(), key=keys.truth()).stamp)
+            ev.set()
+
+    sub = session.declare_subscriber(keys.truth(), on_truth)
+    try:
+        if not ev.wait(timeout_s):
+            raise TransportError(f"run {keys.run!r}: no ground truth within {timeout_s} s "
+                                 "(is it running, in realtime mode?)")
+    finally:
+        sub.undeclare()
+    return got[0]
 
 
 def main(cfg: InjectConfig) -> int:
@@ -60,10 +83,15 @@ def main(cfg: InjectConfig) -> int:
         if not any(r.ok is not None for r in replies):
             raise TransportError(f"no run {cfg.run!r} behind {list(cfg.connect)} "
                                  "(is `orchestrator.py run --run-id ... --listen ...` up?)")
+        # `at`/`for` of an injected fault count from now: read the run's simulated time off
+        # its ground truth and send an absolute window, so that every process applies the
+        # same one (each process's own clock lags or leads by a tick).
+        now = _sim_time(session, keys)
+        fault = fault.model_copy(update={"at_s": now + fault.at_s})
         pub = node.publisher(keys.control(), Category.CONTROL, "all")
         wait_matching([pub], _MATCH_TIMEOUT_S)
-        pub.put(Control(seq=pub.next_seq(), stamp=0.0, sender="inject", command="fault",
-                        payload={"spec": cfg.spec}))
+        pub.put(Control(seq=pub.next_seq(), stamp=now, sender="inject", command="fault",
+                        payload={"fault": fault.model_dump(mode="json")}))
         # BLOCK congestion control queues the put; give it a moment to leave the session.
         time.sleep(0.2)
     finally:
