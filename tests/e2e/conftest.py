@@ -70,6 +70,27 @@ def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
     return obj
 
 
+# Camera noise (sigma per axis) moves a believed distance by up to ~3 sqrt(2) sigma; the CBF
+# works on believed positions, so ground truth may leave a band by that much: formation
+# h = (a + eps)^2 - d^2 changes by 2 (a + eps) delta [m^2], an obstacle's h = |p - c|^2 - R^2
+# by 2 R delta [m^2]; group avoidance gets no allowance.
+CAMERA_SIGMA_M = 0.002
+
+
+def beyond_noise(report: dict[str, Any], scenario: str,
+                 sigma: float = CAMERA_SIGMA_M) -> list[dict[str, Any]]:
+    """Violation episodes of a report deeper than camera noise can explain."""
+    from fleet.scenario import load_scenario
+
+    delta = 3 * 2**0.5 * sigma
+    sc = load_scenario(SCENARIOS / scenario)
+    a_max = max(max(g.distances or [0.0]) + g.epsilon for g in sc.groups)
+    r_max = max((o.radius or 0.0 for o in sc.obstacles), default=0.0)
+    tol = {"formation": 2 * a_max * delta, "obstacle": 2 * r_max * delta,
+           "group": 0.0, "boundary": delta}
+    return [v for v in report["safety"]["violations"] if v["worst"] < -tol[v["family"]]]
+
+
 @pytest.fixture
 def run_fleet(tmp_path: Path):  # type: ignore[no-untyped-def]
     counter = iter(range(1000))

@@ -8,33 +8,17 @@ from __future__ import annotations
 
 import itertools
 from pathlib import Path
-from typing import Any
 
 import pytest
 
-from fleet.scenario import load_scenario
 from recorder.mcap_io import read_recording
-from tests.e2e.conftest import SCENARIOS, run_orchestrator
+from tests.e2e.conftest import SCENARIOS, beyond_noise, run_orchestrator
 
 pytestmark = pytest.mark.e2e
 
-# Camera noise (0.002 m per axis) moves a believed distance by up to ~3 sqrt(2) sigma; the
-# CBF works on believed positions, so ground truth may leave a band by that much:
-# formation h = (a + eps)^2 - d^2 changes by 2 (a + eps) delta [m^2].
-_DELTA = 3 * 2**0.5 * 0.002
 # exit codes that still mean "the run completed": ok, a violation (checked against the
 # noise margin below), goal not reached within the short duration
 _COMPLETED = (0, 3, 4)
-
-
-def _beyond_noise(report: dict[str, Any], scenario: str) -> list[dict[str, Any]]:
-    """Violation episodes deeper than camera noise can explain (group: none allowed)."""
-    sc = load_scenario(SCENARIOS / scenario)
-    a_max = max(max(g.distances or [0.0]) + g.epsilon for g in sc.groups)
-    r_max = max((o.radius or 0.0 for o in sc.obstacles), default=0.0)
-    tol = {"formation": 2 * a_max * _DELTA, "obstacle": 2 * r_max * _DELTA,
-           "group": 0.0, "boundary": _DELTA}
-    return [v for v in report["safety"]["violations"] if v["worst"] < -tol[v["family"]]]
 
 
 def _survival(report: dict) -> dict:
@@ -68,7 +52,7 @@ def test_killed_robot_is_detected_neighbours_hold_it_restarts(tmp_path: Path) ->
         assert 0.0 < rob["holding_s"] < 40.0 - 5.0
         assert rob["hold_episodes"] == 1
     # safely: no formation-band or obstacle violation beyond noise, on ground truth
-    assert not _beyond_noise(r, "paper_s1.toml"), r["safety"]["violations"]
+    assert not beyond_noise(r, "paper_s1.toml"), r["safety"]["violations"]
     # the recording is complete and readable: finalised, to the end, r2 answering again
     rec = read_recording(tmp_path / "run.mcap")
     assert rec.finalised
@@ -105,7 +89,7 @@ def test_killed_leader_partner_takes_over_no_collision(tmp_path: Path) -> None:
     assert s["robots"]["b1"]["max_data_age_s"]["ellipse:g1"] <= s["max_data_age_limit_s"]
     assert s["robots"]["b1"]["holding_s"] < 1.0
     # no collision between groups, no violation beyond noise, on ground truth
-    assert not _beyond_noise(r, "paper_s2.toml"), r["safety"]["violations"]
+    assert not beyond_noise(r, "paper_s2.toml"), r["safety"]["violations"]
     assert r["safety"]["min_h_group"] > 0.0
     assert r["safety"]["min_intergroup_distance_m"] > 2 * 0.105
 
@@ -124,7 +108,7 @@ def test_frozen_robot_group_holds_then_resumes(tmp_path: Path) -> None:
     for rid in ("r1", "r2", "r4"):
         rob = s["robots"][rid]
         assert rob["holding_s"] > 0.0 and rob["hold_episodes"] >= 1
-    assert not _beyond_noise(r, "paper_s1.toml"), r["safety"]["violations"]
+    assert not beyond_noise(r, "paper_s1.toml"), r["safety"]["violations"]
     rec = read_recording(tmp_path / "run.mcap")
     assert rec.finalised
     # r3 answers again after SIGCONT, and its neighbours move again (not holding at the end)

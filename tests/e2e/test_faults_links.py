@@ -4,39 +4,19 @@ random loss on every link, and lockstep determinism with seeded faults."""
 from __future__ import annotations
 
 import json
-from typing import Any
 
 import pytest
 
-from fleet.scenario import load_scenario
-
-from .conftest import SCENARIOS, strip_wall_clock
+from .conftest import SCENARIOS, beyond_noise, strip_wall_clock
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
-
-# Camera noise (scenario: 0.002 m per axis) moves a believed distance by up to about
-# 3 * sqrt(2) * sigma; on the ground truth that may show as a violation of this size:
-# formation h = (a + eps)^2 - d^2 changes by 2 (a + eps) delta [m^2], an obstacle's
-# h = |p - c|^2 - R^2 by 2 R delta [m^2].
-_SIGMA = 0.002
-_DELTA = 3 * 2**0.5 * _SIGMA
-
-
-def _beyond_noise(report: dict[str, Any], scenario: str) -> list[dict[str, Any]]:
-    """Violation episodes deeper than camera noise can explain."""
-    sc = load_scenario(SCENARIOS / scenario)
-    a_max = max(max(g.distances or [0.0]) + g.epsilon for g in sc.groups)
-    r_max = max((o.radius or 0.0 for o in sc.obstacles), default=0.0)
-    tol = {"formation": 2 * a_max * _DELTA, "obstacle": 2 * r_max * _DELTA,
-           "group": 0.0, "boundary": _DELTA}
-    return [v for v in report["safety"]["violations"] if v["worst"] < -tol[v["family"]]]
 
 
 def test_formation_edge_down_for_5_s(run_fleet) -> None:  # type: ignore[no-untyped-def]
     r = run_fleet("run", str(SCENARIOS / "paper_s1.toml"), "--no-record", "--no-figures",
                   "--fault", "link_outage:edge=r1-r2,at=15,for=5,dir=both")
     rep = r.report
-    assert not _beyond_noise(rep, "paper_s1.toml"), rep["safety"]["violations"]
+    assert not beyond_noise(rep, "paper_s1.toml"), rep["safety"]["violations"]
     assert rep["goal"]["reached"], (r.code, r.stderr[-2000:])
     f = rep["faults"]
     assert f["windows"] == [{"index": 0, "kind": "link_outage",
@@ -56,7 +36,7 @@ def test_random_loss_20_percent_on_every_link(run_fleet, scenario: str) -> None:
     r = run_fleet("run", str(SCENARIOS / scenario), "--no-record", "--no-figures",
                   "--fault", "random_loss:p=0.2,links=all")
     rep = r.report
-    assert not _beyond_noise(rep, scenario), rep["safety"]["violations"]
+    assert not beyond_noise(rep, scenario), rep["safety"]["violations"]
     assert rep["goal"]["reached"], (r.code, r.stderr[-2000:])
     pf = rep["faults"]["per_fault"][0]
     loss = pf["loss"]
