@@ -13,6 +13,7 @@ Layout (``<run>`` is the run id, ``<g>`` a group id, ``<r>`` a robot id)::
     fleet/<run>/allpairs/<g>/r/<r>       r's point for robots of other groups (baseline only)
     fleet/<run>/ctl                      orchestrator -> everyone (start, stop, faults)
     fleet/<run>/metrics/<process>        each process's final counters    (process -> orchestrator)
+    fleet/<run>/ack                      orchestrator: final counters received (-> processes)
     fleet/<run>/alive/<process>          liveliness token of each process
 
 A robot subscribes to its own pose, to the state/consensus keys of its graph neighbours
@@ -43,6 +44,9 @@ class Category(StrEnum):
     TELEMETRY = "telemetry"
     ALL_PAIRS = "allpairs_state"
     METRICS = "metrics"
+    # the orchestrator's acknowledgements of final metrics: after the run, timing-dependent
+    # (how many arrive before each process exits), so kept out of the run's control traffic
+    SHUTDOWN = "shutdown"
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,7 @@ _QOS: dict[Category, QoS] = {
     # express: the final account is published just before the session closes, and a batched
     # message could still sit in the send queue then
     Category.METRICS: QoS(zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, True),
+    Category.SHUTDOWN: QoS(zenoh.Priority.INTERACTIVE_LOW, zenoh.CongestionControl.BLOCK, True),
     Category.TELEMETRY: QoS(zenoh.Priority.DATA_LOW, zenoh.CongestionControl.BLOCK, False),
 }
 
@@ -135,6 +140,9 @@ class Keys:
     def control(self) -> str:
         return f"{self.root}/ctl"
 
+    def ack(self) -> str:
+        return f"{self.root}/ack"
+
     def metrics(self, process: str) -> str:
         return f"{self.root}/metrics/{process}"
 
@@ -159,6 +167,8 @@ def category_of(keys: Keys, key: str) -> Category | None:
         return Category.CONTROL
     if head == "metrics":
         return Category.METRICS
+    if head == "ack":
+        return Category.SHUTDOWN
     if head == "leaders":
         return Category.ELLIPSE
     if head == "allpairs":

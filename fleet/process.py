@@ -132,6 +132,9 @@ class ProcessRuntime:
         self.node.subscribe(
             self.keys.control(), Control, Category.CONTROL, "orchestrator", self._on_control
         )
+        self.node.subscribe(
+            self.keys.ack(), Control, Category.SHUTDOWN, "orchestrator", self._on_control
+        )
         self._metrics_pub = self.node.publisher(
             self.keys.metrics(self.name), Category.METRICS, "orchestrator"
         )

@@ -214,6 +214,7 @@ class Fleet:
         self.node.subscribe_raw(f"{self.keys.root}/metrics/*", on_metrics)
         self.node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
         self.ctl_pub = self.node.publisher(self.keys.control(), Category.CONTROL, "all")
+        self.ack_pub = self.node.publisher(self.keys.ack(), Category.SHUTDOWN, "all")
         self.node.subscribe(self.keys.control(), Control, Category.CONTROL, "inject",
                             self._on_control)
         self.node.declare_alive()
@@ -424,7 +425,9 @@ class Fleet:
             if fresh:
                 # processes wait for this before closing their sessions (fleet/process.py)
                 with contextlib.suppress(Exception):
-                    self.control("ack", names=fresh)
+                    self.ack_pub.put(Control(
+                        seq=self.ack_pub.next_seq(), stamp=0.0, sender="orchestrator",
+                        command="ack", payload={"names": fresh}))
                 acked.update(fresh)
             running = [c for c in self.children.values()
                        if c.proc is not None and c.proc.poll() is None]

@@ -65,6 +65,7 @@ MODEL_OF: dict[Category, type[Message]] = {
     Category.ELLIPSE: Ellipse,
     Category.DISSEMINATION: Dissemination,
     Category.CONTROL: Control,
+    Category.SHUTDOWN: Control,
     Category.METRICS: ProcessMetrics,
     Category.ALL_PAIRS: AllPairsState,
 }

@@ -45,6 +45,9 @@ def run_orchestrator(out: Path, *args: str, timeout: float = 600.0) -> Run:
 # Categories whose payloads carry wall-clock measurements (telemetry: solve times; metrics:
 # latency samples), so their byte counts (not their message counts) vary between runs.
 WALL_CLOCK_PAYLOADS = ("telemetry", "metrics")
+# The shutdown handshake (acks of final metrics) happens after the run; how many acks reach
+# each process before it exits depends on timing, so it is left out of comparisons.
+AFTER_THE_RUN = ("shutdown",)
 
 
 def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
@@ -52,14 +55,16 @@ def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
     if _top and isinstance(obj, dict) and "communication" in obj:
         obj = dict(obj)
         comm = dict(obj["communication"])
-        comm["total"] = {k: v for k, v in comm["total"].items() if "bytes" not in k}
         comm["by_category"] = {
             c: ({k: v for k, v in d.items() if "bytes" not in k}
                 if c in WALL_CLOCK_PAYLOADS else d)
-            for c, d in comm["by_category"].items()
+            for c, d in comm["by_category"].items() if c not in AFTER_THE_RUN
         }
+        # totals include the handshake: compare the per-category figures instead
+        comm.pop("total", None)
         comm.pop("per_second", None)
-        comm["by_edge"] = {e: {k: v for k, v in d.items() if k != "bytes"}
+        comm["by_edge"] = {e: {k: v for k, v in d.items()
+                               if k != "bytes" and not any(a in k for a in AFTER_THE_RUN)}
                            for e, d in comm.get("by_edge", {}).items()}
         obj["communication"] = comm
     if isinstance(obj, dict):

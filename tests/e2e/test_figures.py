@@ -65,11 +65,11 @@ def test_report_rebuilt_from_the_recording_alone(run_dir: Path, tmp_path: Path) 
     assert new["sim_time_s"] == orig["sim_time_s"]
     # publications are all in the recording; the orchestrator's own receptions are not
     for cat, c in orig["communication"]["by_category"].items():
-        if cat == "control":
-            # the orchestrator's last acknowledgements of final metrics (fleet/process.py)
-            # follow the recorder's finalisation, so the recording may hold fewer of them
-            rebuilt = new["communication"]["by_category"][cat]["messages"]
-            assert 2 <= rebuilt <= c["messages"], (rebuilt, c)  # start and stop at least
+        if cat == "shutdown":
+            # the orchestrator's acknowledgements of final metrics (fleet/process.py) follow
+            # the recorder's finalisation, so the recording may hold fewer of them
+            rebuilt = new["communication"]["by_category"].get(cat, {}).get("messages", 0)
+            assert rebuilt <= c["messages"], (rebuilt, c)
             continue
         if "messages" in c:
             assert new["communication"]["by_category"][cat]["messages"] == c["messages"], cat

@@ -70,7 +70,7 @@ def test_report_counts_match_a_plain_subscriber(tmp_path: Path, scheme: str) -> 
         observed = {c: (v[0], v[1]) for c, v in seen.items() if c != Category.METRICS}
     assert not unknown
     expected_cats = {Category.TRUTH, Category.POSE, Category.STATE, Category.COMMAND,
-                     Category.TELEMETRY, Category.CONTROL}
+                     Category.TELEMETRY, Category.CONTROL, Category.SHUTDOWN}
     expected_cats |= ({Category.ALL_PAIRS} if scheme == "all_pairs"
                       else {Category.ELLIPSE, Category.DISSEMINATION, Category.CONSENSUS})
     assert set(observed) == expected_cats
