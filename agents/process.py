@@ -555,55 +555,53 @@ class Robot:
             u_nom = u_nom2
         gains = self.sc.gains
         hold = decision.hold
-        if hold:
-            # u = 0: feasible inside the safe set, and keeps a stale edge rigid (trust.py)
-            res = None
-            u = np.zeros(2)
-        else:
-            res = safe_input(
-                p, u_nom,
-                neighbours=neighbours,
-                epsilon=self.group.epsilon,
-                obstacles=self.obstacles,
-                ellipses=ellipses,
-                gamma_formation=gains.formation.gamma,
-                gamma_obstacle=gains.obstacle.gamma,
-                gamma_group=(gains.robot if self.all_pairs else gains.group).gamma,
-                power=self.power,
-                u_box=ctl.u_box,
-                ellipse_rates=rates if ctl.group_avoidance == "moving" else None,
-                obstacle_ellipses=self.obstacle_ellipses,
-                field=self.field,
-                gamma_field=gains.boundary.gamma,
-                field_margin=self.sc.field.margin_m,
-                solver=self.qp,
-            )
-            u = np.asarray(res.u)
+        # Holding aims at u = 0 (feasible inside the safe set under the static rule, and it
+        # keeps a stale edge rigid: trust.py) but still goes through the filter: when an
+        # approaching ellipse (the `moving` rule) or a boundary makes standing still unsafe,
+        # the robot takes the smallest safe input instead of waiting to be run into.
+        res = safe_input(
+            p, np.zeros(2) if hold else u_nom,
+            neighbours=neighbours,
+            epsilon=self.group.epsilon,
+            obstacles=self.obstacles,
+            ellipses=ellipses,
+            gamma_formation=gains.formation.gamma,
+            gamma_obstacle=gains.obstacle.gamma,
+            gamma_group=(gains.robot if self.all_pairs else gains.group).gamma,
+            power=self.power,
+            u_box=ctl.u_box,
+            ellipse_rates=rates if ctl.group_avoidance == "moving" else None,
+            obstacle_ellipses=self.obstacle_ellipses,
+            field=self.field,
+            gamma_field=gains.boundary.gamma,
+            field_margin=self.sc.field.margin_m,
+            solver=self.qp,
+        )
+        u = np.asarray(res.u)
         v, w = unicycle_from_point_velocity(u, pose.phi, self.sc.robot.lookahead_m)
         v, w = scale_to_limits(v, w, self.sc.robot.v_max, self.sc.robot.omega_max)
         cp = self.pubs["cmd"]
         cp.put(Command(seq=cp.next_seq(), robot=self.id, v=v, omega=w, **hdr))
         self.stats.latency_ms.append((time.perf_counter() - t_recv) * 1e3)
-        if res is not None:
+        self._account(res)
+        if hold:
+            self.stats.held += 1
+        else:
             # holding is not a deadlock: the still timer only runs while the QP decides
             self._last_speed = float(math.hypot(u[0], u[1]))
             self.still_s = update_still_timer(self.still_s, self._last_speed, self.dt,
                                               ctl.deadlock_speed_m_s)
-            self._account(res)
-        else:
-            self.stats.ticks += 1
-            self.stats.held += 1
         tp = self.pubs["tel"]
         if not self.telemetry_on:
             mb.forget_before(k - 2)
             return
         tp.put(Telemetry(
-            seq=tp.next_seq(), robot=self.id, status=res.status if res else "hold",
+            seq=tp.next_seq(), robot=self.id, status=res.status,
             u=(float(u[0]), float(u[1])),
             u_nominal=(float(u_nom[0]), float(u_nom[1])),
-            slack=float(res.slack) if res else 0.0,
-            h={k2: [float(x) for x in v2] for k2, v2 in res.h.items()} if res else {},
-            solve_time_us=res.solve_time_s * 1e6 if res else 0.0, point=(p[0], p[1]),
+            slack=float(res.slack),
+            h={k2: [float(x) for x in v2] for k2, v2 in res.h.items()},
+            solve_time_us=res.solve_time_s * 1e6, point=(p[0], p[1]),
             holding=hold, **hdr,
         ))
         mb.forget_before(k - 2)

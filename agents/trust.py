@@ -11,7 +11,8 @@ Policy (why: docs/FAILURES.md):
   period plus camera latency, the ellipse of tick k-1 used at tick k) is enlarged by
   speed_bound * excess age (times a shape factor, `enlarge_ellipse`): a robot of that group
   moved at most that far.
-- any source older than max_age_s: the robot holds (u = 0). u = 0 is feasible inside the
+- any source older than max_age_s: the robot holds (the filter is asked for u = 0, so
+  it stands still unless standing still is unsafe: agents/process.py). u = 0 is feasible inside the
   safe set (agents/cbf.py), and it keeps every edge whose data is stale at either end
   rigid: both ends of a stale edge hold, or the end that holds is seen fresh by the other,
   whose CBF then works on exact data.
