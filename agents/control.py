@@ -81,6 +81,25 @@ def lookahead_point(pose: ArrayLike, l: float) -> FloatArray:  # noqa: E741 (pap
     return np.array([p[0] + ll * math.cos(p[2]), p[1] + ll * math.sin(p[2])])
 
 
+def lookahead_points(poses: ArrayLike, l: float) -> FloatArray:  # noqa: E741 (paper's symbol)
+    """Vectorised `lookahead_point`: poses (..., 3) [x m, y m, phi rad] wheel centres ->
+    (..., 2) [m] look-ahead points, world frame (e.g. (N, 3) or (T, N, 3)). No validation:
+    it serves per-sample loops (plant, ground-truth monitor, figures)."""
+    q = np.asarray(poses, dtype=np.float64)
+    return q[..., :2] + l * np.stack([np.cos(q[..., 2]), np.sin(q[..., 2])], axis=-1)
+
+
+def ellipse_angle(leader_point: ArrayLike, centroid: ArrayLike, theta_form_leader: float
+                  ) -> float:
+    """The paper's ellipse angle theta = atan2(y_L - y_c, x_L - x_c) - theta_form [rad], not
+    wrapped (the ellipse, and h of eq. 7, are the same for theta + 2 pi).
+
+    leader_point, centroid: (2,) [m] world frame; theta_form_leader [rad]."""
+    p = np.asarray(leader_point, dtype=np.float64)
+    c = np.asarray(centroid, dtype=np.float64)
+    return math.atan2(p[1] - c[1], p[0] - c[0]) - float(theta_form_leader)
+
+
 def nominal_input(point: ArrayLike, goal: ArrayLike, kp: float, speed_limit: float) -> FloatArray:
     """Nominal go-to-goal input, eq. (14): u_hat = kp (G - p), saturated to the disc
     ||u_hat||_2 <= speed_limit by scaling (direction kept).
@@ -158,7 +177,7 @@ def ellipse_state(
     bb = _positive(b, "b")
     if not math.isfinite(theta_form_leader):
         raise ValueError(f"theta_form_leader must be finite, got {theta_form_leader!r}")
-    theta = math.atan2(p[1] - c[1], p[0] - c[0]) - float(theta_form_leader)
+    theta = ellipse_angle(p, c, theta_form_leader)
     return c, aa, bb, wrap_angle(theta)
 
 

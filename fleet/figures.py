@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.control import ellipse_angle, lookahead_points
 from fleet.messages import Truth
 from fleet.scenario import Scenario
 
@@ -72,11 +73,6 @@ def _colours(n: int) -> list[tuple[float, float, float, float]]:
     return [cmap(i % cmap.N) for i in range(n)]
 
 
-def lookahead(poses: FloatArray, ell: float) -> FloatArray:
-    """Look-ahead points (..., 2) [m] of wheel-centre poses (..., 3) (a new array)."""
-    return poses[..., :2] + ell * np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], -1)
-
-
 def group_ellipses(sc: Scenario, points: FloatArray) -> list[tuple[FloatArray, float, float,
                                                                    float]]:
     """Each group's true ellipse (centre (2,) [m], a [m], b [m], theta [rad]) from look-ahead
@@ -89,7 +85,7 @@ def group_ellipses(sc: Scenario, points: FloatArray) -> list[tuple[FloatArray, f
         lead_id = g.leader or g.robots[0].id
         lead = points[index[lead_id]]
         form = float(sc.robot_by_id(lead_id).theta_form or 0.0)
-        theta = math.atan2(lead[1] - c[1], lead[0] - c[0]) - form
+        theta = ellipse_angle(lead, c, form)
         out.append((c, float(g.ellipse.a or 0.0), float(g.ellipse.b or 0.0), theta))
     return out
 
@@ -123,7 +119,7 @@ def plot_trajectories(sc: Scenario, t: FloatArray, poses: FloatArray, path: Path
     ncols = 2
     nrows = math.ceil(n_snapshots / ncols)
     cols = _colours(len(sc.groups))
-    pts = lookahead(poses, sc.robot.lookahead_m)  # (T, N, 2)
+    pts = lookahead_points(poses, sc.robot.lookahead_m)  # (T, N, 2)
     index = {rid: i for i, rid in enumerate(sc.robot_ids())}
     times = np.linspace(t[0], t[-1], n_snapshots) if t.size else np.zeros(0)
     handles: list[Any] = []

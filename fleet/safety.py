@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.control import ellipse_angle, lookahead_points
 from fleet.errors import ConfigError
 from fleet.scenario import Scenario
 
@@ -189,7 +190,7 @@ class SafetyMonitor:
         q = np.asarray(poses, dtype=float)
         if q.shape != (self.n, 3):
             raise ConfigError(f"poses must have shape ({self.n}, 3), got {q.shape}")
-        p = q[:, :2] + self.ell * np.stack([np.cos(q[:, 2]), np.sin(q[:, 2])], axis=1)
+        p = lookahead_points(q, self.ell)
 
         diff = p[self.edge_i] - p[self.edge_j]
         d2 = np.einsum("ij,ij->i", diff, diff)
@@ -215,7 +216,7 @@ class SafetyMonitor:
             for m in range(self.n_groups):
                 c = p[self.members[m]].mean(axis=0)
                 lead = p[self.leader_idx[m]]
-                theta = math.atan2(lead[1] - c[1], lead[0] - c[0]) - self.leader_form[m]
+                theta = ellipse_angle(lead, c, self.leader_form[m])
                 a, b = self.axes[m]
                 others = self.group_of != m
                 h_grp[others, m] = _ellipse_h(p[others, 0] - c[0], p[others, 1] - c[1], a, b, theta)

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
+from agents.control import lookahead_points
 from fleet.errors import ConfigError, FleetError
 from fleet.keys import Category
 from fleet.messages import Command, Truth
@@ -36,11 +37,6 @@ def steps_per(numer_hz: float, denom_hz: float, what: str) -> int:
     if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
         raise ConfigError(f"{what}: {numer_hz} Hz / {denom_hz} Hz = {ratio} is not an integer")
     return int(n)
-
-
-def lookahead_points(poses: np.ndarray, ell: float) -> np.ndarray:
-    """Look-ahead points (N, 2) [m] of wheel-centre poses (N, 3) [x m, y m, phi rad]."""
-    return poses[:, :2] + ell * np.stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])], axis=1)
 
 
 class Liveness:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from agents.control import ellipse_angle
 from fleet.messages import Telemetry, Truth
 from fleet.scenario import Scenario, principal_angle
 
@@ -331,7 +332,7 @@ class SceneBuilder:
         if leader is not None and leader.theta_form is not None and leader.id in points:
             lx, ly = points[leader.id]
             if math.hypot(lx - cx, ly - cy) > 1e-9:
-                theta = math.atan2(ly - cy, lx - cx) - leader.theta_form
+                theta = ellipse_angle((lx, ly), (cx, cy), leader.theta_form)
                 return cx, cy, a, b, theta
         return cx, cy, a, b, principal_angle(np.array(pts))
 
