@@ -427,19 +427,10 @@ def _read_finalised(p: Path) -> Recording | None:
     except (OSError, McapError, ValueError, EOFError) as exc:
         raise RecordingError(f"{p}: cannot read the MCAP summary: {exc}") from exc
     stats = summary.statistics
-    channels: dict[str, ChannelInfo] = {}
-    schema_data: dict[str, bytes] = {}
-    for cid, ch in summary.channels.items():
-        sch = summary.schemas.get(ch.schema_id)
-        if sch is not None:
-            schema_data[sch.name] = sch.data
-        channels[ch.topic] = ChannelInfo(
-            topic=ch.topic,
-            schema=sch.name if sch is not None else "",
-            category=ch.metadata.get("category", UNKNOWN_CATEGORY),
-            count=int(stats.channel_message_counts.get(cid, 0)),
-            message_encoding=ch.message_encoding,
-        )
+    channels, schema_data = _channel_infos(
+        summary.channels, summary.schemas,
+        {cid: int(n) for cid, n in stats.channel_message_counts.items()},
+    )
     info = metadata.get("recording", {})
     sim_lo = _float_or_none(info.get("sim_start_s"))
     sim_hi = _float_or_none(info.get("sim_end_s"))
@@ -496,19 +487,7 @@ def _read_streaming(p: Path, size: int) -> Recording:
     for m in messages:
         cid = by_topic[m.topic]
         counts[cid] = counts.get(cid, 0) + 1
-    channels: dict[str, ChannelInfo] = {}
-    schema_data: dict[str, bytes] = {}
-    for cid, ch in chans.items():
-        sch = schemas.get(ch.schema_id)
-        if sch is not None:
-            schema_data[sch.name] = sch.data
-        channels[ch.topic] = ChannelInfo(
-            topic=ch.topic,
-            schema=sch.name if sch is not None else "",
-            category=ch.metadata.get("category", UNKNOWN_CATEGORY),
-            count=counts.get(cid, 0),
-            message_encoding=ch.message_encoding,
-        )
+    channels, schema_data = _channel_infos(chans, schemas, counts)
     sim_lo, sim_hi = _sim_range(iter(messages), channels)
     rec = Recording(
         path=p,
@@ -525,6 +504,27 @@ def _read_streaming(p: Path, size: int) -> Recording:
     )
     rec._schema_data = schema_data
     return rec
+
+
+def _channel_infos(
+    chans: dict[int, Any], schemas: dict[int, Any], counts: dict[int, int]
+) -> tuple[dict[str, ChannelInfo], dict[str, bytes]]:
+    """ChannelInfo by topic and schema bytes by name, from MCAP channel and schema records
+    (of a summary, or collected while scanning a file that has none) and message counts."""
+    channels: dict[str, ChannelInfo] = {}
+    schema_data: dict[str, bytes] = {}
+    for cid, ch in chans.items():
+        sch = schemas.get(ch.schema_id)
+        if sch is not None:
+            schema_data[sch.name] = sch.data
+        channels[ch.topic] = ChannelInfo(
+            topic=ch.topic,
+            schema=sch.name if sch is not None else "",
+            category=ch.metadata.get("category", UNKNOWN_CATEGORY),
+            count=counts.get(cid, 0),
+            message_encoding=ch.message_encoding,
+        )
+    return channels, schema_data
 
 
 def _sim_range(
