@@ -95,9 +95,18 @@ def ellipse_angle(leader_point: ArrayLike, centroid: ArrayLike, theta_form_leade
     wrapped (the ellipse, and h of eq. 7, are the same for theta + 2 pi).
 
     leader_point, centroid: (2,) [m] world frame; theta_form_leader [rad]."""
-    p = np.asarray(leader_point, dtype=np.float64)
-    c = np.asarray(centroid, dtype=np.float64)
-    return math.atan2(p[1] - c[1], p[0] - c[0]) - float(theta_form_leader)
+    return float(ellipse_angles(leader_point, centroid, theta_form_leader))
+
+
+def ellipse_angles(leader_points: ArrayLike, centroids: ArrayLike, theta_form_leader: float
+                   ) -> FloatArray:
+    """Vectorised `ellipse_angle`: leader_points, centroids (..., 2) [m] -> (...) [rad]
+    (e.g. one angle per instant of a (T, 2) series)."""
+    p = np.asarray(leader_points, dtype=np.float64)
+    c = np.asarray(centroids, dtype=np.float64)
+    return np.asarray(
+        np.arctan2(p[..., 1] - c[..., 1], p[..., 0] - c[..., 0]) - float(theta_form_leader)
+    )
 
 
 def nominal_input(point: ArrayLike, goal: ArrayLike, kp: float, speed_limit: float) -> FloatArray:

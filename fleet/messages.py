@@ -53,6 +53,13 @@ class Truth(Message):
     final: bool = False
     goal_reached: bool = False
 
+    def samples(self) -> tuple[list[float], list[list[tuple[float, float, float]]]]:
+        """Every plant step this message carries, oldest first: times (T,) [s] and poses
+        (T, N, 3) (the substeps, then `poses` at `stamp`); T = len(substeps) + 1."""
+        n_sub = len(self.substeps)
+        times = [self.stamp - (n_sub - j) * self.plant_dt for j in range(n_sub)]
+        return [*times, self.stamp], [*self.substeps, self.poses]
+
 
 class Pose(Message):
     """Camera measurement of one robot's wheel-centre pose [x m, y m, phi rad] (noisy).

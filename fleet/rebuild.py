@@ -16,8 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fleet.errors import ConfigError, RecordingError
 from fleet.figures import Trajectory
 from fleet.keys import Category
@@ -61,10 +59,8 @@ def rebuild(file: str) -> tuple[dict[str, Any], Any, dict[str, Any], Trajectory]
             continue
         if last is not None and msg.stamp <= last.stamp:
             continue  # a duplicate delivery must not run time backwards
-        n_sub = len(msg.substeps)
-        for j, sub in enumerate(msg.substeps):
-            monitor.update(msg.stamp - (n_sub - j) * msg.plant_dt, np.asarray(sub, dtype=float))
-        last_sample = monitor.update(msg.stamp, np.asarray(msg.poses, dtype=float))
+        ts, poses = msg.samples()
+        last_sample = monitor.update_many(ts, poses)
         traj.add(msg)
         last = msg
         if msg.final:

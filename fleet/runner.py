@@ -112,6 +112,8 @@ class _State:
     metrics: dict[str, ProcessMetrics] = field(default_factory=dict)
     final: Truth | None = None
     last_truth: Truth | None = None
+    # truths not yet fed to the safety monitor (drained by the main loop in batches)
+    pending_truth: list[Truth] = field(default_factory=list)
     first_truth_wall: float | None = None
     changed: threading.Event = field(default_factory=threading.Event)
 
@@ -237,14 +239,8 @@ class Fleet:
 
     def _on_truth(self, msg: Truth) -> None:
         st = self.state
-        n_sub = len(msg.substeps)
-        for j, sub in enumerate(msg.substeps):
-            t_j = msg.stamp - (n_sub - j) * msg.plant_dt
-            self.monitor.update(t_j, np.asarray(sub, dtype=float))
-        self.last_sample = self.monitor.update(msg.stamp, np.asarray(msg.poses, dtype=float))
-        for hook in self.on_truth_hooks:
-            hook(msg)
         with st.lock:
+            st.pending_truth.append(msg)
             st.last_truth = msg
             if st.first_truth_wall is None:
                 st.first_truth_wall = time.monotonic()
@@ -253,6 +249,26 @@ class Fleet:
                 self.t_final = time.monotonic()
         if msg.final:
             st.changed.set()
+
+    def drain_truth(self) -> None:
+        """Feed the truths received since the last call to the safety monitor (one vectorised
+        batch) and to the hooks, in arrival order. Main thread only: evaluating in the Zenoh
+        callback, once per message, cost the router process CPU at the very moments the
+        camera and the robots needed it (lockstep runs 5-10 % slower)."""
+        with self.state.lock:
+            batch, self.state.pending_truth = self.state.pending_truth, []
+        if not batch:
+            return
+        ts: list[float] = []
+        poses: list[list[tuple[float, float, float]]] = []
+        for m in batch:
+            t_m, p_m = m.samples()
+            ts += t_m
+            poses += p_m
+        self.last_sample = self.monitor.update_many(ts, poses)
+        for m in batch:
+            for hook in self.on_truth_hooks:
+                hook(m)
 
     def _on_control(self, msg: Control) -> None:
         """Record a fault injected at run time, from the latest simulated time (report)."""
@@ -592,6 +608,7 @@ def main(cfg: RunConfig) -> int:
                     failure = f"wall-clock budget of {wall_budget:.0f} s exceeded"
                     print(f"\nerror: {failure}", file=sys.stderr)
                     break
+                fleet.drain_truth()
                 progress.show()
                 fleet.state.changed.wait(0.1)
                 fleet.state.changed.clear()
@@ -602,6 +619,7 @@ def main(cfg: RunConfig) -> int:
         # sessions; cutting them off loses their metrics (and the traffic they counted).
         fleet.stop(grace_s=max(5.0, 0.25 * len(fleet.children)))
         fleet.close()
+        fleet.drain_truth()
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.monotonic() - t0

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.control import ellipse_angle, lookahead_points
+from agents.control import ellipse_angles, lookahead_points
 from fleet.errors import ConfigError
 from fleet.scenario import Scenario
 
@@ -77,6 +77,20 @@ class _Growing:
         self._buf[self.n] = row
         self.n += 1
 
+    def extend(self, rows: ArrayLike) -> None:
+        """Append rows (K, *shape) in order, as K appends would."""
+        r = np.asarray(rows, dtype=float)
+        need = self.n + len(r)
+        if need > len(self._buf):
+            size = len(self._buf)
+            while size < need:
+                size *= 2
+            bigger = np.full((size, *self._buf.shape[1:]), np.nan)
+            bigger[: self.n] = self._buf[: self.n]
+            self._buf = bigger
+        self._buf[self.n : need] = r
+        self.n = need
+
     def view(self) -> FloatArray:
         return self._buf[: self.n].copy()
 
@@ -99,13 +113,54 @@ class _Episode:
         }
 
 
-def _nan_if_none(v: float | None) -> float:
-    return math.nan if v is None else v
-
-
 def _min_or_none(values: FloatArray) -> float | None:
     finite = values[np.isfinite(values)]
     return float(finite.min()) if finite.size else None
+
+
+def _row_min(values: FloatArray) -> FloatArray:
+    """Per-row minimum over the finite entries of (T, K); NaN for a row with none."""
+    if values.shape[1] == 0:
+        return np.full(values.shape[0], np.nan)
+    m = np.where(np.isfinite(values), values, np.inf).min(axis=1)
+    return np.where(np.isinf(m), np.nan, m)
+
+
+@dataclass(frozen=True)
+class _Batch:
+    """`SafetySample` fields for T instants, each with a leading T axis (see `sample`)."""
+
+    t: FloatArray
+    points: FloatArray
+    edge_distance: FloatArray
+    edge_error: FloatArray
+    h_formation: FloatArray
+    h_obstacle: FloatArray
+    h_group: FloatArray
+    boundary_margin: FloatArray
+    goal_error: FloatArray
+    min_intergroup_distance: FloatArray
+    has_inter: bool
+    family_min: FloatArray  # (T, len(FAMILIES)), NaN where a family has no constraint
+
+    def sample(self, k: int) -> SafetySample:
+        """Instant k as a SafetySample (copies, never views)."""
+        fm = self.family_min[k]
+        return SafetySample(
+            t=float(self.t[k]),
+            points=self.points[k].copy(),
+            edge_distance=self.edge_distance[k].copy(),
+            edge_error=self.edge_error[k].copy(),
+            h_formation=self.h_formation[k].copy(),
+            h_obstacle=self.h_obstacle[k].copy(),
+            h_group=self.h_group[k].copy(),
+            boundary_margin=self.boundary_margin[k].copy(),
+            goal_error=self.goal_error[k].copy(),
+            min_intergroup_distance=float(self.min_intergroup_distance[k])
+            if self.has_inter else None,
+            min_h={f: None if math.isnan(fm[i]) else float(fm[i])
+                   for i, f in enumerate(FAMILIES)},
+        )
 
 
 class SafetyMonitor:
@@ -183,129 +238,147 @@ class SafetyMonitor:
         self._min_h: dict[str, float | None] = dict.fromkeys(FAMILIES)
         self._min_inter: float | None = None
 
-    # -- evaluation (pure function of one pose set) ---------------------------------------
+    # -- evaluation (pure functions of pose sets) ------------------------------------------
     def evaluate(self, t: float, poses: ArrayLike) -> SafetySample:
         """All ground-truth quantities at time t [s] for wheel-centre poses (N, 3)
         [x m, y m, phi rad] in scenario order. Does not record anything."""
         q = np.asarray(poses, dtype=float)
         if q.shape != (self.n, 3):
             raise ConfigError(f"poses must have shape ({self.n}, 3), got {q.shape}")
-        p = lookahead_points(q, self.ell)
+        return self._evaluate_many(np.array([float(t)]), q[None]).sample(0)
 
-        diff = p[self.edge_i] - p[self.edge_j]
-        d2 = np.einsum("ij,ij->i", diff, diff)
+    def _evaluate_many(self, ts: FloatArray, q: FloatArray) -> _Batch:
+        """Every quantity of `evaluate` for T instants at once: ts (T,) [s], q (T, N, 3).
+        One vectorised pass, so the orchestrator's cost per plant step stays small."""
+        p = lookahead_points(q, self.ell)  # (T, N, 2)
+        n_t = len(ts)
+
+        diff = p[:, self.edge_i] - p[:, self.edge_j]
+        d2 = np.einsum("tij,tij->ti", diff, diff)
         d = np.sqrt(d2)
         h_fmu = (self.edge_a + self.edge_eps) ** 2 - d2
         h_fml = d2 - (self.edge_a - self.edge_eps) ** 2
         h_form = np.minimum(h_fmu, h_fml)
 
-        h_obs = np.empty((self.n, self.n_obstacles))
+        h_obs = np.empty((n_t, self.n, self.n_obstacles))
         for s, obs in enumerate(self.sc.obstacles):
-            dx = p[:, 0] - obs.centre[0]
-            dy = p[:, 1] - obs.centre[1]
+            dx = p[..., 0] - obs.centre[0]
+            dy = p[..., 1] - obs.centre[1]
             if obs.shape == "circle":
                 r = float(obs.radius or 0.0)
-                h_obs[:, s] = dx * dx + dy * dy - r * r
+                h_obs[..., s] = dx * dx + dy * dy - r * r
             else:
-                h_obs[:, s] = _ellipse_h(
+                h_obs[..., s] = _ellipse_h(
                     dx, dy, float(obs.a or 1.0), float(obs.b or 1.0), obs.theta
                 )
 
-        h_grp = np.full((self.n, self.n_groups), np.nan)
+        h_grp = np.full((n_t, self.n, self.n_groups), np.nan)
         if self.n_groups > 1:
             for m in range(self.n_groups):
-                c = p[self.members[m]].mean(axis=0)
-                lead = p[self.leader_idx[m]]
-                theta = ellipse_angle(lead, c, self.leader_form[m])
+                c = p[:, self.members[m]].mean(axis=1)  # (T, 2)
+                lead = p[:, self.leader_idx[m]]
+                theta = ellipse_angles(lead, c, self.leader_form[m])  # (T,)
                 a, b = self.axes[m]
                 others = self.group_of != m
-                h_grp[others, m] = _ellipse_h(p[others, 0] - c[0], p[others, 1] - c[1], a, b, theta)
+                h_grp[:, others, m] = _ellipse_h(
+                    p[:, others, 0] - c[:, 0:1], p[:, others, 1] - c[:, 1:2], a, b,
+                    theta[:, None],
+                )
 
         f = self.sc.field
         mg = f.margin_m
-        boundary = np.min(
-            np.stack(
-                [
-                    p[:, 0] - f.x[0] - mg,
-                    f.x[1] - mg - p[:, 0],
-                    p[:, 1] - f.y[0] - mg,
-                    f.y[1] - mg - p[:, 1],
-                ],
-                axis=1,
-            ),
-            axis=1,
+        boundary = np.minimum(
+            np.minimum(p[..., 0] - f.x[0] - mg, f.x[1] - mg - p[..., 0]),
+            np.minimum(p[..., 1] - f.y[0] - mg, f.y[1] - mg - p[..., 1]),
         )
-        inter: float | None = None
+        inter = np.full(n_t, np.nan)
         if self.cross_i.size:
-            cd = p[self.cross_i] - p[self.cross_j]
-            inter = float(np.sqrt(np.einsum("ij,ij->i", cd, cd).min()))
-        goal_err = np.hypot(p[:, 0] - self.goals[:, 0], p[:, 1] - self.goals[:, 1])
-        return SafetySample(
-            t=float(t),
-            points=p,
-            edge_distance=d,
-            edge_error=np.abs(d - self.edge_a),
-            h_formation=h_form,
-            h_obstacle=h_obs,
-            h_group=h_grp,
-            boundary_margin=boundary,
-            goal_error=goal_err,
-            min_intergroup_distance=inter,
-            min_h={
-                "formation": _min_or_none(h_form),
-                "obstacle": _min_or_none(h_obs.ravel()),
-                "group": _min_or_none(h_grp.ravel()),
-                "boundary": _min_or_none(boundary),
-            },
+            cd = p[:, self.cross_i] - p[:, self.cross_j]
+            inter = np.sqrt(np.einsum("tij,tij->ti", cd, cd).min(axis=1))
+        goal_err = np.hypot(p[..., 0] - self.goals[:, 0], p[..., 1] - self.goals[:, 1])
+        return _Batch(
+            t=ts.astype(float), points=p, edge_distance=d, edge_error=np.abs(d - self.edge_a),
+            h_formation=h_form, h_obstacle=h_obs, h_group=h_grp, boundary_margin=boundary,
+            goal_error=goal_err, min_intergroup_distance=inter, has_inter=bool(self.cross_i.size),
+            family_min=np.stack([
+                _row_min(h_form), _row_min(h_obs.reshape(n_t, -1)),
+                _row_min(h_grp.reshape(n_t, -1)), _row_min(boundary),
+            ], axis=1),
         )
 
     # -- recording -------------------------------------------------------------------------
     def update(self, t: float, poses: ArrayLike) -> SafetySample:
         """Evaluate at time t [s] (poses (N, 3), scenario order), record the sample for the
         summary and time series, and track violation episodes. Times must not decrease."""
-        s = self.evaluate(t, poses)
-        self._t.append(s.t)
-        self._edge_d.append(s.edge_distance)
-        self._family_min.append([_nan_if_none(s.min_h[f]) for f in FAMILIES])
-        per_robot = self._per_robot(s)
-        for fam in FAMILIES:
-            self._robot_h[fam].append(per_robot[fam])
-        self._goal_err.append(s.goal_error)
-        self._inter.append(
-            np.nan if s.min_intergroup_distance is None else s.min_intergroup_distance
-        )
+        q = np.asarray(poses, dtype=float)
+        if q.shape != (self.n, 3):
+            raise ConfigError(f"poses must have shape ({self.n}, 3), got {q.shape}")
+        return self.update_many([t], q[None])
 
-        if s.edge_error.size:
-            m = float(s.edge_error.max())
+    def update_many(self, ts: ArrayLike, poses: ArrayLike) -> SafetySample:
+        """Record T samples at once, exactly as T calls of `update` would (tested): ts (T,)
+        [s], non-decreasing and after the samples already recorded; poses (T, N, 3)
+        [x m, y m, phi rad]. Returns the last sample. T >= 1."""
+        tt = np.asarray(ts, dtype=float).reshape(-1)
+        q = np.asarray(poses, dtype=float)
+        if tt.size == 0 or q.shape != (tt.size, self.n, 3):
+            raise ConfigError(
+                f"poses must have shape ({tt.size}, {self.n}, 3) for {tt.size} times "
+                f"(at least one), got {q.shape}"
+            )
+        b = self._evaluate_many(tt, q)
+        self._t.extend(b.t)
+        self._edge_d.extend(b.edge_distance)
+        self._family_min.extend(b.family_min)
+        for fam, arr in self._per_robot(b).items():
+            self._robot_h[fam].extend(arr)
+        self._goal_err.extend(b.goal_error)
+        self._inter.extend(b.min_intergroup_distance)
+
+        if b.edge_error.size:
+            m = float(b.edge_error.max())
             self._max_err = m if self._max_err is None else max(self._max_err, m)
-        for fam in FAMILIES:
-            v = s.min_h[fam]
+        for k, fam in enumerate(FAMILIES):
+            v = _min_or_none(b.family_min[:, k])
             if v is not None:
                 cur = self._min_h[fam]
                 self._min_h[fam] = v if cur is None else min(cur, v)
-        if s.min_intergroup_distance is not None:
+        if b.has_inter:
+            v_i = float(np.min(b.min_intergroup_distance))
             cur_i = self._min_inter
-            self._min_inter = (
-                s.min_intergroup_distance
-                if cur_i is None
-                else min(cur_i, s.min_intergroup_distance)
-            )
-        self._track(s)
-        return s
+            self._min_inter = v_i if cur_i is None else min(cur_i, v_i)
+        fm = b.family_min.copy()
+        if not self.boundary_is_constraint:
+            fm[:, FAMILIES.index("boundary")] = np.nan
+        with np.errstate(invalid="ignore"):
+            any_negative = bool((fm < 0).any())
+        if any_negative or self._open:
+            # episodes need the sample order: only batches touching a violation loop
+            for k in range(len(tt)):
+                self._track(b.sample(k))
+        return b.sample(len(tt) - 1)
 
-    def _per_robot(self, s: SafetySample) -> dict[str, FloatArray]:
-        """Each robot's smallest h per family (N,), NaN where it has no constraint."""
-        form = np.full(self.n, np.inf)
-        np.minimum.at(form, self.edge_i, s.h_formation)
-        np.minimum.at(form, self.edge_j, s.h_formation)
+    def _per_robot(self, b: _Batch) -> dict[str, FloatArray]:
+        """Each robot's smallest h per family (T, N), NaN where it has no constraint."""
+        n_t = len(b.t)
+        form = np.full((n_t, self.n), np.inf)
+        for e in range(len(self.edge_i)):
+            hf = b.h_formation[:, e]
+            form[:, self.edge_i[e]] = np.minimum(form[:, self.edge_i[e]], hf)
+            form[:, self.edge_j[e]] = np.minimum(form[:, self.edge_j[e]], hf)
         form[~np.isfinite(form)] = np.nan
-        obs = s.h_obstacle.min(axis=1) if self.n_obstacles else np.full(self.n, np.nan)
-        grp = np.nanmin(s.h_group, axis=1) if self.n_groups > 1 else np.full(self.n, np.nan)
+        obs = (b.h_obstacle.min(axis=2) if self.n_obstacles
+               else np.full((n_t, self.n), np.nan))
+        if self.n_groups > 1:
+            g = np.where(np.isnan(b.h_group), np.inf, b.h_group).min(axis=2)
+            grp = np.where(np.isinf(g), np.nan, g)
+        else:
+            grp = np.full((n_t, self.n), np.nan)
         return {
             "formation": form,
             "obstacle": obs,
             "group": grp,
-            "boundary": s.boundary_margin.copy(),
+            "boundary": b.boundary_margin.copy(),
         }
 
     def _negatives(self, s: SafetySample) -> list[tuple[str, str, float]]:
@@ -380,9 +453,11 @@ class SafetyMonitor:
         }
 
 
-def _ellipse_h(dx: FloatArray, dy: FloatArray, a: float, b: float, theta: float) -> FloatArray:
-    """Eq. (7) for offsets (dx, dy) [m] from the centre: ||diag(1/a,1/b) R(-theta) d||^2 - 1."""
-    c, s = math.cos(theta), math.sin(theta)
+def _ellipse_h(dx: FloatArray, dy: FloatArray, a: float, b: float,
+               theta: float | FloatArray) -> FloatArray:
+    """Eq. (7) for offsets (dx, dy) [m] from the centre: ||diag(1/a,1/b) R(-theta) d||^2 - 1.
+    theta [rad] is a float or an array broadcasting against dx (one angle per instant)."""
+    c, s = np.cos(theta), np.sin(theta)
     u = c * dx + s * dy
     v = -s * dx + c * dy
     return np.asarray((u / a) ** 2 + (v / b) ** 2 - 1.0)

@@ -7,6 +7,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from fleet.errors import ConfigError
 from fleet.safety import FAMILIES, SafetyMonitor
@@ -193,3 +195,52 @@ def test_single_group_has_no_group_metrics_and_input_is_not_mutated() -> None:
     assert summ["min_h_group"] is None and summ["min_intergroup_distance_m"] is None
     with pytest.raises(ConfigError):
         mon.update(0.1, np.zeros((3, 3)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    sizes=st.lists(st.integers(1, 7), min_size=1, max_size=4),
+    spread=st.floats(0.05, 1.5),
+)
+def test_batched_updates_record_exactly_what_single_updates_do(
+    seed: int, sizes: list[int], spread: float
+) -> None:
+    """update_many over batches == update per sample: summary, episodes, every series.
+    Random poses around the start shape cross formation, group, obstacle and boundary
+    limits, so episodes open and close inside and across batches."""
+    sc = _two_groups([{"shape": "circle", "centre": [1.0, 0.0], "radius": 0.3},
+                      {"shape": "ellipse", "centre": [1.0, 1.0], "a": 0.4, "b": 0.2,
+                       "theta": 0.3}])
+    rng = np.random.default_rng(seed)
+    total = sum(sizes)
+    poses = np.repeat(_poses(START)[None], total, axis=0)
+    poses[:, :, :2] += rng.normal(0.0, spread, (total, 4, 2))
+    poses[:, :, 2] = rng.uniform(-math.pi, math.pi, (total, 4))
+    ts = np.arange(total) * 0.01
+    one, many = SafetyMonitor(sc), SafetyMonitor(sc)
+    for k in range(total):
+        last_one = one.update(float(ts[k]), poses[k])
+    i = 0
+    for n in sizes:
+        last_many = many.update_many(ts[i : i + n], poses[i : i + n])
+        i += n
+    assert one.summary() == many.summary()
+    for a, b in [(last_one.h_group, last_many.h_group), (last_one.points, last_many.points)]:
+        np.testing.assert_array_equal(a, b)
+    assert last_one.min_h == last_many.min_h
+    s1, s2 = one.time_series(), many.time_series()
+    assert s1.keys() == s2.keys()
+    for key in ("t", "edge_distance", "goal_error", "min_intergroup_distance"):
+        np.testing.assert_array_equal(s1[key], s2[key])
+    for fam in FAMILIES:
+        np.testing.assert_array_equal(s1["min_h"][fam], s2["min_h"][fam])
+        np.testing.assert_array_equal(s1["robot_h"][fam], s2["robot_h"][fam])
+
+
+def test_update_many_names_the_expected_shape() -> None:
+    mon = SafetyMonitor(_two_groups())
+    with pytest.raises(ConfigError, match=r"\(2, 4, 3\) for 2 times"):
+        mon.update_many([0.0, 0.1], np.zeros((3, 4, 3)))
+    with pytest.raises(ConfigError, match="at least one"):
+        mon.update_many([], np.zeros((0, 4, 3)))
