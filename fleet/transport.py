@@ -296,14 +296,27 @@ class Mailbox:
     """Thread-safe store of the latest messages by slot (e.g. ("state", "r2")), with the tick
     and round they belong to, plus tick-specific entries for lockstep waits.
 
-    Zenoh callbacks `put`; the process's single worker thread `wait`s. No polling: waiters
-    sleep on a condition variable that every put notifies."""
+    Zenoh callbacks `put`; the process's worker thread `wait`s. No polling: waiters sleep on
+    a condition variable. A put wakes them only when it completes what a `wait_settled` is
+    waiting for (not on every message: each needless wake-up is a context switch, costly on
+    a 2-core machine running the whole fleet); events, `settle` of an awaited entry and
+    `notify` (deaths, stop) always wake."""
 
     _cond: threading.Condition = field(default_factory=threading.Condition)
     _latest: dict[Hashable, Any] = field(default_factory=dict)
     _by_tick: dict[tuple[Hashable, int, int], Any] = field(default_factory=dict)
     _settled: set[tuple[Hashable, int, int]] = field(default_factory=set)
     _events: list[Any] = field(default_factory=list)
+    # what each current wait_settled still misses (one set per waiting thread)
+    _awaited: list[set[tuple[Hashable, int, int]]] = field(default_factory=list)
+
+    def _settle_locked(self, key: tuple[Hashable, int, int]) -> None:
+        self._settled.add(key)
+        for outstanding in self._awaited:
+            if key in outstanding:
+                outstanding.discard(key)
+                if not outstanding:
+                    self._cond.notify_all()
 
     def put(self, slot: Hashable, msg: Message, rnd: int = 0) -> None:
         with self._cond:
@@ -314,14 +327,12 @@ class Mailbox:
             ):
                 self._latest[slot] = msg
             self._by_tick[(slot, msg.tick, rnd)] = msg
-            self._settled.add((slot, msg.tick, rnd))
-            self._cond.notify_all()
+            self._settle_locked((slot, msg.tick, rnd))
 
     def settle(self, slot: Hashable, tick: int, rnd: int = 0) -> None:
         """Mark a (slot, tick, round) as settled without a message (dropped by a fault)."""
         with self._cond:
-            self._settled.add((slot, tick, rnd))
-            self._cond.notify_all()
+            self._settle_locked((slot, tick, rnd))
 
     def push_event(self, event: Any) -> None:
         with self._cond:
@@ -374,14 +385,19 @@ class Mailbox:
         want = [(s, tick, rnd) for s in slots]
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while True:
-                missing = [w for w in want if w not in self._settled]
-                if not missing or (abort is not None and abort()):
-                    return [w[0] for w in missing]
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return [w[0] for w in missing]
-                self._cond.wait(remaining)
+            outstanding = {w for w in want if w not in self._settled}
+            self._awaited.append(outstanding)
+            try:
+                while True:
+                    missing = [w for w in want if w not in self._settled]
+                    if not missing or (abort is not None and abort()):
+                        return [w[0] for w in missing]
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        return [w[0] for w in missing]
+                    self._cond.wait(remaining)
+            finally:
+                self._awaited.remove(outstanding)
 
     def wait_event(self, timeout_s: float, abort: Callable[[], bool] | None = None) -> list[Any]:
         """Block until at least one event is queued, `abort()` is true (checked on every
