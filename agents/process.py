@@ -146,6 +146,8 @@ class Robot:
         self.last_pose = Pose(seq=0, stamp=0.0, tick=-1, sender="scenario", robot=robot_id,
                               x=x0, y=y0, phi=phi0)
         self._pose_lock = threading.Lock()
+        self._state_tick = -1  # newest tick whose State was published (under _pose_lock)
+        self._state_closed = False  # set before the final metrics: nothing sent after them
         self._dead_version = 0
         self._dead_lock = threading.Lock()
         # failures (docs/FAILURES.md): data ages and the trust policy; peers not waited for
@@ -230,10 +232,15 @@ class Robot:
                 must_match.append(self.pubs["cons"])
 
         def on_pose(msg: Pose) -> None:
+            t_recv = time.perf_counter()
             with self._pose_lock:
                 if msg.stamp >= self.last_pose.stamp:
                     self.last_pose = msg
-            mb.push_event((msg, time.perf_counter()))
+            # The neighbours wait for our state of this tick: publish it right here, in the
+            # Zenoh callback thread, instead of after waking the control thread (one
+            # context switch less on the lockstep critical path).
+            self._publish_state(msg)
+            mb.push_event((msg, t_recv))
 
         def on_pose_lost(msg: Pose) -> None:
             # A pose dropped (or delayed) by a fault: the tick still happens, with older data.
@@ -286,6 +293,30 @@ class Robot:
             if r.id != rid:
                 self._watch(f"robot-{r.id}")
         return must_match
+
+    def _publish_state(self, pose: Pose) -> None:
+        """Publish State (and, in the all_pairs baseline, AllPairsState) for pose.tick once:
+        from the pose callback, or from the control thread when the pose of the tick was
+        lost (then `pose` is the newest one held, re-ticked). Older ticks are never sent."""
+        with self._pose_lock:
+            k = pose.tick
+            if k <= self._state_tick or self._state_closed:
+                return
+            self._state_tick = k
+            p = lookahead_point((pose.x, pose.y, pose.phi), self.sc.robot.lookahead_m)
+            hdr: dict[str, Any] = {"stamp": pose.stamp, "tick": k, "sender": self.rt.name}
+            st = self.pubs["state"]
+            st.put(State(seq=st.next_seq(), robot=self.id, point=(p[0], p[1]), **hdr))
+            if self.all_pairs:
+                ap = self.pubs["ap"]
+                ap.put(AllPairsState(seq=ap.next_seq(), robot=self.id, group=self.group.id,
+                                     point=(p[0], p[1]), **hdr))
+
+    def close_states(self) -> None:
+        """No State from the pose callback after this (waits for one in flight), so the
+        final metrics count every message this robot sends."""
+        with self._pose_lock:
+            self._state_closed = True
 
     def _leader_role(self) -> LeaderRole:
         g = self.group
@@ -462,12 +493,7 @@ class Robot:
         deadline = self._deadline()
         p = lookahead_point((pose.x, pose.y, pose.phi), self.sc.robot.lookahead_m)
         hdr: dict[str, Any] = {"stamp": t, "tick": k, "sender": self.rt.name}
-        st = self.pubs["state"]
-        st.put(State(seq=st.next_seq(), robot=self.id, point=(p[0], p[1]), **hdr))
-        if self.all_pairs:
-            ap = self.pubs["ap"]
-            ap.put(AllPairsState(seq=ap.next_seq(), robot=self.id, group=self.group.id,
-                                 point=(p[0], p[1]), **hdr))
+        self._publish_state(pose)  # no-op when the pose callback already sent it
 
         # 2-3: inter-group knowledge (ellipses of tick k-1) and dissemination
         if self.leader is not None:
@@ -784,6 +810,7 @@ def main(config: ProcessConfig) -> int:
         try:
             robot.run()
         finally:
+            robot.close_states()
             m = robot.metrics()
             rt.publish_metrics(samples=m["samples"], counters=m["counters"],  # type: ignore[arg-type]
                                extra=m["extra"])  # type: ignore[arg-type]

@@ -6,14 +6,17 @@ it takes one image: a noisy measurement of every robot, drawn in scenario order 
 earlier (rounded to camera ticks; the earliest image until that many exist) with the
 current truth tick and the stamp of the image (see docs/DESIGN.md).
 
-The Zenoh callback only queues the decoded truth; the main thread draws and publishes, so
-publishing (BLOCK congestion control) never runs in a Zenoh callback thread.
+The truth subscriber's callback draws and publishes at once. It runs in zenoh-python's
+dedicated callback thread for that subscriber (`indirect` callbacks), not in a Zenoh network
+thread, so a put held by BLOCK congestion control can only delay the next truth, never Zenoh
+itself; handing each truth to the main thread instead cost one more context switch per
+control tick on the lockstep critical path.
 """
 
 from __future__ import annotations
 
-import queue
 import sys
+import threading
 from collections import deque
 from collections.abc import Sequence
 
@@ -28,9 +31,8 @@ from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_fr
 from fleet.scenario import Scenario
 from fleet.transport import Publisher
 
-# How long the main thread sleeps on an empty queue before re-checking `stopping` [s]; only
-# bounds how late a stop is noticed when no truth flows (the queue wakes it otherwise).
-_IDLE_WAIT_S = 0.1
+# How long the main thread sleeps between checks of `stopping` [s] (a stop also wakes it).
+_IDLE_WAIT_S = 1.0
 
 
 def camera_schedule(plant_hz: float, camera_hz: float, latency_s: float) -> tuple[int, int]:
@@ -59,7 +61,10 @@ class Camera:
         self.rng = camera_rng(scenario.seed)
         # Images (stamp [s], noisy poses (N, 3)); the oldest is the one published.
         self.images: deque[tuple[float, np.ndarray]] = deque(maxlen=self.lag + 1)
-        self.inbox: queue.SimpleQueue[Truth] = queue.SimpleQueue()
+        self.error: FleetError | None = None  # raised by `handle` in the callback thread
+        # held while a truth is handled: the final metrics wait for an image in flight
+        self._busy = threading.Lock()
+        self._closed = False
         self.pubs: list[Publisher] = []
         self.order: np.ndarray | None = None  # truth row of each scenario robot
         self.truth_received = 0
@@ -71,7 +76,7 @@ class Camera:
         for g in self.sc.groups:
             for r in g.robots:
                 self.pubs.append(node.publisher(keys.pose(g.id, r.id), Category.POSE, r.id))
-        node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self.inbox.put)
+        node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
         sub = node.session.liveliness().declare_subscriber(
             keys.alive("orchestrator"), self._on_orchestrator, history=True
         )
@@ -128,15 +133,28 @@ class Camera:
             )
         self.poses_published += len(self.ids)
 
-    def run(self) -> None:
-        while not self.rt.stopping:
+    def _on_truth(self, truth: Truth) -> None:
+        # no wait for Control(start) here: truth only flows once the plant has started
+        with self._busy:
+            if self.error is not None or self._closed:
+                return
             try:
-                truth = self.inbox.get(timeout=_IDLE_WAIT_S)
-            except queue.Empty:
-                continue
-            self.handle(truth)
+                self.handle(truth)
+            except FleetError as exc:  # bad input ends the process (raised again by `run`)
+                self.error = exc
+                self.rt.request_stop()
+
+    def run(self) -> None:
+        """Wait for the stop; the truth callback does the work. Raises its error, if any."""
+        while not self.rt.stopping:
+            self.rt.wait_stop(_IDLE_WAIT_S)
+        if self.error is not None:
+            raise self.error
 
     def metrics(self) -> None:
+        """Publish the final account, after the image in flight (if any); no image after."""
+        with self._busy:
+            self._closed = True
         self.rt.publish_metrics(
             counters={
                 "truth_received": self.truth_received,
