@@ -54,9 +54,12 @@ class RecorderConfig:
     scene_hz: rate of ``/scene`` and ``/plot/edges`` [Hz of simulated time] (0 = off);
     linger_s: after stop/signal, keep recording late messages (e.g. other processes'
     metrics) until `quiet_s` [s, wall] pass without one, at most `linger_s` [s, wall];
-    queue_max: bound of the receive queue [messages]; nice: added to the process's
-    scheduling niceness (the recorder is an observer: under CPU contention the control loop's
-    processes go first, the recorder catches up while they wait; 0 = unchanged);
+    queue_max: bound of the receive queue [messages]; sched: "idle" (Linux SCHED_IDLE: the
+    recorder only runs on CPU time nobody else wants; it is an observer, and in a lockstep run
+    it catches up while the fleet waits on messages; if it falls a whole queue behind,
+    Zenoh's back-pressure slows the fleet instead of losing data) or "nice" (add `nice` to
+    the niceness; also the fallback where SCHED_IDLE is unavailable); nice: that increment
+    (0 = unchanged);
     defer_views: derive /scene and the plots at finalisation instead of during the run;
     poll_s: period of the batch drain [s, wall]; intake: "fifo" (Zenoh FIFO channel drained
     in batches) or "callback" (a Python callback per message into a queue; for comparison)."""
@@ -67,6 +70,7 @@ class RecorderConfig:
     linger_s: float = 1.0
     quiet_s: float = 0.2
     queue_max: int = 100_000
+    sched: Literal["idle", "nice"] = "idle"
     nice: int = 10
     defer_views: bool = False
     poll_s: float = _POLL_S
@@ -348,10 +352,7 @@ def main(config: RecorderConfig) -> int:
     scenario = pc.load_scenario()
     if config.scene_hz < 0 or config.linger_s < 0 or config.quiet_s < 0:
         raise ConfigError("recorder: --scene-hz, --linger and --quiet must be >= 0")
-    if config.nice > 0:
-        # Best effort: a platform without nice() only loses the priority hint.
-        with contextlib.suppress(OSError, AttributeError):
-            os.nice(config.nice)
+    priority = lower_priority(config.sched, config.nice)
     with ProcessRuntime(pc, role="recorder") as rt:
         writer = RecordingWriter(
             config.path,
@@ -388,7 +389,7 @@ def main(config: RecorderConfig) -> int:
             rec.linger(config.quiet_s, config.linger_s, expected)
         finally:
             rec.close({"dropped": str(rec.dropped), "ended_by": "stop" if rt.stopping else "error"})
-        info = rec.summary()
+        info = {**rec.summary(), "priority": priority}
         counters = {
             "recorded_messages": sum(v[0] for v in writer.counts.values()),
             "recorded_bytes": sum(v[1] for v in writer.counts.values()),
@@ -399,6 +400,25 @@ def main(config: RecorderConfig) -> int:
     if rec.error is not None:
         raise RecordingError(f"recorder: writing {config.path} failed: {rec.error!r}")
     return 0
+
+
+def lower_priority(sched: Literal["idle", "nice"], nice: int) -> str:
+    """Lower this process's CPU priority before any thread starts (threads inherit it), so
+    that the recorder's Zenoh and writer threads yield to the fleet. Returns what took effect:
+    "idle", "nice+N" or "unchanged" (best effort: a platform without these only loses the
+    hint). Measured on lockstep paper_s1 (bench/bench_recorder.py): idle costs the fleet less
+    than nice 10."""
+    if sched == "idle":
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+            return "idle"
+        except (OSError, AttributeError):
+            pass
+    if nice > 0:
+        with contextlib.suppress(OSError, AttributeError):
+            os.nice(nice)
+            return f"nice+{nice}"
+    return "unchanged"
 
 
 def _last_stamp(writer: RecordingWriter) -> float:
@@ -412,7 +432,10 @@ def build_recorder_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene-hz", type=float, default=10.0, help="/scene rate [Hz sim time]")
     p.add_argument("--linger", type=float, default=1.0, help="max wait for late messages [s]")
     p.add_argument("--quiet", type=float, default=0.2, help="quiet period ending the wait [s]")
-    p.add_argument("--nice", type=int, default=10, help="niceness increment (0 = none)")
+    p.add_argument("--sched", choices=["idle", "nice"], default="idle",
+                   help="idle: Linux SCHED_IDLE (run only on spare CPU); nice: add --nice")
+    p.add_argument("--nice", type=int, default=10,
+                   help="niceness increment with --sched nice or without SCHED_IDLE (0 = none)")
     p.add_argument("--defer-views", action="store_true",
                    help="derive /scene and plots at finalisation (default: during the run)")
     p.add_argument("--intake", choices=["fifo", "callback"], default="fifo",
@@ -429,6 +452,7 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
         scene_hz=args.scene_hz,
         linger_s=args.linger,
         quiet_s=args.quiet,
+        sched=args.sched,
         nice=args.nice,
         defer_views=args.defer_views,
         intake=args.intake,
@@ -446,4 +470,5 @@ def cli(argv: list[str] | None = None) -> int:
         return exc.exit_code
 
 
-__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "cli", "main", "stamp_of"]
+__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "cli", "lower_priority", "main",
+           "stamp_of"]

@@ -357,3 +357,25 @@ def test_other_process_dying_does_not_stop_the_recorder(
     truths = [m for _, m in rec.iter_messages(category=Category.TRUTH)]
     assert len(truths) >= 21
     assert truths[-1] == after
+
+
+@pytest.mark.parametrize(
+    ("sched", "nice", "expected"),
+    [("idle", 10, "idle"), ("nice", 5, "nice+5"), ("nice", 0, "unchanged")],
+)
+def test_lower_priority_takes_effect_in_a_fresh_process(
+    sched: str, nice: int, expected: str
+) -> None:
+    """The recorder lowers its own priority before any thread starts; checked in a child
+    process (the test process must keep its own)."""
+    code = (
+        "import os, sys; from recorder.process import lower_priority;"
+        f"got = lower_priority({sched!r}, {nice});"
+        "print(got, os.sched_getscheduler(0) == os.SCHED_IDLE, os.nice(0))"
+    )
+    base_nice = os.nice(0)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split()
+    assert out[0] == expected
+    assert out[1] == str(expected == "idle")
+    assert int(out[2]) == base_nice + (nice if expected.startswith("nice") else 0)
