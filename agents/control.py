@@ -42,7 +42,9 @@ def _vec(x: ArrayLike, n: int, name: str) -> FloatArray:
     a = np.array(x, dtype=np.float64)  # np.array copies: callers' arrays are never aliased
     if a.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # math.isfinite over n <= 3 floats: several times cheaper than np.all(np.isfinite(a)),
+    # and this runs several times per robot per control tick
+    if not all(map(math.isfinite, a.tolist())):
         raise ValueError(f"{name} must be finite, got {a.tolist()}")
     return a
 

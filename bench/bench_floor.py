@@ -1,0 +1,252 @@
+"""The floor under the runtime targets on this machine: a "null fleet" and a bare process.
+
+Null fleet: the same processes and the same lockstep message pattern as a one-group fleet of
+`--robots` robots on a complete graph (paper_s1 for 4), over the same embedded Zenoh router,
+but with no mathematics, no pydantic and no bookkeeping: raw bytes only.
+Per tick: the plant publishes truth -> the camera publishes one pose per robot -> each robot
+publishes its state, waits for every neighbour's state of the tick, publishes its command ->
+the plant waits for every command, then publishes the next truth. Each robot measures
+"own pose received -> command published", the report's control latency.
+
+Bare process: resident memory of a process that imports numpy, zenoh, pydantic and piqp,
+defines one pydantic model and opens one Zenoh client session (what every robot process
+needs before any code of ours runs).
+
+Usage: .venv/bin/python -m bench.bench_floor [--robots 4] [--ticks 2000] [--write BENCHMARKS.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from bench._md import machine, replace_section
+from fleet.keys import Category, qos
+from fleet.transport import ZenohEndpoints, free_loopback_port, open_session
+
+ROOT = Path(__file__).resolve().parent.parent
+HEADING = "Floor (null fleet, bare process)"
+
+
+def _session(ep: str) -> zenoh.Session:
+    return open_session(ZenohEndpoints(mode="client", connect=(ep,)))
+
+
+def _publisher(s: zenoh.Session, key: str, cat: Category) -> zenoh.Publisher:
+    """A publisher with the fleet's own QoS for that message kind (fleet.keys.qos)."""
+    q = qos(cat)
+    return s.declare_publisher(key, priority=q.priority,
+                               congestion_control=q.congestion_control, express=q.express)
+
+
+def _plant(ep: str, n: int, ticks: int) -> None:
+    s = _session(ep)
+    truth = _publisher(s, "null/truth", Category.TRUTH)
+    got: dict[int, int] = {}
+    cond = threading.Condition()
+
+    def on_cmd(sample: zenoh.Sample) -> None:
+        k = int(sample.payload.to_bytes()[:8])
+        with cond:
+            got[k] = got.get(k, 0) + 1
+            if got[k] == n:
+                cond.notify()
+
+    subs = [s.declare_subscriber(f"null/r{i}/cmd", on_cmd) for i in range(n)]
+    # start once the camera and every robot have declared their subscribers (their tokens)
+    deadline = time.monotonic() + 60.0
+    while len(list(s.liveliness().get("null/ready/*", timeout=1.0))) < n + 1:
+        if time.monotonic() > deadline:
+            raise SystemExit("null plant: the others never became ready")
+        time.sleep(0.05)  # start-up only
+    time.sleep(0.2)  # let the router finish propagating the declarations
+    t0 = time.perf_counter()
+    for k in range(ticks):
+        truth.put(b"%08d" % k + b"x" * 1500)  # a Truth with substeps is about 1.5 kB
+        with cond:
+            if not cond.wait_for(lambda k=k: got.get(k, 0) == n, timeout=10.0):  # type: ignore[misc]
+                raise SystemExit(f"null plant: tick {k} incomplete")
+    wall = time.perf_counter() - t0
+    print(json.dumps({"ticks": ticks, "wall_s": wall}), flush=True)
+    del subs
+    s.close()
+
+
+def _camera(ep: str, n: int, ticks: int) -> None:
+    s = _session(ep)
+    pubs = [_publisher(s, f"null/r{i}/pose", Category.POSE) for i in range(n)]
+    done = threading.Event()
+
+    def on_truth(sample: zenoh.Sample) -> None:
+        k = sample.payload.to_bytes()[:8]
+        for p in pubs:
+            p.put(k + b"y" * 110)
+        if int(k) == ticks - 1:
+            done.set()
+
+    sub = s.declare_subscriber("null/truth", on_truth)
+    token = s.liveliness().declare_token("null/ready/camera")
+    done.wait(600)
+    del token
+    del sub
+    s.close()
+
+
+def _robot(ep: str, n: int, ticks: int, me: int) -> None:
+    s = _session(ep)
+    state = _publisher(s, f"null/r{me}/state", Category.STATE)
+    cmd = _publisher(s, f"null/r{me}/cmd", Category.COMMAND)
+    cond = threading.Condition()
+    poses: list[tuple[int, float]] = []
+    states: dict[int, int] = {}
+    need = n - 1
+
+    def on_pose(sample: zenoh.Sample) -> None:
+        t = time.perf_counter()
+        k = sample.payload.to_bytes()[:8]
+        state.put(k + b"s" * 100)
+        with cond:
+            poses.append((int(k), t))
+            cond.notify()
+
+    def on_state(sample: zenoh.Sample) -> None:
+        k = int(sample.payload.to_bytes()[:8])
+        with cond:
+            states[k] = states.get(k, 0) + 1
+            if states[k] == need:
+                cond.notify()
+
+    subs = [s.declare_subscriber(f"null/r{me}/pose", on_pose)]
+    subs += [s.declare_subscriber(f"null/r{j}/state", on_state) for j in range(n) if j != me]
+    token = s.liveliness().declare_token(f"null/ready/r{me}")
+    lat: list[float] = []
+    for k in range(ticks):
+        with cond:
+            cond.wait_for(lambda k=k: bool(poses) and poses[0][0] == k  # type: ignore[misc]
+                          and states.get(k, 0) == need, timeout=30.0)
+            if not poses:
+                raise SystemExit(f"null robot {me}: no pose for tick {k}")
+            _, t_recv = poses.pop(0)
+            states.pop(k, None)
+        cmd.put(b"%08d" % k + b"c" * 100)
+        lat.append((time.perf_counter() - t_recv) * 1e3)
+    print(json.dumps({"latency_ms": lat}), flush=True)
+    del subs, token
+    s.close()
+
+
+def null_fleet(robots: int, ticks: int) -> dict[str, float]:
+    """Run the null fleet; returns ticks per second and the latency median/p99 [ms]."""
+    port = free_loopback_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    me = [sys.executable, "-m", "bench.bench_floor", "--role"]
+    procs: list[subprocess.Popen[str]] = [
+        subprocess.Popen([*me, "camera", ep, str(robots), str(ticks)], env=env, cwd=ROOT,
+                         text=True)
+    ]
+    procs += [subprocess.Popen([*me, f"robot{i}", ep, str(robots), str(ticks)], env=env,
+                               cwd=ROOT, stdout=subprocess.PIPE, text=True)
+              for i in range(robots)]
+    plant = subprocess.Popen([*me, "plant", ep, str(robots), str(ticks)], env=env, cwd=ROOT,
+                             stdout=subprocess.PIPE, text=True)
+    out_p, _ = plant.communicate(timeout=900)
+    lat: list[float] = []
+    for p in procs[1:]:
+        out, _ = p.communicate(timeout=120)
+        lat += json.loads(out.strip().splitlines()[-1])["latency_ms"]
+    procs[0].wait(timeout=60)
+    router.close()
+    pl = json.loads(out_p.strip().splitlines()[-1])
+    return {
+        "ticks_per_s": pl["ticks"] / pl["wall_s"],
+        "latency_median_ms": float(np.median(lat)),
+        "latency_p99_ms": float(np.percentile(lat, 99)),
+    }
+
+
+def bare_process_rss_mib() -> float:
+    """VmRSS [MiB] of a child that imports the stack, defines one model, opens a session."""
+    port = free_loopback_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    router = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
+    code = (
+        "import re, time, numpy, zenoh, pydantic, piqp\n"
+        "from fleet.transport import ZenohEndpoints, open_session\n"
+        "class M(pydantic.BaseModel):\n    x: float\n"
+        f"s = open_session(ZenohEndpoints(mode='client', connect=({ep!r},)))\n"
+        "time.sleep(0.5)\n"
+        "print(re.search(r'VmRSS:\\s+(\\d+)', open('/proc/self/status').read()).group(1))\n"
+        "s.close()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=120,
+                         check=True).stdout
+    router.close()
+    return int(out.strip().splitlines()[-1]) / 1024
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robots", type=int, default=4)
+    ap.add_argument("--ticks", type=int, default=2000)
+    ap.add_argument("--control-hz", type=float, default=20.0,
+                    help="to express ticks/s as a real-time factor")
+    ap.add_argument("--write", default=None, metavar="BENCHMARKS.md")
+    ap.add_argument("--role", nargs=4, default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.role:
+        role, ep, n, ticks = a.role[0], a.role[1], int(a.role[2]), int(a.role[3])
+        if role == "plant":
+            _plant(ep, n, ticks)
+        elif role == "camera":
+            _camera(ep, n, ticks)
+        else:
+            _robot(ep, n, ticks, int(role.removeprefix("robot")))
+        return 0
+    fleet = null_fleet(a.robots, a.ticks)
+    rss = bare_process_rss_mib()
+    factor = fleet["ticks_per_s"] / a.control_hz
+    cmd = (f".venv/bin/python -m bench.bench_floor --robots {a.robots} --ticks {a.ticks} "
+           "--write BENCHMARKS.md")
+    rows = [
+        (f"ticks per second (real-time factor at {a.control_hz:g} Hz)",
+         f"{fleet['ticks_per_s']:.0f} ({factor:.1f}x)", ">= 10x"),
+        ("control latency p50 (pose in -> command out)",
+         f"{fleet['latency_median_ms']:.2f} ms", ""),
+        ("control latency p99", f"{fleet['latency_p99_ms']:.2f} ms", "<= 2 ms"),
+        ("RSS: numpy, zenoh, pydantic, piqp imported, one model, one client session",
+         f"{rss:.1f} MiB ({rss * 1.048576:.1f} MB)", "<= 60 MB per robot"),
+    ]
+    table = "\n".join(f"| {a_} | {b_} | {c_} |" for a_, b_, c_ in rows)
+    text = f"""Command: `{cmd}`
+
+Machine: {machine()}. Shared and noisy: one run.
+
+What the runtime targets are up against on this machine, measured without any code of ours
+on the hot path (bench/bench_floor.py docstring): a null fleet with paper_s1's processes and
+lockstep message pattern ({a.robots} robots, complete graph, {a.ticks} ticks, raw bytes, same
+embedded router), and one bare process.
+
+| figure | null fleet / bare process | target for the real fleet |
+|---|---:|---:|
+{table}
+"""
+    print(f"## {HEADING}\n\n{text}")
+    if a.write:
+        replace_section(Path(a.write), HEADING, text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
