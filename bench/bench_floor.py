@@ -235,8 +235,8 @@ Machine: {machine()}. Shared and noisy: one run.
 
 What the runtime targets are up against on this machine, measured without any code of ours
 on the hot path (bench/bench_floor.py docstring): a null fleet with paper_s1's processes and
-lockstep message pattern ({a.robots} robots, complete graph, {a.ticks} ticks, raw bytes, same
-embedded router), and one bare process.
+lockstep message pattern ({a.robots} robots, complete graph, {a.ticks} ticks, raw bytes, the
+fleet's QoS per message kind, same embedded router), and one bare process.
 
 | figure | null fleet / bare process | target for the real fleet |
 |---|---:|---:|

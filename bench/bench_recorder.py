@@ -107,6 +107,13 @@ def main(argv: list[str] | None = None) -> int:
         "machine. Run phase = report.json wall_time_s - startup_s (first ground truth to the "
         "end of the stop, recorder finalised); total = the whole command.", "",
         *rows, "",
+        "Reading: the recorder receives every message of the run, so the embedded router "
+        "sends each one once more and every robot publishes one Telemetry per control tick "
+        "that exists only for it; on 2 cores that extra work competes with the lockstep "
+        "critical path. The recorder itself runs under SCHED_IDLE (--sched idle, the "
+        "default; the baseline revision, if shown, used nice 10) and drains Zenoh's FIFO "
+        "channel in batches. A baseline arm's 'total' includes its first run from a fresh "
+        "git worktree (bytecode compilation).", "",
     ])
     print(section)
     if a.write is not None:

@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         "factor": "met" if factor >= 10 else "NOT met",
         "latency": "met" if lat99 <= 2.0 else "NOT met",
         "startup": "met" if start <= 3.0 else "NOT met",
-        "memory": "met" if mem <= 60 else "NOT met",
+        "memory": "met" if mem * 1.048576 <= 60 else "NOT met",  # MiB -> MB
     }
     body = f"""Command: `.venv/bin/python -m bench.bench_runtime --scenario {a.scenario} --runs \
 {a.runs}{' --record' if a.record else ''} --write BENCHMARKS.md`
@@ -83,22 +83,27 @@ recorder {'on' if a.record else 'off'}.
 | control latency p50 (pose in -> command out) | {lat50:.2f} ms | | |
 | control latency p99 | {lat99:.2f} ms | <= 2 ms | {verdict['latency']} |
 | start-up (launch -> first ground truth) | {start:.2f} s | <= 3 s | {verdict['startup']} |
-| peak RSS of a robot process (VmHWM) | {mem:.1f} MiB | <= 60 MB | {verdict['memory']} |
+| peak RSS of a robot process (VmHWM) | {mem:.1f} MiB ({mem * 1.048576:.1f} MB) | <= 60 MB | \
+{verdict['memory']} |
 
 Per run (factor, start-up s, latency p99 ms): {', '.join(
     f"({r['realtime_factor']}, {r['startup_s']}, {r['control_latency_ms']['p99']})"
     for r in rows)}.
 
-Reading:
+Reading (the floor under each figure: "Floor (null fleet, bare process)" below):
 - The fleet is CPU-bound on 2 cores (6 processes plus the orchestrator's router; the
-  recorder adds a 7th, see "Recording overhead"): per control tick the robots, plant, camera
-  and router together use several ms of CPU, mostly Zenoh puts and callbacks in Python.
-- Control latency in lockstep includes the barrier with the graph neighbours (a robot waits
-  for every neighbour's state of the same tick), so it measures the slowest neighbour's
-  scheduling as well as the robot's own work (median QP call: "Safety filter" above).
-- Peak RSS counts the shared libraries (numpy, zenoh, pydantic, piqp) in every process;
-  during a run, `awk '/^(Rss|Pss):/' /proc/PID/smaps_rollup` for a robot process showed
-  Rss 64 MiB, Pss 33 MiB: the memory each extra robot really costs is about half its RSS.
+  recorder adds a 7th, see "Recording overhead"). A null fleet with the same processes,
+  message pattern, QoS and router but no code of ours runs near 29x: our Python per tick
+  (decoding, the mailbox, the trust policy, the QP, bookkeeping) is what costs the rest.
+- Control latency is measured from the pose callback to the command put. In lockstep it
+  includes the barrier with the graph neighbours (a robot waits for every neighbour's state
+  of the same tick), so it measures the slowest neighbour's scheduling on the shared cores
+  as well as the robot's own work; the null fleet's p99 is already about 2 ms.
+- Peak RSS counts the shared libraries (numpy, zenoh, pydantic, piqp) in every process; a
+  bare process with that stack, one pydantic model and one Zenoh session is already at about
+  56 MiB (floor section), so our own code and models add about 5 MiB. During a run,
+  `awk '/^(Rss|Pss):/' /proc/PID/smaps_rollup` for a robot process showed Rss 64 MiB,
+  Pss 33 MiB: the memory each extra robot really costs is about half its RSS.
 """
     print(body)
     if a.write is not None:
