@@ -397,7 +397,8 @@ class Mailbox:
                         return [w[0] for w in missing]
                     self._cond.wait(remaining)
             finally:
-                self._awaited.remove(outstanding)
+                # by identity: another waiter's set may be equal (e.g. both empty)
+                self._awaited = [o for o in self._awaited if o is not outstanding]
 
     def wait_event(self, timeout_s: float, abort: Callable[[], bool] | None = None) -> list[Any]:
         """Block until at least one event is queued, `abort()` is true (checked on every

@@ -1,0 +1,97 @@
+"""The Mailbox's waits: complete, timed out, settled by a drop, and woken only when done."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from fleet.messages import State
+from fleet.transport import Mailbox
+
+
+class CountingCondition(threading.Condition):
+    """A Condition that counts how often a waiter woke up (returned from wait)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.entered = threading.Event()
+        self.returns = 0
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.entered.set()  # set with the lock held: puts after this reach a sleeping waiter
+        woke = super().wait(timeout)
+        self.returns += 1
+        return woke
+
+
+def _state(tick: int, robot: str = "r") -> State:
+    return State(seq=0, stamp=0.0, tick=tick, sender="t", robot=robot, point=(0.0, 0.0))
+
+
+def _waiting(mb: Mailbox, slots: list[str], tick: int, out: dict[str, Any]) -> threading.Thread:
+    def run() -> None:
+        out["missing"] = mb.wait_settled(slots, tick, timeout_s=10.0)
+
+    th = threading.Thread(target=run)
+    th.start()
+    return th
+
+
+def test_waiter_wakes_once_when_its_set_is_complete() -> None:
+    cond = CountingCondition()
+    mb = Mailbox(_cond=cond)
+    out: dict[str, Any] = {}
+    th = _waiting(mb, ["a", "b"], 1, out)
+    assert cond.entered.wait(5.0)
+    mb.put("c", _state(1))  # not awaited
+    mb.put("a", _state(2))  # awaited slot, other tick
+    mb.put("a", _state(1))  # half of the set
+    assert cond.returns == 0
+    mb.put("b", _state(1))
+    th.join(5.0)
+    assert not th.is_alive()
+    assert out["missing"] == []
+    assert cond.returns == 1  # the old mailbox woke on every one of the four puts
+
+
+def test_settle_completes_and_timeout_reports_missing() -> None:
+    mb = Mailbox()
+    mb.put("a", _state(3))
+    out: dict[str, Any] = {}
+    th = _waiting(mb, ["a", "b"], 3, out)
+    mb.settle("b", 3)  # dropped by a fault: settled without a message
+    th.join(5.0)
+    assert out["missing"] == []
+    assert mb.wait_settled(["a", "z"], 3, timeout_s=0.05) == ["z"]
+
+
+def test_a_waiter_leaving_does_not_unregister_another_with_an_equal_set() -> None:
+    cond = CountingCondition()
+    mb = Mailbox(_cond=cond)
+    out: dict[str, Any] = {}
+    th = _waiting(mb, ["a"], 5, out)  # registers first
+    assert cond.entered.wait(5.0)
+    # a second wait for the same entry times out and leaves; it must remove its own set,
+    # not the (equal) one of the thread still waiting
+    assert mb.wait_settled(["a"], 5, timeout_s=0.05) == ["a"]
+    mb.put("a", _state(5))
+    th.join(5.0)
+    assert not th.is_alive()
+    assert out["missing"] == []
+
+
+def test_notify_wakes_a_waiter_for_its_abort_check() -> None:
+    mb = Mailbox()
+    stop = threading.Event()
+    out: dict[str, Any] = {}
+
+    def run() -> None:
+        out["missing"] = mb.wait_settled(["a"], 1, timeout_s=10.0, abort=stop.is_set)
+
+    th = threading.Thread(target=run)
+    th.start()
+    stop.set()
+    mb.notify()
+    th.join(5.0)
+    assert not th.is_alive()
+    assert out["missing"] == ["a"]
