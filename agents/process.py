@@ -148,6 +148,10 @@ class Robot:
         self._pose_lock = threading.Lock()
         self._state_tick = -1  # newest tick whose State was published (under _pose_lock)
         self._state_closed = False  # set before the final metrics: nothing sent after them
+        # the pose callback publishes State only while the control loop runs: a restarted
+        # process gets poses before its Control(start), and a State then would tell the
+        # neighbours it is back before it acts (they would stop holding too early)
+        self._state_open = False
         self._dead_version = 0
         self._dead_lock = threading.Lock()
         # failures (docs/FAILURES.md): data ages and the trust policy; peers not waited for
@@ -239,7 +243,8 @@ class Robot:
             # The neighbours wait for our state of this tick: publish it right here, in the
             # Zenoh callback thread, instead of after waking the control thread (one
             # context switch less on the lockstep critical path).
-            self._publish_state(msg)
+            if self._state_open:
+                self._publish_state(msg)
             mb.push_event((msg, t_recv))
 
         def on_pose_lost(msg: Pose) -> None:
@@ -744,6 +749,7 @@ class Robot:
     def run(self) -> None:
         last_tick = -1
         mb = self.rt.mailbox
+        self._state_open = True
         while not self.rt.stopping:
             events = mb.wait_event(0.5, abort=lambda: self.rt.stopping)
             poses = [e for e in events

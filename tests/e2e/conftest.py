@@ -75,6 +75,17 @@ def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
     return obj
 
 
+def differences(a: Any, b: Any, path: str = "") -> list[str]:
+    """Every path at which two JSON-like values differ, with both values (for messages)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return [d for k in sorted(set(a) | set(b), key=str)
+                for d in differences(a.get(k), b.get(k), f"{path}/{k}")]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
+                for d in differences(x, y, f"{path}[{i}]")]
+    return [] if a == b else [f"{path}: {str(a)[:200]} != {str(b)[:200]}"]
+
+
 # Camera noise (sigma per axis) moves a believed distance by up to ~3 sqrt(2) sigma; the CBF
 # works on believed positions, so ground truth may leave a band by that much: formation
 # h = (a + eps)^2 - d^2 changes by 2 (a + eps) delta [m^2], an obstacle's h = |p - c|^2 - R^2

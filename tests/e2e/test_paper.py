@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from tests.e2e.conftest import SCENARIOS, strip_wall_clock
+from tests.e2e.conftest import SCENARIOS, differences, strip_wall_clock
 
 pytestmark = pytest.mark.e2e
 
@@ -85,4 +85,5 @@ def test_lockstep_is_deterministic(run_fleet) -> None:  # type: ignore[no-untype
     a = run_fleet(*args).report
     b = run_fleet(*args).report
     assert a["sim_time_s"] == pytest.approx(12.0)
-    assert strip_wall_clock(a) == strip_wall_clock(b)
+    diffs = differences(strip_wall_clock(a), strip_wall_clock(b))
+    assert not diffs, diffs
