@@ -28,8 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench._md import replace_section
+
 ROOT = Path(__file__).resolve().parent.parent
-SECTION = "## Recording overhead"
+HEADING = "Recording overhead"
 
 
 def _one(root: Path, scenario: str, duration: float, record: bool, out: Path,
@@ -100,7 +102,6 @@ def main(argv: list[str] | None = None) -> int:
            + (f" --baseline-rev {a.baseline_rev}" if a.baseline_rev else "")
            + " --write BENCHMARKS.md")
     section = "\n".join([
-        SECTION, "",
         f"Command: `{cmd}`", "",
         f"{time.strftime('%Y-%m-%d')}, lockstep, {Path(rel).name} with {a.duration:g} s of "
         f"simulated time, {a.reps} paired repetitions (alternating order), 2-core shared "
@@ -115,15 +116,10 @@ def main(argv: list[str] | None = None) -> int:
         "channel in batches. A baseline arm's 'total' includes its first run from a fresh "
         "git worktree (bytecode compilation).", "",
     ])
-    print(section)
+    print(f"## {HEADING}\n\n{section}")
     if a.write is not None:
-        path = a.write
-        text = path.read_text() if path.exists() else "# Benchmarks\n"
-        pat = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-        text = pat.sub(lambda _m: section + "\n", text) if pat.search(text) \
-            else text.rstrip("\n") + "\n\n" + section
-        path.write_text(text.rstrip("\n") + "\n")
-        print(f"updated {path}", file=sys.stderr)
+        replace_section(a.write, HEADING, section)
+        print(f"updated {a.write}", file=sys.stderr)
     return 0
 
 

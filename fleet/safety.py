@@ -62,23 +62,15 @@ class SafetySample:
 
 
 class _Growing:
-    """A (T, *shape) float array that grows by doubling: amortised O(1) appends, bounded
+    """A (T, *shape) float array that grows by doubling: amortised O(1) per row, bounded
     overhead (at most 2x the samples stored), no per-sample Python objects."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self._buf = np.full((_INITIAL_CAPACITY, *shape), np.nan)
         self.n = 0
 
-    def append(self, row: ArrayLike) -> None:
-        if self.n == len(self._buf):
-            bigger = np.full((2 * len(self._buf), *self._buf.shape[1:]), np.nan)
-            bigger[: self.n] = self._buf
-            self._buf = bigger
-        self._buf[self.n] = row
-        self.n += 1
-
     def extend(self, rows: ArrayLike) -> None:
-        """Append rows (K, *shape) in order, as K appends would."""
+        """Append rows (K, *shape) in order."""
         r = np.asarray(rows, dtype=float)
         need = self.n + len(r)
         if need > len(self._buf):
@@ -361,11 +353,10 @@ class SafetyMonitor:
     def _per_robot(self, b: _Batch) -> dict[str, FloatArray]:
         """Each robot's smallest h per family (T, N), NaN where it has no constraint."""
         n_t = len(b.t)
-        form = np.full((n_t, self.n), np.inf)
-        for e in range(len(self.edge_i)):
-            hf = b.h_formation[:, e]
-            form[:, self.edge_i[e]] = np.minimum(form[:, self.edge_i[e]], hf)
-            form[:, self.edge_j[e]] = np.minimum(form[:, self.edge_j[e]], hf)
+        by_robot = np.full((self.n, n_t), np.inf)  # robot-major for ufunc.at over edges
+        np.minimum.at(by_robot, self.edge_i, b.h_formation.T)
+        np.minimum.at(by_robot, self.edge_j, b.h_formation.T)
+        form = by_robot.T.copy()
         form[~np.isfinite(form)] = np.nan
         obs = (b.h_obstacle.min(axis=2) if self.n_obstacles
                else np.full((n_t, self.n), np.nan))
