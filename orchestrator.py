@@ -7,6 +7,7 @@ Argument parsing lives only in `cli`; each subcommand builds a config object and
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
@@ -38,6 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="embedded router: also listen here (for processes on other hosts)")
     r.add_argument("--no-record", action="store_true", help="do not write run.mcap")
+    r.add_argument("--recorder-arg", dest="recorder_args", action="append", default=[],
+                   metavar="ARG", help="pass ARG on to the recorder process, e.g. "
+                   "--recorder-arg=--scene-hz=5 (python -m recorder --help lists them)")
     r.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     r.add_argument("--lockstep-timeout", type=float, default=10.0,
                    help="seconds a lockstep wait may block before a peer counts as lost")
@@ -98,6 +102,7 @@ def _run_config(args: argparse.Namespace) -> object:
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
         restart=args.restart, max_restarts=args.max_restarts,
         figures=not args.no_figures, extra_faults=tuple(args.faults),
+        recorder_args=tuple(args.recorder_args),
     )
 
 
@@ -153,4 +158,10 @@ def cli(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    try:
+        sys.exit(cli())
+    except BrokenPipeError:
+        # the reader went away (`inspect FILE | head`): no traceback; stdout is redirected so
+        # that the interpreter's final flush does not raise again (Python docs, SIGPIPE)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(141)

@@ -88,6 +88,8 @@ class RunConfig:
     # what to do when a robot process dies during the run (docs/FAILURES.md)
     restart: RestartMode = "never"
     max_restarts: int = 3
+    # passed on to the recorder process (`--recorder-arg`), checked before launch
+    recorder_args: tuple[str, ...] = ()
 
 
 @dataclass
@@ -371,7 +373,8 @@ class Fleet:
         add("plant", "plant", [py, "-m", "plant_sim", *common])
         add("camera", "camera", [py, "-m", "camera_sim", *common])
         if self.cfg.record:
-            add("recorder", "recorder", [py, "-m", "recorder", *common, "--out", str(self.out)])
+            add("recorder", "recorder", [py, "-m", "recorder", *common, "--out", str(self.out),
+                                         *self.cfg.recorder_args])
         for rid in self.sc.robot_ids():
             role = "leader" if self.sc.group_of(rid).leader == rid else "robot"
             add(f"robot-{rid}", role, [py, "-m", "agents", *common, "--id", rid])
@@ -558,6 +561,12 @@ def main(cfg: RunConfig) -> int:
     if cfg.rate_factor <= 0:
         raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be > 0")
     scenario = load_scenario(cfg.scenario, cfg.overrides, cfg.extra_faults)
+    if cfg.recorder_args:
+        if not cfg.record:
+            raise ConfigError("--recorder-arg given with --no-record: there is no recorder")
+        from recorder.process import check_recorder_args
+
+        check_recorder_args(cfg.recorder_args)
     out = Path(cfg.out_dir) if cfg.out_dir else default_out_dir(scenario)
     out.mkdir(parents=True, exist_ok=True)
     fleet = Fleet(cfg, scenario, out)

@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import math
 import os
 import queue
 import re
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -62,7 +64,10 @@ class RecorderConfig:
     (0 = unchanged);
     defer_views: derive /scene and the plots at finalisation instead of during the run;
     poll_s: period of the batch drain [s, wall]; intake: "fifo" (Zenoh FIFO channel drained
-    in batches) or "callback" (a Python callback per message into a queue; for comparison)."""
+    in batches), "callback" (a Python callback per message into a queue; for comparison) or
+    "discard" (subscribe to the whole key space into a one-slot Zenoh ring that is never
+    read: every message is routed to this process and dropped in Zenoh's own threads, none
+    is written; it measures what the subscription alone costs a run, bench/bench_recorder)."""
 
     process: ProcessConfig
     out_dir: str
@@ -74,7 +79,7 @@ class RecorderConfig:
     nice: int = 10
     defer_views: bool = False
     poll_s: float = _POLL_S
-    intake: Literal["fifo", "callback"] = "fifo"
+    intake: Literal["fifo", "callback", "discard"] = "fifo"
 
     @property
     def path(self) -> Path:
@@ -373,7 +378,13 @@ def main(config: RecorderConfig) -> int:
         # nothing left to wait for.
         expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
         try:
-            if config.intake == "fifo":
+            if config.intake == "discard":
+                # no writer thread: nothing reaches Python, the file holds no fleet message
+                sub = rt.node.session.declare_subscriber(
+                    rt.keys.everything(), zenoh.handlers.RingChannel(1)
+                )
+                rt.node._entities.append(sub)
+            elif config.intake == "fifo":
                 sub = rt.node.session.declare_subscriber(
                     rt.keys.everything(), zenoh.handlers.FifoChannel(config.queue_max)
                 )
@@ -384,11 +395,13 @@ def main(config: RecorderConfig) -> int:
                 rec.start()
                 rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
             rt.ready()
-            while not rt.stopping and rec.alive:
+            while not rt.stopping and (rec.alive or config.intake == "discard"):
                 rt.wait_stop(0.5)
-            rec.linger(config.quiet_s, config.linger_s, expected)
+            if config.intake != "discard":  # discarding, it never sees the metrics it awaits
+                rec.linger(config.quiet_s, config.linger_s, expected)
         finally:
-            rec.close({"dropped": str(rec.dropped), "ended_by": "stop" if rt.stopping else "error"})
+            rec.close({"dropped": str(rec.dropped), "ended_by": "stop" if rt.stopping else "error",
+                       "intake": config.intake})
         info = {**rec.summary(), "priority": priority}
         counters = {
             "recorded_messages": sum(v[0] for v in writer.counts.values()),
@@ -438,11 +451,38 @@ def build_recorder_parser() -> argparse.ArgumentParser:
                    help="niceness increment with --sched nice or without SCHED_IDLE (0 = none)")
     p.add_argument("--defer-views", action="store_true",
                    help="derive /scene and plots at finalisation (default: during the run)")
-    p.add_argument("--intake", choices=["fifo", "callback"], default="fifo",
+    p.add_argument("--intake", choices=["fifo", "callback", "discard"], default="fifo",
                    help="fifo: Zenoh FIFO channel drained in batches; callback: one Python "
-                   "callback per message")
+                   "callback per message; discard: subscribe but drop everything (measures "
+                   "the subscription's own cost; no message is recorded)")
     p.add_argument("--poll", type=float, default=_POLL_S, help="batch drain period [s]")
     return p
+
+
+# Set by the orchestrator for every process; `--recorder-arg` may not change them.
+_OWNED_BY_ORCHESTRATOR = ("--run", "--scenario-json", "--out", "--mode", "--rate-factor",
+                          "--lockstep-timeout", "--zenoh-mode", "--connect", "--listen")
+
+
+def check_recorder_args(extra: Sequence[str]) -> None:
+    """Validate arguments the orchestrator will pass on to the recorder (`run
+    --recorder-arg`), before anything is launched; raises ConfigError naming the bad one."""
+    for arg in extra:
+        if arg.split("=", 1)[0] in _OWNED_BY_ORCHESTRATOR:
+            raise ConfigError(f"--recorder-arg {arg!r}: set by the orchestrator itself "
+                              f"(not one of the recorder's own options)")
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        try:
+            args = build_recorder_parser().parse_args(
+                ["--run", "x", "--scenario-json", "x", "--out", "x", *extra])
+        except SystemExit:
+            last = (err.getvalue().strip().splitlines() or ["invalid"])[-1]
+            raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: {last}") from None
+    for name in ("scene_hz", "linger", "quiet", "poll"):
+        if getattr(args, name) < 0:
+            raise ConfigError(f"--recorder-arg: --{name.replace('_', '-')} = "
+                              f"{getattr(args, name)}: must be >= 0")
 
 
 def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
@@ -470,5 +510,5 @@ def cli(argv: list[str] | None = None) -> int:
         return exc.exit_code
 
 
-__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "cli", "lower_priority", "main",
-           "stamp_of"]
+__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "check_recorder_args", "cli",
+           "lower_priority", "main", "stamp_of"]

@@ -44,6 +44,14 @@ def test_bad_override_is_one_clear_error(run_fleet) -> None:  # type: ignore[no-
     assert run.code == 2 and "no_such_field" in run.stderr and "Traceback" not in run.stderr
 
 
+def test_bad_recorder_arg_is_one_clear_error_before_launch(run_fleet) -> None:  # type: ignore[no-untyped-def]
+    run = run_fleet("run", S1, "--recorder-arg=--intake=bogus")
+    assert run.code == 2 and "Traceback" not in run.stderr
+    assert "--intake" in run.stderr and "bogus" in run.stderr
+    run = run_fleet("run", S1, "--no-record", "--recorder-arg=--scene-hz=5")
+    assert run.code == 2 and "--no-record" in run.stderr and "Traceback" not in run.stderr
+
+
 def test_missing_scenario_file(run_fleet) -> None:  # type: ignore[no-untyped-def]
     run = run_fleet("run", "/nonexistent/s.toml")
     assert run.code == 2 and "Traceback" not in run.stderr and "/nonexistent/s.toml" in run.stderr

@@ -70,6 +70,7 @@ def _start_recorder(
     tmp_path: Path,
     scenario: Scenario,
     run: str,
+    extra: tuple[str, ...] = (),
 ) -> tuple[subprocess.Popen[bytes], Path]:
     scn_file = tmp_path / "scenario.json"
     scn_file.write_text(scenario.model_dump_json())
@@ -96,6 +97,7 @@ def _start_recorder(
             router.endpoint,
             "--out",
             str(out),
+            *extra,
         ],
         cwd=ROOT,
         env=env,
@@ -263,6 +265,34 @@ def test_records_every_message_and_finalises_on_stop(
     final = json.loads(metrics[-1])
     assert final["name"] == "recorder"
     assert final["extra"]["recorded"][Category.TRUTH]["messages"] == 150
+
+
+def test_discard_intake_receives_everything_and_records_nothing(
+    router: Router, children: list[subprocess.Popen[bytes]], tmp_path: Path, scenario: Scenario
+) -> None:
+    # the benchmark's "subscription alone" arm: the stream reaches the recorder (Zenoh
+    # delivers to its subscriber: the publisher sees it matched), and nothing is written
+    run = "rec_discard"
+    keys = Keys(run)
+    proc, path = _start_recorder(router, children, tmp_path, scenario, run,
+                                 ("--intake", "discard"))
+    got_metrics, metrics, metrics_sub = _metrics_listener(router.session, keys)
+    feed = Feed(router.session)
+    probe = router.session.declare_publisher(keys.truth())
+    assert probe.matching_status.matching, "the discarding recorder is not subscribed"
+    probe.undeclare()
+    for key, cat, msg in _stream(scenario, keys, 50):
+        feed.put(key, cat, msg)
+    _stop(feed, keys)
+    assert proc.wait(timeout=10) == 0, proc.communicate()[0].decode(errors="replace")
+    feed.close()
+    assert got_metrics.wait(5), "recorder published no metrics"
+    metrics_sub.undeclare()
+    rec = read_recording(path)
+    assert rec.finalised and rec.run == run
+    assert rec.message_count == 0
+    final = json.loads(metrics[-1])
+    assert final["counters"]["recorded_messages"] == 0
 
 
 def test_sigterm_mid_stream_leaves_a_readable_file(
