@@ -32,12 +32,14 @@ from bench._md import replace_section
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Recording overhead"
+DISCARD = "subscriber only (discard)"
 
 
 def _one(root: Path, scenario: str, duration: float, record: bool, out: Path,
-         figures_flag: bool) -> tuple[float, float]:
+         figures_flag: bool, extra: tuple[str, ...]) -> tuple[float, float, float]:
+    """(sim phase, run phase, total) [s, wall] of one `orchestrator.py run`."""
     cmd = [sys.executable, str(root / "orchestrator.py"), "run", scenario,
-           "--set", f"duration_s={duration}", "--no-progress", "--out", str(out)]
+           "--set", f"duration_s={duration}", "--no-progress", "--out", str(out), *extra]
     if figures_flag:
         cmd.append("--no-figures")
     if not record:
@@ -51,7 +53,8 @@ def _one(root: Path, scenario: str, duration: float, record: bool, out: Path,
     r = json.loads(rp.read_text())
     if r.get("failure"):
         raise SystemExit(f"run failed: {r['failure']}")
-    return float(r["wall_time_s"]) - float(r["startup_s"] or 0.0), total
+    return (float(r["run_wall_s"]), float(r["wall_time_s"]) - float(r["startup_s"] or 0.0),
+            total)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,37 +68,46 @@ def main(argv: list[str] | None = None) -> int:
     scenario = str((ROOT / a.scenario).resolve()) if not Path(a.scenario).is_absolute() \
         else a.scenario
     tmp = Path(tempfile.mkdtemp(prefix="bench_recorder-"))
-    arms: list[tuple[str, Path, bool, bool]] = [
-        ("no recorder", ROOT, False, True),
-        ("recorder (this revision)", ROOT, True, True),
+    arms: list[tuple[str, Path, bool, bool, tuple[str, ...]]] = [
+        ("no recorder", ROOT, False, True, ()),
+        ("recorder (this revision)", ROOT, True, True, ()),
+        (DISCARD, ROOT, True, True, ("--recorder-arg=--intake=discard",)),
     ]
     if a.baseline_rev:
         wt = tmp / "baseline"
         subprocess.run(["git", "worktree", "add", "--detach", str(wt), a.baseline_rev],
                        cwd=ROOT, check=True, capture_output=True)
-        arms.append((f"recorder at {a.baseline_rev}", wt, True, False))
-    results: dict[str, list[tuple[float, float]]] = {name: [] for name, *_ in arms}
+        arms.append((f"recorder at {a.baseline_rev}", wt, True, False, ()))
+    results: dict[str, list[tuple[float, float, float]]] = {name: [] for name, *_ in arms}
     try:
         for rep in range(a.reps):
             order = arms if rep % 2 == 0 else list(reversed(arms))
-            for name, root, record, fig in order:
+            for name, root, record, fig, extra in order:
                 out = tmp / f"{re.sub(r'[^a-z0-9]+', '_', name)}-{rep}"
-                results[name].append(_one(root, scenario, a.duration, record, out, fig))
-                print(f"rep {rep} {name}: run phase {results[name][-1][0]:.2f} s, total "
-                      f"{results[name][-1][1]:.2f} s", file=sys.stderr, flush=True)
+                results[name].append(_one(root, scenario, a.duration, record, out, fig, extra))
+                sim, run, tot = results[name][-1]
+                print(f"rep {rep} {name}: sim phase {sim:.2f} s, run phase {run:.2f} s, "
+                      f"total {tot:.2f} s", file=sys.stderr, flush=True)
     finally:
         if a.baseline_rev:
             subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "baseline")],
                            cwd=ROOT, capture_output=True)
-    base_run = float(np.median([r[0] for r in results["no recorder"]]))
-    base_tot = float(np.median([r[1] for r in results["no recorder"]]))
-    rows = ["| arm | run phase median [s] | overhead | total median [s] | overhead |",
-            "|---|---:|---:|---:|---:|"]
+    def med(name: str, i: int) -> float:
+        return float(np.median([r[i] for r in results[name]]))
+
+    rows = ["| arm | sim phase median [s] | overhead | run phase median [s] | overhead | "
+            "total median [s] | overhead |",
+            "|---|---:|---:|---:|---:|---:|---:|"]
     for name, *_ in arms:
-        run_m = float(np.median([r[0] for r in results[name]]))
-        tot_m = float(np.median([r[1] for r in results[name]]))
-        rows.append(f"| {name} | {run_m:.2f} | {100 * (run_m / base_run - 1):+.1f} % | "
-                    f"{tot_m:.2f} | {100 * (tot_m / base_tot - 1):+.1f} % |")
+        cells = [f"{med(name, i):.2f} | {100 * (med(name, i) / med('no recorder', i) - 1):+.1f} %"
+                 for i in range(3)]
+        rows.append(f"| {name} | {' | '.join(cells)} |")
+    rec_over = 100 * (med("recorder (this revision)", 0) / med("no recorder", 0) - 1)
+    disc_over = 100 * (med(DISCARD, 0) / med("no recorder", 0) - 1)
+    share = 100 * disc_over / rec_over if rec_over > 0 else float("nan")
+    verdict = "met" if rec_over < 5 else "NOT met"
+    per_rep = "; ".join(
+        f"{name}: {', '.join(f'{r[0]:.2f}' for r in results[name])}" for name, *_ in arms)
     rel = a.scenario if not Path(a.scenario).is_absolute() else scenario
     cmd = (f".venv/bin/python -m bench.bench_recorder --scenario {rel} --duration "
            f"{a.duration:g} --reps {a.reps}"
@@ -105,16 +117,29 @@ def main(argv: list[str] | None = None) -> int:
         f"Command: `{cmd}`", "",
         f"{time.strftime('%Y-%m-%d')}, lockstep, {Path(rel).name} with {a.duration:g} s of "
         f"simulated time, {a.reps} paired repetitions (alternating order), 2-core shared "
-        "machine. Run phase = report.json wall_time_s - startup_s (first ground truth to the "
-        "end of the stop, recorder finalised); total = the whole command.", "",
+        "machine. Sim phase = report.json run_wall_s (Control(start) to the final ground "
+        "truth: the lockstep simulation itself); run phase = wall_time_s - startup_s (first "
+        "ground truth to the end of the stop, recorder finalised); total = the whole "
+        "command.", "",
         *rows, "",
-        "Reading: the recorder receives every message of the run, so the embedded router "
-        "sends each one once more and every robot publishes one Telemetry per control tick "
-        "that exists only for it; on 2 cores that extra work competes with the lockstep "
-        "critical path. The recorder itself runs under SCHED_IDLE (--sched idle, the "
-        "default; the baseline revision, if shown, used nice 10) and drains Zenoh's FIFO "
-        "channel in batches. A baseline arm's 'total' includes its first run from a fresh "
-        "git worktree (bytecode compilation).", "",
+        f"Sim phase of every repetition [s]: {per_rep}.", "",
+        f"'{DISCARD}' is the recorder with `--intake discard`: it subscribes to the whole key "
+        "space like the recorder, so the router sends it every message, but Zenoh drops "
+        "each one in its own threads (a one-slot ring never read): no Python work, nothing "
+        "written. Its sim-phase overhead is what the subscription alone costs the fleet, "
+        "the floor under any recorder that receives every message. (Its run phase also "
+        "skips the wait for the other processes' final metrics, which it never sees.)", "",
+        f"Verdict (target: the recorder adds under 5 % to a lockstep run): {verdict}. "
+        f"The recorder adds {rec_over:+.1f} % to the sim phase; the subscription alone "
+        f"adds {disc_over:+.1f} %, i.e. {share:.0f} % of the recorder's overhead comes before "
+        "any Python of the recorder runs: the embedded router sends every message once more "
+        "(to a 7th process), that process's Zenoh threads receive it, and every robot "
+        "publishes one Telemetry per control tick that exists only for the recorder; on 2 "
+        "shared cores that competes with the lockstep critical path. The rest is the "
+        "recorder's own work (MCAP writing, the Foxglove views), under SCHED_IDLE (--sched "
+        "idle, the default), drained in batches from Zenoh's FIFO channel. A baseline arm's "
+        "'total' includes its first run from a fresh git worktree (bytecode compilation).",
+        "",
     ])
     print(f"## {HEADING}\n\n{section}")
     if a.write is not None:
