@@ -467,18 +467,33 @@ _OWNED_BY_ORCHESTRATOR = ("--run", "--scenario-json", "--out", "--mode", "--rate
 def check_recorder_args(extra: Sequence[str]) -> None:
     """Validate arguments the orchestrator will pass on to the recorder (`run
     --recorder-arg`), before anything is launched; raises ConfigError naming the bad one."""
-    for arg in extra:
-        if arg.split("=", 1)[0] in _OWNED_BY_ORCHESTRATOR:
-            raise ConfigError(f"--recorder-arg {arg!r}: set by the orchestrator itself "
-                              f"(not one of the recorder's own options)")
+    parser = build_recorder_parser()
+    # Every option the orchestrator owns starts as a marker compared by identity: one that
+    # `extra` sets, even to its default value or through an abbreviation (`--ou`), shows.
+    unset = object()
+    marks: dict[str, object] = {}
+    required: list[str] = []
+    for opt in _OWNED_BY_ORCHESTRATOR:
+        dest = opt[2:].replace("-", "_")
+        if opt in ("--run", "--scenario-json", "--out"):
+            marks[dest] = mark = f"<{dest}>"
+            required += [opt, mark]
+        else:
+            marks[dest] = None if opt in ("--connect", "--listen") else unset
+    parser.set_defaults(**{d: m for d, m in marks.items() if not isinstance(m, str)})
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
         try:
-            args = build_recorder_parser().parse_args(
-                ["--run", "x", "--scenario-json", "x", "--out", "x", *extra])
+            args = parser.parse_args([*required, *extra])
         except SystemExit:
             last = (err.getvalue().strip().splitlines() or ["invalid"])[-1]
             raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: {last}") from None
+    for opt in _OWNED_BY_ORCHESTRATOR:
+        dest = opt[2:].replace("-", "_")
+        if getattr(args, dest) is not marks[dest]:
+            raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: sets {opt}, which the "
+                              "orchestrator sets itself (not one of the recorder's own "
+                              "options)")
     for name in ("scene_hz", "linger", "quiet", "poll"):
         if getattr(args, name) < 0:
             raise ConfigError(f"--recorder-arg: --{name.replace('_', '-')} = "

@@ -23,6 +23,9 @@ def test_accepts_the_recorders_own_options() -> None:
         (("--poll", "-0.5"), ("--poll", "-0.5", ">= 0")),
         (("--out=/tmp/elsewhere",), ("--out", "orchestrator")),
         (("--connect", "tcp/127.0.0.1:7447"), ("--connect", "orchestrator")),
+        (("--ou=/tmp/elsewhere",), ("--out", "orchestrator")),  # argparse abbreviation
+        (("--mode", "lockstep"), ("--mode", "orchestrator")),  # even the default value
+        (("--out", "<out>"), ("--out", "orchestrator")),
     ],
 )
 def test_rejects_with_a_message_naming_the_argument(
