@@ -355,8 +355,8 @@ def main(config: RecorderConfig) -> int:
     RecordingError exit code if the writer failed (the file is finalised either way)."""
     pc = config.process
     scenario = pc.load_scenario()
-    if config.scene_hz < 0 or config.linger_s < 0 or config.quiet_s < 0:
-        raise ConfigError("recorder: --scene-hz, --linger and --quiet must be >= 0")
+    check_settings(scene_hz=config.scene_hz, linger=config.linger_s, quiet=config.quiet_s,
+                   poll=config.poll_s)
     priority = lower_priority(config.sched, config.nice)
     with ProcessRuntime(pc, role="recorder") as rt:
         writer = RecordingWriter(
@@ -377,27 +377,24 @@ def main(config: RecorderConfig) -> int:
         # Every fleet process publishes its metrics at stop; once all are recorded there is
         # nothing left to wait for.
         expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
+        # discard: no writer thread, nothing reaches Python, the file holds no fleet message
+        writing = config.intake != "discard"
         try:
-            if config.intake == "discard":
-                # no writer thread: nothing reaches Python, the file holds no fleet message
-                sub = rt.node.session.declare_subscriber(
-                    rt.keys.everything(), zenoh.handlers.RingChannel(1)
-                )
-                rt.node._entities.append(sub)
-            elif config.intake == "fifo":
-                sub = rt.node.session.declare_subscriber(
-                    rt.keys.everything(), zenoh.handlers.FifoChannel(config.queue_max)
-                )
-                rt.node._entities.append(sub)
-                rec.attach(sub)
-                rec.start()
-            else:
+            if config.intake == "callback":
                 rec.start()
                 rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
+            else:
+                handler: Any = (zenoh.handlers.FifoChannel(config.queue_max) if writing
+                                else zenoh.handlers.RingChannel(1))  # one slot, never read
+                sub = rt.node.session.declare_subscriber(rt.keys.everything(), handler)
+                rt.node._entities.append(sub)
+                if writing:
+                    rec.attach(sub)
+                    rec.start()
             rt.ready()
-            while not rt.stopping and (rec.alive or config.intake == "discard"):
+            while not rt.stopping and (rec.alive or not writing):
                 rt.wait_stop(0.5)
-            if config.intake != "discard":  # discarding, it never sees the metrics it awaits
+            if writing:  # discarding, it never sees the metrics it would wait for
                 rec.linger(config.quiet_s, config.linger_s, expected)
         finally:
             rec.close({"dropped": str(rec.dropped), "ended_by": "stop" if rt.stopping else "error",
@@ -471,10 +468,10 @@ def check_recorder_args(extra: Sequence[str]) -> None:
     # Every option the orchestrator owns starts as a marker compared by identity: one that
     # `extra` sets, even to its default value or through an abbreviation (`--ou`), shows.
     unset = object()
+    owned = {opt: opt[2:].replace("-", "_") for opt in _OWNED_BY_ORCHESTRATOR}
     marks: dict[str, object] = {}
     required: list[str] = []
-    for opt in _OWNED_BY_ORCHESTRATOR:
-        dest = opt[2:].replace("-", "_")
+    for opt, dest in owned.items():
         if opt in ("--run", "--scenario-json", "--out"):
             marks[dest] = mark = f"<{dest}>"
             required += [opt, mark]
@@ -488,16 +485,21 @@ def check_recorder_args(extra: Sequence[str]) -> None:
         except SystemExit:
             last = (err.getvalue().strip().splitlines() or ["invalid"])[-1]
             raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: {last}") from None
-    for opt in _OWNED_BY_ORCHESTRATOR:
-        dest = opt[2:].replace("-", "_")
+    for opt, dest in owned.items():
         if getattr(args, dest) is not marks[dest]:
             raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: sets {opt}, which the "
                               "orchestrator sets itself (not one of the recorder's own "
                               "options)")
-    for name in ("scene_hz", "linger", "quiet", "poll"):
-        if getattr(args, name) < 0:
-            raise ConfigError(f"--recorder-arg: --{name.replace('_', '-')} = "
-                              f"{getattr(args, name)}: must be >= 0")
+    check_settings(scene_hz=args.scene_hz, linger=args.linger, quiet=args.quiet,
+                   poll=args.poll, prefix="--recorder-arg: ")
+
+
+def check_settings(*, prefix: str = "", **values: float) -> None:
+    """Rates and durations that must be >= 0, by option name without dashes (scene_hz
+    [Hz], linger, quiet, poll [s]); raises ConfigError naming the option and the value."""
+    for name, value in values.items():
+        if value < 0:
+            raise ConfigError(f"{prefix}--{name.replace('_', '-')} = {value}: must be >= 0")
 
 
 def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
@@ -525,5 +527,5 @@ def cli(argv: list[str] | None = None) -> int:
         return exc.exit_code
 
 
-__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "check_recorder_args", "cli",
-           "lower_priority", "main", "stamp_of"]
+__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "check_recorder_args",
+           "check_settings", "cli", "lower_priority", "main", "stamp_of"]
