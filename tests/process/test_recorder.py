@@ -220,16 +220,15 @@ def _metrics_listener(
     return got, box, sub
 
 
-def test_records_every_message_and_finalises_on_stop(
-    router: Router, children: list[subprocess.Popen[bytes]], tmp_path: Path, scenario: Scenario
-) -> None:
-    run = "rec1"
-    keys = Keys(run)
-    proc, path = _start_recorder(router, children, tmp_path, scenario, run)
+def _feed_and_stop(
+    router: Router, proc: subprocess.Popen[bytes], scenario: Scenario, keys: Keys, ticks: int
+) -> tuple[list[tuple[str, Message]], list[bytes]]:
+    """Publish `ticks` ticks of the stream to a running recorder, stop it, wait for its exit
+    (code 0) and its final metrics; returns what was sent and the metrics payloads."""
     got_metrics, metrics, metrics_sub = _metrics_listener(router.session, keys)
     feed = Feed(router.session)
     sent: list[tuple[str, Message]] = []
-    for key, cat, msg in _stream(scenario, keys, 150):
+    for key, cat, msg in _stream(scenario, keys, ticks):
         feed.put(key, cat, msg)
         sent.append((key, msg))
     _stop(feed, keys)
@@ -237,6 +236,16 @@ def test_records_every_message_and_finalises_on_stop(
     feed.close()
     assert got_metrics.wait(5), "recorder published no metrics"
     metrics_sub.undeclare()
+    return sent, metrics
+
+
+def test_records_every_message_and_finalises_on_stop(
+    router: Router, children: list[subprocess.Popen[bytes]], tmp_path: Path, scenario: Scenario
+) -> None:
+    run = "rec1"
+    keys = Keys(run)
+    proc, path = _start_recorder(router, children, tmp_path, scenario, run)
+    sent, metrics = _feed_and_stop(router, proc, scenario, keys, 150)
 
     rec = read_recording(path)
     assert rec.finalised and rec.run == run and rec.scenario_name == scenario.name
@@ -276,18 +285,10 @@ def test_discard_intake_receives_everything_and_records_nothing(
     keys = Keys(run)
     proc, path = _start_recorder(router, children, tmp_path, scenario, run,
                                  ("--intake", "discard"))
-    got_metrics, metrics, metrics_sub = _metrics_listener(router.session, keys)
-    feed = Feed(router.session)
     probe = router.session.declare_publisher(keys.truth())
     assert probe.matching_status.matching, "the discarding recorder is not subscribed"
     probe.undeclare()
-    for key, cat, msg in _stream(scenario, keys, 50):
-        feed.put(key, cat, msg)
-    _stop(feed, keys)
-    assert proc.wait(timeout=10) == 0, proc.communicate()[0].decode(errors="replace")
-    feed.close()
-    assert got_metrics.wait(5), "recorder published no metrics"
-    metrics_sub.undeclare()
+    _, metrics = _feed_and_stop(router, proc, scenario, keys, 50)
     rec = read_recording(path)
     assert rec.finalised and rec.run == run
     assert rec.message_count == 0
