@@ -93,7 +93,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run_config(args: argparse.Namespace) -> object:
-    from fleet.runner import RunConfig
+    from orchestration.runner import RunConfig
 
     return RunConfig(
         scenario=args.scenario, overrides=tuple(args.overrides), mode=args.mode,
@@ -110,42 +110,42 @@ def cli(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         if args.command == "check":
-            from fleet.check import CheckConfig
-            from fleet.check import main as check_main
+            from analysis.check import CheckConfig
+            from analysis.check import main as check_main
 
             return check_main(CheckConfig(scenario=args.scenario, overrides=args.overrides))
         if args.command == "run":
-            from fleet.runner import main as run_main
+            from orchestration.runner import main as run_main
 
             return run_main(_run_config(args))  # type: ignore[arg-type]
         if args.command == "inject":
-            from fleet.inject import InjectConfig
-            from fleet.inject import main as inject_main
+            from orchestration.inject import InjectConfig
+            from orchestration.inject import main as inject_main
 
             return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
                                             spec=args.spec, scenario=args.scenario))
         if args.command == "compare":
-            from fleet.compare import CompareConfig
-            from fleet.compare import main as compare_main
+            from orchestration.compare import CompareConfig
+            from orchestration.compare import main as compare_main
 
             return compare_main(CompareConfig(
                 scenario=args.scenario, overrides=tuple(args.overrides), out_dir=args.out,
                 record=args.record, figures=not args.no_figures,
             ))
         if args.command == "sweep":
-            from fleet.sweep import SweepConfig, parse_sizes
-            from fleet.sweep import main as sweep_main
+            from orchestration.sweep import SweepConfig, parse_sizes
+            from orchestration.sweep import main as sweep_main
 
             return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
                                           duration_s=args.duration, out_dir=args.out))
         if args.command == "inspect":
-            from fleet.inspect import InspectConfig
-            from fleet.inspect import main as inspect_main
+            from analysis.inspect import InspectConfig
+            from analysis.inspect import main as inspect_main
 
             return inspect_main(InspectConfig(file=args.file))
         if args.command == "report":
-            from fleet.rebuild import RebuildConfig
-            from fleet.rebuild import main as rebuild_main
+            from analysis.rebuild import RebuildConfig
+            from analysis.rebuild import main as rebuild_main
 
             return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
                                               figures=not args.no_figures))

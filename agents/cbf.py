@@ -34,6 +34,7 @@ import piqp
 from numpy.typing import ArrayLike, NDArray
 
 from fleet.errors import SolverError
+from fleet.geometry import ellipse_terms
 
 FloatArray = NDArray[np.float64]
 Label = tuple[str, int]
@@ -123,19 +124,6 @@ def h_circle(p: ArrayLike, centre: ArrayLike, radius: float) -> tuple[float, Flo
     return dx * dx + dy * dy - radius * radius, np.array([2.0 * dx, 2.0 * dy])
 
 
-def _ellipse_terms(
-    px: float, py: float, cx: float, cy: float, a: float, b: float, theta: float
-) -> tuple[float, float, float, float]:
-    """(h, dh/dpx, dh/dpy, dh/dtheta) of (7) in plain floats (the hot path)."""
-    c, s = math.cos(theta), math.sin(theta)
-    dx, dy = px - cx, py - cy
-    q1 = c * dx + s * dy  # body-frame coordinates q = R(-theta) (p - c)
-    q2 = -s * dx + c * dy
-    ia2, ib2 = 1.0 / (a * a), 1.0 / (b * b)
-    h = q1 * q1 * ia2 + q2 * q2 * ib2 - 1.0
-    g1, g2 = 2.0 * q1 * ia2, 2.0 * q2 * ib2  # gradient in the body frame
-    return h, c * g1 - s * g2, s * g1 + c * g2, 2.0 * q1 * q2 * (ia2 - ib2)
-
 
 def h_ellipse(
     p: ArrayLike, centre: ArrayLike, a: float, b: float, theta: float
@@ -146,7 +134,7 @@ def h_ellipse(
     [rad]). Returns (h [dimensionless], grad (2,) [1/m])."""
     px, py = _xy(p, "p")
     cx, cy = _xy(centre, "centre")
-    h, gx, gy, _ = _ellipse_terms(px, py, cx, cy, a, b, theta)
+    h, gx, gy, _ = ellipse_terms(px, py, cx, cy, a, b, theta)
     return h, np.array([gx, gy])
 
 
@@ -163,7 +151,7 @@ def h_ellipse_grad_theta(
     """dh_avf/dtheta [1/rad] = 2 q1 q2 (1/a^2 - 1/b^2) with q = R(-theta)(p - c)."""
     px, py = _xy(p, "p")
     cx, cy = _xy(centre, "centre")
-    return _ellipse_terms(px, py, cx, cy, a, b, theta)[3]
+    return ellipse_terms(px, py, cx, cy, a, b, theta)[3]
 
 
 def h_box(
@@ -408,7 +396,7 @@ def _build_rows(
         lo.append(-go * h * h * h if p_o == 3.0 else -class_k(h, go, p_o))
     for s, el in enumerate(obstacle_ellipses):
         cx, cy, a, b, th = _ellipse_args(el, f"obstacle_ellipses[{s}]")
-        h, ex, ey, _ = _ellipse_terms(px, py, cx, cy, a, b, th)
+        h, ex, ey, _ = ellipse_terms(px, py, cx, cy, a, b, th)
         hv.append(h)
         gx.append(ex)
         gy.append(ey)
@@ -422,7 +410,7 @@ def _build_rows(
         )
     for m, el in enumerate(ellipses):
         cx, cy, a, b, th = _ellipse_args(el, f"ellipses[{m}]")
-        h, ex, ey, eth = _ellipse_terms(px, py, cx, cy, a, b, th)
+        h, ex, ey, eth = ellipse_terms(px, py, cx, cy, a, b, th)
         rhs = -class_k(h, gg, p_g)
         if ellipse_rates is not None:
             try:

@@ -22,12 +22,9 @@ import zenoh
 from numpy.typing import NDArray
 
 from agents.cbf import QPWorkspace, safe_input
+from agents.consensus import apply_reference_increment, consensus_step, metropolis_weights
 from agents.control import (
-    apply_reference_increment,
-    consensus_step,
     deadlock_nudge,
-    lookahead_point,
-    metropolis_weights,
     nominal_input,
     unicycle_from_point_velocity,
     update_still_timer,
@@ -45,8 +42,12 @@ from agents.trust import (
     rigid_without,
 )
 from fleet.errors import FleetError
-from fleet.keys import Category
-from fleet.messages import (
+from fleet.geometry import lookahead_point
+from fleet.net import Publisher
+from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.scenario import Scenario
+from fleet.wire.keys import Category
+from fleet.wire.messages import (
     AllPairsState,
     Command,
     Consensus,
@@ -58,10 +59,7 @@ from fleet.messages import (
     State,
     Telemetry,
 )
-from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
-from fleet.scenario import Scenario
-from fleet.supervision import dissemination_path_after, elect_leader
-from fleet.transport import Publisher
+from leader.election import dissemination_path_after, elect_leader
 from leader.role import PACK_LEN, LeaderRole, pack, unpack
 
 FloatArray = NDArray[np.float64]

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
-from fleet.scenario import is_rigid
+from fleet.geometry import is_rigid
 
 POSE = "pose"
 

@@ -30,8 +30,8 @@ import numpy as np
 import zenoh
 
 from bench._md import machine, replace_section
-from fleet.keys import Category, qos
-from fleet.transport import ZenohEndpoints, free_loopback_port, open_session
+from fleet.net import ZenohEndpoints, free_loopback_port, open_session
+from fleet.wire.keys import Category, qos
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Floor (null fleet, bare process)"
@@ -42,7 +42,7 @@ def _session(ep: str) -> zenoh.Session:
 
 
 def _publisher(s: zenoh.Session, key: str, cat: Category) -> zenoh.Publisher:
-    """A publisher with the fleet's own QoS for that message kind (fleet.keys.qos)."""
+    """A publisher with the fleet's own QoS for that message kind (fleet.wire.keys.qos)."""
     q = qos(cat)
     return s.declare_publisher(key, priority=q.priority,
                                congestion_control=q.congestion_control, express=q.express)
@@ -182,7 +182,7 @@ def bare_process_rss_mib() -> float:
     router = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
     code = (
         "import re, time, numpy, zenoh, pydantic, piqp\n"
-        "from fleet.transport import ZenohEndpoints, open_session\n"
+        "from fleet.net import ZenohEndpoints, open_session\n"
         "class M(pydantic.BaseModel):\n    x: float\n"
         f"s = open_session(ZenohEndpoints(mode='client', connect=({ep!r},)))\n"
         "time.sleep(0.5)\n"

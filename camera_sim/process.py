@@ -25,11 +25,11 @@ import zenoh
 
 from camera_sim.noise import camera_rng, noisy_poses
 from fleet.errors import ConfigError, FleetError
-from fleet.keys import Category
-from fleet.messages import Pose, Truth
-from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.net import Publisher
+from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
 from fleet.scenario import Scenario
-from fleet.transport import Publisher
+from fleet.wire.keys import Category
+from fleet.wire.messages import Pose, Truth
 
 # How long the main thread sleeps between checks of `stopping` [s] (a stop also wakes it).
 _IDLE_WAIT_S = 1.0

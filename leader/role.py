@@ -13,8 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.control import EllipseRateEstimator, ellipse_state, unwrap_angle
-from fleet.messages import EllipseState
+from fleet.geometry import unwrap_angle
+from fleet.wire.messages import EllipseState
+from leader.ellipse import EllipseRateEstimator, ellipse_state
 
 FloatArray = NDArray[np.float64]
 

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from fleet.errors import ConfigError
+from fleet.geometry import wrap_angles
 
 FloatArray = NDArray[np.float64]
 
@@ -26,12 +27,6 @@ def _as_poses_commands(poses: ArrayLike, commands: ArrayLike) -> tuple[FloatArra
         raise ConfigError(f"commands must have shape ({p.shape[0]}, 2) [v, omega], got {u.shape}")
     return p, u
 
-
-def wrap_angles(phi: ArrayLike) -> FloatArray:
-    """Angles [rad] (any shape) wrapped into (-pi, pi]; returns a new array."""
-    w = np.arctan2(np.sin(phi), np.cos(phi))
-    # arctan2 may return exactly -pi; the convention is the half-open (-pi, pi].
-    return np.where(w <= -math.pi, math.pi, w)
 
 
 def step_unicycle(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArray:

@@ -18,13 +18,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import zenoh
 
-from agents.control import lookahead_points
 from fleet.errors import ConfigError, FleetError
-from fleet.keys import Category
-from fleet.messages import Command, Truth
-from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.geometry import lookahead_points
+from fleet.net import Publisher
+from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
 from fleet.scenario import Scenario
-from fleet.transport import Publisher
+from fleet.wire.keys import Category
+from fleet.wire.messages import Command, Truth
 from plant_sim.dynamics import saturate, step_unicycle
 
 ROBOT_PREFIX = "robot-"

@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.control import ellipse_angle
-from fleet.messages import Telemetry, Truth
-from fleet.scenario import Scenario, principal_angle
+from fleet.geometry import ellipse_angle, principal_angle
+from fleet.scenario import Scenario
+from fleet.wire.messages import Telemetry, Truth
 
 SCHEMA_DIR = Path(__file__).resolve().parent / "schemas"
 SCENE_TOPIC = "/scene"

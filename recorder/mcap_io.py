@@ -37,8 +37,9 @@ from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, ValidationError
 
 from fleet.errors import RecordingError, ScenarioError
-from fleet.keys import Category, Keys, category_of
-from fleet.messages import (
+from fleet.scenario import Scenario, scenario_from_json
+from fleet.wire.keys import Category, Keys, category_of
+from fleet.wire.messages import (
     AllPairsState,
     Command,
     Consensus,
@@ -52,7 +53,6 @@ from fleet.messages import (
     Telemetry,
     Truth,
 )
-from fleet.scenario import Scenario, scenario_from_json
 
 # Which pydantic model travels on the keys of each category.
 MODEL_OF: dict[Category, type[Message]] = {
@@ -334,7 +334,7 @@ class Recording:
         return name if isinstance(name, str) else None
 
     def topics(self, category: str | None = None) -> list[str]:
-        """Topics, all or of one category (a `fleet.keys.Category` value or "derived")."""
+        """Topics, all or of one category (a `fleet.wire.keys.Category` value or "derived")."""
         return [t for t, c in self.channels.items() if category is None or c.category == category]
 
     # -- messages --------------------------------------------------------------------------

@@ -30,9 +30,9 @@ from typing import Any, Literal
 import zenoh
 
 from fleet.errors import ConfigError, FleetError, RecordingError, TransportError
-from fleet.keys import Category
-from fleet.messages import Telemetry, Truth, decode
-from fleet.process import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.wire.keys import Category
+from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove
 from recorder.mcap_io import RecordingWriter, sim_ns
 

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from fleet.compare import CompareConfig
-from fleet.compare import main as compare_main
-from fleet.sweep import SweepConfig, expected_per_step
-from fleet.sweep import main as sweep_main
+from orchestration.compare import CompareConfig
+from orchestration.compare import main as compare_main
+from orchestration.sweep import SweepConfig, expected_per_step
+from orchestration.sweep import main as sweep_main
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.e2e

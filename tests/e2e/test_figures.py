@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from fleet.report_md import write_outputs
+from analysis.report_md import write_outputs
 from fleet.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -66,7 +66,7 @@ def test_report_rebuilt_from_the_recording_alone(run_dir: Path, tmp_path: Path) 
     # publications are all in the recording; the orchestrator's own receptions are not
     for cat, c in orig["communication"]["by_category"].items():
         if cat == "shutdown":
-            # the orchestrator's acknowledgements of final metrics (fleet/process.py) follow
+            # the orchestrator's acknowledgements of final metrics (fleet/runtime.py) follow
             # the recorder's finalisation, so the recording may hold fewer of them
             rebuilt = new["communication"]["by_category"].get(cat, {}).get("messages", 0)
             assert rebuilt <= c["messages"], (rebuilt, c)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet.transport import free_loopback_port
+from fleet.net import free_loopback_port
 from tests.e2e.conftest import ROOT, SCENARIOS
 from tests.e2e.test_orchestrator import _wait_sim_time
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from fleet.transport import free_loopback_port
+from fleet.net import free_loopback_port
 from tests.e2e.conftest import ROOT, SCENARIOS
 
 pytestmark = pytest.mark.e2e
@@ -93,8 +93,8 @@ def _start(out: Path, port: int, *extra: str) -> subprocess.Popen[str]:
 def _wait_sim_time(port: int, stamp_s: float, timeout_s: float = 60.0) -> None:
     """Block until the run's ground truth reaches `stamp_s` of simulated time: a Zenoh client
     of the run's router watches `fleet/*/plant/truth` (an event, not a guess)."""
-    from fleet.messages import Truth, decode
-    from fleet.transport import ZenohEndpoints, open_session
+    from fleet.net import ZenohEndpoints, open_session
+    from fleet.wire.messages import Truth, decode
 
     reached = threading.Event()
 

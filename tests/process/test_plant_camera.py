@@ -19,10 +19,10 @@ import pytest
 import zenoh
 
 from camera_sim.noise import camera_rng, noisy_poses
-from fleet.keys import Keys
-from fleet.messages import Command, Control, Pose, ProcessMetrics, Truth, decode, encode
+from fleet.net import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario import Scenario, scenario_from_data
-from fleet.transport import ZenohEndpoints, free_loopback_port, open_session
+from fleet.wire.keys import Keys
+from fleet.wire.messages import Command, Control, Pose, ProcessMetrics, Truth, decode, encode
 from plant_sim.dynamics import saturate, step_unicycle
 
 pytestmark = [pytest.mark.process, pytest.mark.timeout(60)]

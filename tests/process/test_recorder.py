@@ -18,10 +18,10 @@ import jsonschema
 import pytest
 import zenoh
 
-from fleet.keys import Category, Keys, category_of, qos
-from fleet.messages import Command, Control, Message, Pose, Telemetry, Truth, encode
+from fleet.net import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario import Scenario, load_scenario
-from fleet.transport import ZenohEndpoints, free_loopback_port, open_session
+from fleet.wire.keys import Category, Keys, category_of, qos
+from fleet.wire.messages import Command, Control, Message, Pose, Telemetry, Truth, encode
 from recorder import foxglove
 from recorder.mcap_io import read_recording
 
@@ -342,9 +342,9 @@ def test_other_process_dying_does_not_stop_the_recorder(
     proc, path = _start_recorder(router, children, tmp_path, scenario, run)
     script = (
         "import sys, time\n"
-        "from fleet.keys import Category, Keys, category_of, qos\n"
-        "from fleet.messages import Truth, encode\n"
-        "from fleet.transport import ZenohEndpoints, open_session\n"
+        "from fleet.wire.keys import Category, Keys, category_of, qos\n"
+        "from fleet.wire.messages import Truth, encode\n"
+        "from fleet.net import ZenohEndpoints, open_session\n"
         "s = open_session(ZenohEndpoints(mode='client', connect=(sys.argv[1],)))\n"
         "q = qos(Category.TRUTH)\n"
         "p = s.declare_publisher(Keys(sys.argv[2]).truth(), priority=q.priority,\n"

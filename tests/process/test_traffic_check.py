@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from fleet.keys import Category, Keys, category_of
-from fleet.transport import ZenohEndpoints, free_loopback_port, open_session
+from fleet.net import ZenohEndpoints, free_loopback_port, open_session
+from fleet.wire.keys import Category, Keys, category_of
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.process

@@ -1,4 +1,4 @@
-"""fleet.report.communication / inter_group_summary: known answers on synthetic counters."""
+"""analysis.report.communication / inter_group_summary: known answers on synthetic counters."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from fleet.generate import generate_grid_scenario
-from fleet.messages import ProcessMetrics, TrafficCount
-from fleet.report import communication, expected_inter_group_per_step, inter_group_summary
+from analysis.report import communication, expected_inter_group_per_step, inter_group_summary
 from fleet.scenario import Scenario, load_scenario, scenario_from_data
+from fleet.scenario.generate import generate_grid_scenario
+from fleet.wire.messages import ProcessMetrics, TrafficCount
 
 ROOT = Path(__file__).resolve().parents[2]
 

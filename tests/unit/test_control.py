@@ -10,22 +10,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from agents.consensus import apply_reference_increment, consensus_step, metropolis_weights
 from agents.control import (
-    EllipseRateEstimator,
-    apply_reference_increment,
-    consensus_step,
     deadlock_nudge,
-    ellipse_state,
-    lookahead_point,
-    metropolis_weights,
     nominal_input,
     point_velocity_from_unicycle,
     saturate_unicycle,
     unicycle_from_point_velocity,
-    unwrap_angle,
     update_still_timer,
-    wrap_angle,
 )
+from fleet.geometry import lookahead_point, unwrap_angle, wrap_angle
+from leader.ellipse import EllipseRateEstimator, ellipse_state
 
 finite = st.floats(-10, 10, allow_nan=False)
 angle = st.floats(-10, 10, allow_nan=False)

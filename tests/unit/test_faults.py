@@ -27,8 +27,8 @@ from fleet.faults import (
     uniform_draw,
     validate_fault,
 )
-from fleet.messages import Consensus, Ellipse, EllipseState, Pose, State
 from fleet.scenario import load_scenario
+from fleet.wire.messages import Consensus, Ellipse, EllipseState, Pose, State
 
 SC = Path(__file__).resolve().parents[2] / "scenarios"
 S1 = SC / "paper_s1.toml"

@@ -9,8 +9,8 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from fleet.messages import Telemetry, Truth
 from fleet.scenario import Scenario, load_scenario
+from fleet.wire.messages import Telemetry, Truth
 from recorder import foxglove
 
 SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
@@ -152,7 +152,7 @@ def test_h_plot_validates() -> None:
 
 
 def test_ellipse_outline_points_lie_on_the_ellipse() -> None:
-    from fleet.scenario import ellipse_h
+    from fleet.geometry import ellipse_h
 
     for x, y in foxglove.ellipse_outline(0.3, -0.2, 0.6, 0.4, 0.7, n=16):
-        assert abs(ellipse_h((x, y), 0.3, -0.2, 0.6, 0.4, 0.7)) < 1e-12
+        assert abs(ellipse_h(x - 0.3, y + 0.2, 0.6, 0.4, 0.7)) < 1e-12

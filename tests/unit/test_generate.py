@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet.generate import formation, generate_grid_scenario, to_toml, write_scenario_toml
-from fleet.scenario import is_rigid, load_scenario, scenario_from_data
+from fleet.geometry import is_rigid
+from fleet.scenario import load_scenario, scenario_from_data
+from fleet.scenario.generate import formation, generate_grid_scenario, to_toml, write_scenario_toml
 
 
 @pytest.mark.parametrize(("c", "n"), [(2, 2), (4, 4), (8, 4), (16, 4)])

@@ -5,8 +5,8 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-from fleet.messages import State
-from fleet.transport import Mailbox
+from fleet.net import Mailbox
+from fleet.wire.messages import State
 
 
 class CountingCondition(threading.Condition):

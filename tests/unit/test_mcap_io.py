@@ -9,9 +9,9 @@ import jsonschema
 import pytest
 
 from fleet.errors import RecordingError
-from fleet.keys import Category, Keys
-from fleet.messages import Command, Control, Message, Pose, Telemetry, Truth
 from fleet.scenario import Scenario, load_scenario
+from fleet.wire.keys import Category, Keys
+from fleet.wire.messages import Command, Control, Message, Pose, Telemetry, Truth
 from recorder import foxglove
 from recorder.mcap_io import RecordingWriter, read_recording
 from recorder.process import Recorder, stamp_of
@@ -238,7 +238,7 @@ def test_stamp_of() -> None:
 def test_inspect_summary(
     tmp_path: Path, scenario: Scenario, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from fleet.inspect import InspectConfig, main
+    from analysis.inspect import InspectConfig, main
 
     msgs = _stream(scenario, steps=200)
     full = tmp_path / "run.mcap"

@@ -1,4 +1,4 @@
-"""Unit tests of fleet.supervision: leader re-election, dissemination path after a death,
+"""Unit tests of orchestration.supervision: leader re-election, dissemination path after a death,
 the restart policy and the kill/freeze schedule."""
 
 from __future__ import annotations
@@ -8,14 +8,8 @@ import pytest
 from fleet.errors import ConfigError
 from fleet.faults import Freeze, Kill
 from fleet.scenario import Controller, Group, load_scenario
-from fleet.supervision import (
-    DeathLog,
-    ProcessFaultExecutor,
-    RestartPolicy,
-    dissemination_path_after,
-    elect_leader,
-    process_actions,
-)
+from leader.election import dissemination_path_after, elect_leader
+from orchestration.supervision import DeathLog, ProcessFaultExecutor, RestartPolicy, process_actions
 
 
 def _group(edges: list[tuple[str, str]] | str, ids: list[str], leader: str | None = None) -> Group:

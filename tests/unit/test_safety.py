@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from analysis.safety import FAMILIES, SafetyMonitor
 from fleet.errors import ConfigError
-from fleet.safety import FAMILIES, SafetyMonitor
 from fleet.scenario import Scenario, scenario_from_data
 
 L = 0.06

@@ -17,18 +17,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fleet.errors import ScenarioError
-from fleet.generate import to_toml
+from fleet.geometry import choose_leader, is_rigid, principal_angle, rigidity_rank
 from fleet.scenario import (
     apply_overrides,
-    choose_leader,
     ellipse_from_margin,
-    is_rigid,
     load_scenario,
-    principal_angle,
-    rigidity_rank,
     scenario_from_data,
     scenario_from_json,
 )
+from fleet.scenario.generate import to_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 SCEN = ROOT / "scenarios"

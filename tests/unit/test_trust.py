@@ -20,7 +20,7 @@ from agents.trust import (
     neighbour_source,
     point_speed_bound,
 )
-from fleet.scenario import ellipse_h
+from fleet.geometry import ellipse_h
 
 LIM = TrustLimits(max_age_s=0.1, expected_ellipse_age_s=0.05, speed_bound_m_s=0.2)
 
@@ -121,7 +121,7 @@ def test_enlarged_ellipse_contains_the_parallel_body(
     x = c * u - sn * v + r * math.cos(phi)
     y = sn * u + c * v + r * math.sin(phi)
     centre, a2, b2, th2 = enlarge_ellipse((0.0, 0.0), a, b, theta, r)
-    assert ellipse_h((x, y), centre[0], centre[1], a2, b2, th2) <= 1e-9
+    assert ellipse_h(x - centre[0], y - centre[1], a2, b2, th2) <= 1e-9
 
 
 def test_inputs_not_mutated() -> None:

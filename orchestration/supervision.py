@@ -9,26 +9,17 @@ Pure parts (no OS, no Zenoh): `elect_leader`, `dissemination_path_after`, `Resta
 from __future__ import annotations
 
 import contextlib
-import math
 import signal
 import threading
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
-import numpy as np
-
 from fleet.errors import ConfigError
-from fleet.scenario import (
-    LEADER_CENTROID_MIN_M,
-    Controller,
-    Group,
-    choose_leader,
-)
 
 if TYPE_CHECKING:
-    from fleet.messages import ProcessMetrics
     from fleet.scenario import Scenario
+    from fleet.wire.messages import ProcessMetrics
 
 RestartMode = Literal["never", "always", "on-failure"]
 RESTART_MODES: tuple[str, ...] = ("never", "always", "on-failure")
@@ -36,50 +27,6 @@ RESTART_MODES: tuple[str, ...] = ("never", "always", "on-failure")
 
 # ------------------------------------------------------------------ leader re-election
 
-
-def elect_leader(group: Group, dead: Iterable[str], lookahead_m: float) -> str | None:
-    """The leader of `group` when the robots in `dead` are gone, or None if none is left.
-
-    Rule: the scenario's leader while it is alive (an explicit `leader` is kept); otherwise
-    the automatic rule of docs/SCENARIO.md (`choose_leader`: adjacent to every other member,
-    else highest degree, then smallest hop sum, then lowest id) applied to the live members
-    and the edges among them, skipping members whose start look-ahead point is closer than
-    LEADER_CENTROID_MIN_M to the start centroid (they cannot define the ellipse angle).
-    Deterministic: every robot that sees the same dead set elects the same leader."""
-    gone = set(dead)
-    ids = [r.id for r in group.robots]
-    live = [i for i in ids if i not in gone]
-    if not live:
-        return None
-    if group.leader is not None and group.leader in live:
-        return group.leader
-    edges = [(a, b) for a, b in group.edge_list() if a in live and b in live]
-    pts = np.array(
-        [[r.start[0] + lookahead_m * math.cos(r.start[2]),
-          r.start[1] + lookahead_m * math.sin(r.start[2])] for r in group.robots]
-    )
-    centroid = pts.mean(axis=0)
-    too_close = [
-        r.id for k, r in enumerate(group.robots)
-        if len(ids) >= 2 and float(np.linalg.norm(pts[k] - centroid)) < LEADER_CENTROID_MIN_M
-    ]
-    if all(i in too_close for i in live):
-        too_close = []
-    return choose_leader(live, edges, too_close)
-
-
-def dissemination_path_after(
-    group: Group, leader: str, dead: Iterable[str], controller: Controller
-) -> Literal["direct", "consensus"]:
-    """Dissemination path of `group` under `leader` with `dead` robots gone: `consensus`
-    if the scenario says so; otherwise direct when the leader is a graph neighbour of every
-    live member, else consensus (the direct path could not reach some member)."""
-    if controller.dissemination == "consensus":
-        return "consensus"
-    gone = set(dead)
-    live = {r.id for r in group.robots} - gone - {leader}
-    adj = {b if a == leader else a for a, b in group.edge_list() if leader in (a, b)}
-    return "direct" if live <= adj else "consensus"
 
 
 # ------------------------------------------------------------------------ restarts

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fleet.scenario import Scenario, load_scenario, rigidity_rank
+from fleet.geometry import rigidity_rank
+from fleet.scenario import Scenario, load_scenario
 
 
 @dataclass(frozen=True)

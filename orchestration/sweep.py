@@ -1,6 +1,6 @@
 """`orchestrator.py sweep`: inter-group traffic vs fleet size, both schemes.
 
-For each size c x n (c groups of n robots, `fleet.generate.generate_grid_scenario`) the
+For each size c x n (c groups of n robots, `fleet.scenario.generate.generate_grid_scenario`) the
 scenario is written to DIR/scenarios/grid_<c>x<n>.toml and run in lockstep under
 `inter_group = leaders` and `all_pairs` (DIR/grid_<c>x<n>/<scheme>/). Short runs are enough:
 the number of inter-group deliveries per control step is fixed by the scheme.
@@ -22,9 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from fleet.errors import ConfigError
-from fleet.generate import generate_grid_scenario, write_scenario_toml
-from fleet.runner import RunConfig
-from fleet.runner import main as run_main
+from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
+from orchestration.runner import RunConfig
+from orchestration.runner import main as run_main
 
 SCHEMES = ("leaders", "all_pairs")
 _SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")

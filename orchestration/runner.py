@@ -26,6 +26,10 @@ from typing import IO, Any, Literal
 import numpy as np
 import zenoh
 
+from analysis.figures import Trajectory
+from analysis.report import build_report
+from analysis.report_md import write_outputs
+from analysis.safety import SafetyMonitor, SafetySample
 from fleet.errors import (
     EXIT_GOAL_NOT_REACHED,
     EXIT_INTERRUPTED,
@@ -37,27 +41,23 @@ from fleet.errors import (
     ProcessFailureError,
 )
 from fleet.faults import AnyFault, format_spec, validate_fault
-from fleet.figures import Trajectory
-from fleet.keys import Category, Keys
-from fleet.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
-from fleet.report import build_report
-from fleet.report_md import write_outputs
-from fleet.safety import SafetyMonitor, SafetySample
-from fleet.scenario import Scenario, load_scenario
-from fleet.supervision import (
-    DeathLog,
-    ProcessFaultExecutor,
-    RestartMode,
-    RestartPolicy,
-    elect_leader,
-    process_actions,
-    survival_report,
-)
-from fleet.transport import (
+from fleet.net import (
     Node,
     ZenohEndpoints,
     free_loopback_port,
     open_session,
+)
+from fleet.scenario import Scenario, load_scenario
+from fleet.wire.keys import Category, Keys
+from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
+from leader.election import elect_leader
+from orchestration.supervision import (
+    DeathLog,
+    ProcessFaultExecutor,
+    RestartMode,
+    RestartPolicy,
+    process_actions,
+    survival_report,
 )
 
 Mode = Literal["lockstep", "realtime"]
@@ -295,7 +295,7 @@ class Fleet:
 
     def _robot_liveliness(self, name: str, gone: bool, sim: float) -> None:
         """A robot's token vanished (detection, with its latency) or came back; the leader
-        of every group follows the same rule as the robots (fleet.supervision)."""
+        of every group follows the same rule as the robots (orchestration.supervision)."""
         rid = name.removeprefix("robot-")
         if gone:
             self.deaths.token_gone(name, time.monotonic(), sim)
@@ -442,7 +442,7 @@ class Fleet:
             with self.state.lock:
                 fresh = sorted(set(self.state.metrics) - acked)
             if fresh:
-                # processes wait for this before closing their sessions (fleet/process.py)
+                # processes wait for this before closing their sessions (fleet/runtime.py)
                 with contextlib.suppress(Exception):
                     self.ack_pub.put(Control(
                         seq=self.ack_pub.next_seq(), stamp=0.0, sender="orchestrator",

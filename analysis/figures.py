@@ -1,7 +1,7 @@
 """PNG figures of a run, in the manner of the paper's Figs. 3-6 (matplotlib, Agg, no pyplot).
 
 Inputs are plain data: the resolved scenario, the ground-truth time series of
-`fleet.safety.SafetyMonitor.time_series()`, a `Trajectory` of wheel-centre poses, and the
+`analysis.safety.SafetyMonitor.time_series()`, a `Trajectory` of wheel-centre poses, and the
 report dictionary (communication, optional `faults.windows`). Figures:
 
 - `trajectories.png`: snapshots of the field at a few times: look-ahead point tracks so far,
@@ -23,9 +23,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.control import ellipse_angle, lookahead_points
-from fleet.messages import Truth
+from fleet.geometry import ellipse_angle, lookahead_points
 from fleet.scenario import Scenario
+from fleet.wire.messages import Truth
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes

@@ -14,7 +14,7 @@ Kinds (the `kind` field discriminates):
 - `kill`, `freeze`: a robot process is SIGKILLed / SIGSTOPped (then SIGCONTed) at `at_s`;
   executed by the runner, not by this filter.
 
-Faults act on the RECEIVER side of every subscription (fleet.transport.Node), on simulated
+Faults act on the RECEIVER side of every subscription (fleet.net.Node), on simulated
 time: a message is inside a fault's window when its `stamp` is. A drop decision is a pure
 function of (seed, fault index, category, sender, receiver, seq, tick, round), so lockstep
 runs with seeded faults are deterministic. Nothing here imports Zenoh.
@@ -34,11 +34,11 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag
 
 from fleet.errors import ScenarioError
-from fleet.keys import Category
+from fleet.wire.keys import Category
 
 if TYPE_CHECKING:
-    from fleet.messages import Message, ProcessMetrics
     from fleet.scenario import Scenario
+    from fleet.wire.messages import Message, ProcessMetrics
 
 FloatArray = NDArray[np.float64]
 
@@ -465,7 +465,7 @@ class _Active:
 
 
 class FaultInjector:
-    """The transport fault filter of one process (implements fleet.transport.FaultFilter).
+    """The transport fault filter of one process (implements fleet.net.FaultFilter).
 
     receiver: this process's name ('robot-r1', 'plant', ...); groups: robot id -> group id;
     seed: the scenario seed (a random_loss fault may override it). Thread-safe: Zenoh

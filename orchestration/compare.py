@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from fleet.errors import ConfigError
-from fleet.runner import RunConfig
-from fleet.runner import main as run_main
 from fleet.scenario import load_scenario
+from orchestration.runner import RunConfig
+from orchestration.runner import main as run_main
 
 SCHEMES = ("leaders", "all_pairs")
 

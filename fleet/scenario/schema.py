@@ -28,7 +28,6 @@ import math
 import tomllib
 import types
 import typing
-from collections import deque
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
@@ -38,6 +37,15 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, fiel
 
 from fleet.errors import ScenarioError
 from fleet.faults import FAULT_KINDS, Fault, check_faults, parse_spec  # Fault: union on kind
+from fleet.geometry import (
+    choose_leader,
+    ellipse_h,
+    hop_distances,
+    principal_angle,
+    rigidity_rank,
+    to_frame,
+    wrap_angle,
+)
 
 # Strict numbers: an int is a fine float, but a bool or a string is an error, never coerced.
 SFloat = Annotated[float, Strict()]
@@ -160,7 +168,7 @@ class Obstacle(_Model):
         if self.shape == "circle":
             r = self.radius or 0.0
             return dx * dx + dy * dy - r * r
-        return ellipse_h((dx, dy), 0.0, 0.0, self.a or 1.0, self.b or 1.0, self.theta)
+        return float(ellipse_h(dx, dy, self.a or 1.0, self.b or 1.0, self.theta))
 
 
 class EllipseSpec(_Model):
@@ -293,65 +301,6 @@ class Scenario(_Model):
 # --------------------------------------------------------------------------- geometry (pure)
 
 
-def ellipse_h(p: Sequence[float], cx: float, cy: float, a: float, b: float, theta: float) -> float:
-    """Eq. (7): ||diag(1/a, 1/b) R(-theta) (p - c)||^2 - 1; < 0 strictly inside. [m], [rad]."""
-    dx, dy = p[0] - cx, p[1] - cy
-    c, s = math.cos(theta), math.sin(theta)
-    u = c * dx + s * dy
-    v = -s * dx + c * dy
-    return (u / a) ** 2 + (v / b) ** 2 - 1.0
-
-
-def rigidity_rank(points: np.ndarray, edges: Iterable[tuple[int, int]]) -> int:
-    """Rank of the rigidity matrix of a framework: points (n, 2) [m], edges as index pairs.
-    Row of edge (i, j): (p_i - p_j) in i's columns, (p_j - p_i) in j's columns."""
-    pts = np.asarray(points, dtype=float)
-    rows = []
-    for i, j in edges:
-        row = np.zeros(2 * len(pts))
-        d = pts[i] - pts[j]
-        row[2 * i : 2 * i + 2] = d
-        row[2 * j : 2 * j + 2] = -d
-        rows.append(row)
-    if not rows:
-        return 0
-    mat = np.array(rows)
-    # Tolerance relative to the shape's size so that metres vs millimetres do not matter.
-    scale = max(float(np.abs(mat).max()), 1e-12)
-    return int(np.linalg.matrix_rank(mat, tol=1e-9 * scale * max(mat.shape)))
-
-
-def is_rigid(points: np.ndarray, edges: Iterable[tuple[int, int]]) -> bool:
-    """Infinitesimal rigidity in the plane: rank = 2n - 3 (n >= 2); a single point is rigid."""
-    n = len(points)
-    if n < 2:
-        return True
-    return rigidity_rank(points, edges) == 2 * n - 3
-
-
-def principal_angle(points: np.ndarray) -> float:
-    """Major-axis angle [rad] in (-pi/2, pi/2] of points (n, 2) by PCA; 0 for one point."""
-    pts = np.asarray(points, dtype=float)
-    if len(pts) < 2:
-        return 0.0
-    d = pts - pts.mean(axis=0)
-    cov = d.T @ d
-    w, vecs = np.linalg.eigh(cov)
-    v = vecs[:, int(np.argmax(w))]
-    theta = math.atan2(float(v[1]), float(v[0]))
-    # The axis has no direction: fold into (-pi/2, pi/2] so the result is deterministic.
-    if theta <= -math.pi / 2 + 1e-12:
-        theta += math.pi
-    elif theta > math.pi / 2 + 1e-12:
-        theta -= math.pi
-    return theta
-
-
-def wrap_angle(theta: float) -> float:
-    """Angle [rad] wrapped into (-pi, pi]."""
-    w = math.atan2(math.sin(theta), math.cos(theta))
-    return math.pi if w == -math.pi else w
-
 
 def ellipse_from_margin(uv: np.ndarray, margin: float, sides: int = 64) -> tuple[float, float]:
     """Smallest-area ellipse (a >= b) [m], axes fixed along the frame of `uv` (points (n, 2)
@@ -401,52 +350,6 @@ def _discs_inside(uv: np.ndarray, r: float, a: float, b: float, samples: int = 9
     v = uv[:, 1:2] + r * np.sin(ang)[None, :]
     return bool(((u / a) ** 2 + (v / b) ** 2 <= 1.0 + 1e-9).all())
 
-
-def to_frame(points: np.ndarray, centre: np.ndarray, theta: float) -> np.ndarray:
-    """World points (n, 2) [m] into the frame centred at `centre`, rotated by theta [rad]."""
-    c, s = math.cos(theta), math.sin(theta)
-    d = np.asarray(points, dtype=float) - np.asarray(centre, dtype=float)
-    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-
-
-def hop_distances(ids: list[str], edges: list[tuple[str, str]], src: str) -> dict[str, int]:
-    """Breadth-first hop counts from src over undirected edges (unreachable ids absent)."""
-    adj: dict[str, list[str]] = {i: [] for i in ids}
-    for a, b in edges:
-        adj[a].append(b)
-        adj[b].append(a)
-    dist = {src: 0}
-    queue = deque([src])
-    while queue:
-        cur = queue.popleft()
-        for nxt in adj[cur]:
-            if nxt not in dist:
-                dist[nxt] = dist[cur] + 1
-                queue.append(nxt)
-    return dist
-
-
-def choose_leader(
-    ids: list[str], edges: list[tuple[str, str]], excluded: Iterable[str] = ()
-) -> str:
-    """Automatic leader (docs/SCENARIO.md): among robots not in `excluded` (too close to the
-    centroid), one adjacent to all others when one exists (lowest id); else highest degree,
-    ties by smallest sum of hop distances to all others, then lowest id."""
-    skip = set(excluded)
-    cands = [i for i in ids if i not in skip] or list(ids)
-    deg = {i: 0 for i in ids}
-    for a, b in edges:
-        deg[a] += 1
-        deg[b] += 1
-    n = len(ids)
-    full = sorted(i for i in cands if deg[i] == n - 1)
-    if full:
-        return full[0]
-
-    def key(i: str) -> tuple[int, int, str]:
-        return (-deg[i], sum(hop_distances(ids, edges, i).values()), i)
-
-    return min(cands, key=key)
 
 
 # ------------------------------------------------------------------------ errors & formatting
@@ -1056,7 +959,7 @@ def _check_placement(scn: Scenario, fail: _Fail) -> None:
             for gid, cx, cy, el in ellipses:
                 if gid == g.id or el.a is None or el.b is None or el.theta0 is None:
                     continue
-                if ellipse_h(p, cx, cy, el.a, el.b, el.theta0) < 0:
+                if ellipse_h(p[0] - cx, p[1] - cy, el.a, el.b, el.theta0) < 0:
                     raise fail(
                         f"{rp}.start",
                         f"start look-ahead point ({p[0]:.4g}, {p[1]:.4g}) is "

@@ -29,8 +29,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.control import ellipse_angles, lookahead_points
 from fleet.errors import ConfigError
+from fleet.geometry import ellipse_angles, ellipse_h, lookahead_points
 from fleet.scenario import Scenario
 
 FloatArray = NDArray[np.float64]
@@ -260,7 +260,7 @@ class SafetyMonitor:
                 r = float(obs.radius or 0.0)
                 h_obs[..., s] = dx * dx + dy * dy - r * r
             else:
-                h_obs[..., s] = _ellipse_h(
+                h_obs[..., s] = ellipse_h(
                     dx, dy, float(obs.a or 1.0), float(obs.b or 1.0), obs.theta
                 )
 
@@ -272,7 +272,7 @@ class SafetyMonitor:
                 theta = ellipse_angles(lead, c, self.leader_form[m])  # (T,)
                 a, b = self.axes[m]
                 others = self.group_of != m
-                h_grp[:, others, m] = _ellipse_h(
+                h_grp[:, others, m] = ellipse_h(
                     p[:, others, 0] - c[:, 0:1], p[:, others, 1] - c[:, 1:2], a, b,
                     theta[:, None],
                 )
@@ -444,11 +444,3 @@ class SafetyMonitor:
         }
 
 
-def _ellipse_h(dx: FloatArray, dy: FloatArray, a: float, b: float,
-               theta: float | FloatArray) -> FloatArray:
-    """Eq. (7) for offsets (dx, dy) [m] from the centre: ||diag(1/a,1/b) R(-theta) d||^2 - 1.
-    theta [rad] is a float or an array broadcasting against dx (one angle per instant)."""
-    c, s = np.cos(theta), np.sin(theta)
-    u = c * dx + s * dy
-    v = -s * dx + c * dy
-    return np.asarray((u / a) ** 2 + (v / b) ** 2 - 1.0)

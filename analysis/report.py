@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from analysis.safety import SafetyMonitor, SafetySample
 from fleet.faults import AnyFault, faults_report
-from fleet.keys import Category
-from fleet.messages import ProcessMetrics, TrafficCount, Truth
-from fleet.safety import SafetyMonitor, SafetySample
 from fleet.scenario import Scenario
+from fleet.wire.keys import Category
+from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
 
 
 def _stats(samples: list[float], digits: int = 3) -> dict[str, float | None]:
@@ -293,7 +293,7 @@ def build_report(
                   if k not in ("goal", "faults")},
         "metrics_from": sorted(metrics),
         # scheduled faults, then those injected at run time (with the time they arrived)
-        # `survival` (fleet.supervision.survival_report): data ages, holding, detections,
+        # `survival` (orchestration.supervision.survival_report): data ages, holding, detections,
         # restarts, leader changes (docs/FAILURES.md)
         "faults": {**faults_report(
             [*scenario.faults, *(f for f, _ in injected or [])], metrics,

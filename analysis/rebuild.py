@@ -16,13 +16,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from analysis.figures import Trajectory
+from analysis.report import build_report
+from analysis.report_md import write_outputs
+from analysis.safety import SafetyMonitor, SafetySample
 from fleet.errors import ConfigError, RecordingError
-from fleet.figures import Trajectory
-from fleet.keys import Category
-from fleet.messages import ProcessMetrics, TrafficCount, Truth
-from fleet.report import build_report
-from fleet.report_md import write_outputs
-from fleet.safety import SafetyMonitor, SafetySample
+from fleet.wire.keys import Category
+from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
 
 
 @dataclass(frozen=True)

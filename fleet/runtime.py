@@ -33,10 +33,10 @@ from typing import Any, Literal
 
 from fleet.errors import ConfigError, FleetError
 from fleet.faults import FaultInjector, injector_for, validate_fault
-from fleet.keys import Category, Keys
-from fleet.messages import Control, ProcessMetrics
+from fleet.net import Mailbox, Node, Publisher, ZenohEndpoints, open_session, wait_matching
 from fleet.scenario import Scenario
-from fleet.transport import Mailbox, Node, Publisher, ZenohEndpoints, open_session, wait_matching
+from fleet.wire.keys import Category, Keys
+from fleet.wire.messages import Control, ProcessMetrics
 
 Mode = Literal["lockstep", "realtime"]
 

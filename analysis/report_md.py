@@ -1,7 +1,7 @@
 """`DIR/report.md`: a run's numbers and figures laid out for a person to read.
 
 `markdown(report, figures)` is pure (report.json dictionary in, text out);
-`write_outputs` draws the figures (fleet.figures) and writes report.md, and never raises: a
+`write_outputs` draws the figures (analysis.figures) and writes report.md, and never raises: a
 figure that cannot be drawn is reported on stderr and in report.md, report.json is untouched.
 """
 
@@ -141,7 +141,7 @@ def write_outputs(
     if figures and series is not None and traj is not None:
         try:
             # Imported here: matplotlib is only loaded when figures are wanted.
-            from fleet.figures import write_figures
+            from analysis.figures import write_figures
 
             paths = write_figures(out, scenario, series, traj[0], traj[1], report)
             written += paths

@@ -21,8 +21,8 @@ from pydantic import BaseModel
 
 from fleet.errors import TransportError
 from fleet.faults import DelayLine
-from fleet.keys import Category, Keys, qos
-from fleet.messages import Message, TrafficCount, decode, encode
+from fleet.wire.keys import Category, Keys, qos
+from fleet.wire.messages import Message, TrafficCount, decode, encode
 
 M = TypeVar("M", bound=Message)
 

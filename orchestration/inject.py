@@ -20,9 +20,9 @@ from pydantic import TypeAdapter, ValidationError
 
 from fleet.errors import ConfigError, ScenarioError, TransportError
 from fleet.faults import Fault, format_spec, parse_spec, validate_fault
-from fleet.keys import Category, Keys
-from fleet.messages import Control, Truth, decode
-from fleet.transport import Node, ZenohEndpoints, open_session, wait_matching
+from fleet.net import Node, ZenohEndpoints, open_session, wait_matching
+from fleet.wire.keys import Category, Keys
+from fleet.wire.messages import Control, Truth, decode
 
 # How long to wait for the run's processes to be matched by the control publisher [s].
 _MATCH_TIMEOUT_S = 5.0

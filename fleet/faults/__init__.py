@@ -1,0 +1,48 @@
+"""Fault specifications (schema, spec syntax, validation against a scenario) and the
+filter every receiving process applies (drops, delays)."""
+
+from fleet.faults.spec import (
+    FAULT_KINDS,
+    AnyFault,
+    DelayLine,
+    Fault,
+    FaultInjector,
+    Freeze,
+    Kill,
+    LinkOutage,
+    RandomLoss,
+    binomial_check,
+    check_faults,
+    fault_windows,
+    faults_report,
+    format_spec,
+    injector_for,
+    parse_selector,
+    parse_spec,
+    split_margins,
+    uniform_draw,
+    validate_fault,
+)
+
+__all__ = [
+    "FAULT_KINDS",
+    "AnyFault",
+    "DelayLine",
+    "Fault",
+    "FaultInjector",
+    "Freeze",
+    "Kill",
+    "LinkOutage",
+    "RandomLoss",
+    "binomial_check",
+    "check_faults",
+    "fault_windows",
+    "faults_report",
+    "format_spec",
+    "injector_for",
+    "parse_selector",
+    "parse_spec",
+    "split_margins",
+    "uniform_draw",
+    "validate_fault",
+]
