@@ -8,6 +8,7 @@ medians and ratios, not single calls.
 
 Usage:  .venv/bin/python -m bench.bench_qp [--calls 20000] [--cvxopt-calls 2000]
         [--write BENCHMARKS.md]   (replaces the section "Safety filter (safe_input)")
+--cvxopt-calls 0 leaves the cvxopt arms out (cvxopt need not be installed then).
 """
 
 from __future__ import annotations
@@ -102,20 +103,28 @@ def _machine() -> dict[str, str]:
         nproc = subprocess.run(["nproc"], capture_output=True, text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         nproc = str(os.cpu_count())
-    import cvxopt
+    try:
+        import cvxopt
 
+        cvx_version = str(cvxopt.__version__)
+    except ImportError:
+        cvx_version = "not installed"
     return {
         "nproc": nproc.strip(),
         "cpu": cpu,
         "python": platform.python_version(),
         "numpy": np.__version__,
         "piqp": piqp.__version__,
-        "cvxopt": cvxopt.__version__,
+        "cvxopt": cvx_version,
         "date": time.strftime("%Y-%m-%d"),
     }
 
 
-def run(calls: int, cvx_calls: int) -> tuple[str, dict[str, float]]:
+Arm = tuple[str, str, int, Callable[[], object]]
+
+
+def _arms(calls: int, cvx_calls: int) -> tuple[list[Arm], float | None]:
+    """The timed arms, and how far cvxopt's answers are from ours (None without cvxopt)."""
     ws = QPWorkspace()
     act = safe_input(POINT, U_ACTIVE, **KW)
     fea = safe_input(POINT, U_FEASIBLE, **KW)
@@ -123,50 +132,66 @@ def run(calls: int, cvx_calls: int) -> tuple[str, dict[str, float]]:
         raise RuntimeError(f"active case did not solve the QP: {act.status}")
     if fea.iterations != 0:
         raise RuntimeError("feasible case did not take the fast path")
-    cvx_act = _cvxopt_solver(U_ACTIVE)
-    cvx_fea = _cvxopt_solver(U_FEASIBLE)
-    agree = max(float(np.max(np.abs(cvx_act() - act.u))), float(np.max(np.abs(cvx_fea() - fea.u))))
-    rows = [
+    arms: list[Arm] = [
         ("active", "safe_input (piqp, new solver per call)", calls,
          lambda: safe_input(POINT, U_ACTIVE, **KW)),
         ("active", "safe_input (piqp, solver=QPWorkspace)", calls,
          lambda: safe_input(POINT, U_ACTIVE, solver=ws, **KW)),
         ("active", "piqp setup+solve alone (prebuilt arrays)", calls, _piqp_only(U_ACTIVE)),
-        ("active", "cvxopt.solvers.qp alone (prebuilt rows)", cvx_calls, cvx_act),
         ("feasible", "safe_input (fast path, no solver)", calls,
          lambda: safe_input(POINT, U_FEASIBLE, **KW)),
-        ("feasible", "cvxopt.solvers.qp alone (prebuilt rows)", cvx_calls, cvx_fea),
     ]  # fmt: skip
+    if cvx_calls <= 0:
+        return arms, None
+    cvx_act = _cvxopt_solver(U_ACTIVE)
+    cvx_fea = _cvxopt_solver(U_FEASIBLE)
+    agree = max(float(np.max(np.abs(cvx_act() - act.u))), float(np.max(np.abs(cvx_fea() - fea.u))))
+    arms += [
+        ("active", "cvxopt.solvers.qp alone (prebuilt rows)", cvx_calls, cvx_act),
+        ("feasible", "cvxopt.solvers.qp alone (prebuilt rows)", cvx_calls, cvx_fea),
+    ]
+    return arms, agree
+
+
+def _summary(med: dict[str, float], agree: float | None) -> list[str]:
+    sa = med["active: safe_input (piqp, new solver per call)"]
+    sw = med["active: safe_input (piqp, solver=QPWorkspace)"]
+    po = med["active: piqp setup+solve alone (prebuilt arrays)"]
+    sf = med["feasible: safe_input (fast path, no solver)"]
+    lines = [""]
+    if agree is not None:
+        cvx_a = med["active: cvxopt.solvers.qp alone (prebuilt rows)"]
+        cvx_f = med["feasible: cvxopt.solvers.qp alone (prebuilt rows)"]
+        lines += [
+            "Ratios of medians (cvxopt solve alone / ours):",
+            f"- active: cvxopt / whole safe_input = {cvx_a / sa:.1f}x "
+            f"(with QPWorkspace {cvx_a / sw:.1f}x); cvxopt / piqp alone = {cvx_a / po:.1f}x",
+            f"- feasible: cvxopt / whole safe_input (fast path) = {cvx_f / sf:.1f}x",
+            f"- answers agree with cvxopt to {agree:.1e} m/s (cvxopt's default tolerances)",
+        ]
+    lines.append(
+        f"- target median <= 40 us (active, whole call): new solver per call "
+        f"{'met' if sa <= 40 else 'NOT met'} ({sa:.1f} us), with QPWorkspace "
+        f"{'met' if sw <= 40 else 'NOT met'} ({sw:.1f} us); piqp itself takes {po:.1f} us"
+    )
+    return lines
+
+
+def run(calls: int, cvx_calls: int) -> tuple[str, dict[str, float]]:
+    arms, agree = _arms(calls, cvx_calls)
     med: dict[str, float] = {}
     lines = [
         "| case | what | calls | median [us] | p99 [us] |",
         "|---|---|---:|---:|---:|",
     ]
-    for case, what, n, fn in rows:
+    for case, what, n, fn in sorted(arms, key=lambda a: a[0]):  # stable: active first
         for _ in range(min(200, n)):  # warm-up
             fn()
         t = _times(fn, n)
         m, p99 = float(np.median(t)), float(np.percentile(t, 99))
         med[f"{case}: {what}"] = m
         lines.append(f"| {case} | {what} | {n} | {m:.1f} | {p99:.1f} |")
-    cvx_a = med["active: cvxopt.solvers.qp alone (prebuilt rows)"]
-    sa = med["active: safe_input (piqp, new solver per call)"]
-    sw = med["active: safe_input (piqp, solver=QPWorkspace)"]
-    po = med["active: piqp setup+solve alone (prebuilt arrays)"]
-    cvx_f = med["feasible: cvxopt.solvers.qp alone (prebuilt rows)"]
-    sf = med["feasible: safe_input (fast path, no solver)"]
-    lines += [
-        "",
-        "Ratios of medians (cvxopt solve alone / ours):",
-        f"- active: cvxopt / whole safe_input = {cvx_a / sa:.1f}x "
-        f"(with QPWorkspace {cvx_a / sw:.1f}x); cvxopt / piqp alone = {cvx_a / po:.1f}x",
-        f"- feasible: cvxopt / whole safe_input (fast path) = {cvx_f / sf:.1f}x",
-        f"- answers agree with cvxopt to {agree:.1e} m/s (cvxopt's default tolerances)",
-        f"- target median <= 40 us (active, whole call): new solver per call "
-        f"{'met' if sa <= 40 else 'NOT met'} ({sa:.1f} us), with QPWorkspace "
-        f"{'met' if sw <= 40 else 'NOT met'} ({sw:.1f} us); piqp itself takes {po:.1f} us",
-    ]
-    return "\n".join(lines), med
+    return "\n".join(lines + _summary(med, agree)), med
 
 
 def _section(table: str, info: dict[str, str], calls: int, cvx_calls: int) -> str:
