@@ -11,8 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from analysis.faults import faults_report
 from analysis.safety import SafetyMonitor, SafetySample
-from fleet.faults import AnyFault, faults_report
+from fleet.faults import AnyFault
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth

@@ -32,9 +32,9 @@ from types import FrameType, TracebackType
 from typing import Any, Literal
 
 from fleet.errors import ConfigError, FleetError
-from fleet.faults import FaultInjector, injector_for, validate_fault
+from fleet.faults import FaultInjector, injector_for
 from fleet.net import Mailbox, Node, Publisher, ZenohEndpoints, open_session, wait_matching
-from fleet.scenario import Scenario
+from fleet.scenario import Scenario, validate_fault
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics
 

@@ -19,8 +19,9 @@ import zenoh
 from pydantic import TypeAdapter, ValidationError
 
 from fleet.errors import ConfigError, ScenarioError, TransportError
-from fleet.faults import Fault, format_spec, parse_spec, validate_fault
+from fleet.faults import Fault, format_spec, parse_spec
 from fleet.net import Node, ZenohEndpoints, open_session, wait_matching
+from fleet.scenario import validate_fault
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Control, Truth, decode
 

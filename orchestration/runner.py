@@ -40,14 +40,14 @@ from fleet.errors import (
     FleetError,
     ProcessFailureError,
 )
-from fleet.faults import AnyFault, format_spec, validate_fault
+from fleet.faults import AnyFault, format_spec
 from fleet.net import (
     Node,
     ZenohEndpoints,
     free_loopback_port,
     open_session,
 )
-from fleet.scenario import Scenario, load_scenario
+from fleet.scenario import Scenario, load_scenario, validate_fault
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
 from leader.election import elect_leader

@@ -1,32 +1,40 @@
-"""Fault specifications (schema, spec syntax, validation against a scenario) and the
-filter every receiving process applies (drops, delays)."""
+"""Fault specifications (schema, spec syntax, link selectors: fleet.faults.schema) and the
+filter every receiving process applies (drops, delays: fleet.faults.filter). The checks of
+faults against a scenario live with the scenario (fleet.scenario: check_faults,
+validate_fault); the report's measurements in analysis.faults."""
 
-from fleet.faults.spec import (
+from fleet.faults.filter import DelayLine, FaultInjector, ScenarioLike, injector_for, uniform_draw
+from fleet.faults.schema import (
+    CATEGORY_ALIASES,
     FAULT_KINDS,
+    LINK_CATEGORIES,
+    LINK_KINDS,
     AnyFault,
-    DelayLine,
+    CameraDropout,
+    Delay,
     Fault,
-    FaultInjector,
     Freeze,
     Kill,
     LinkOutage,
     RandomLoss,
-    binomial_check,
-    check_faults,
-    fault_windows,
-    faults_report,
+    Selector,
+    end_time,
     format_spec,
-    injector_for,
+    outage_selector,
     parse_selector,
     parse_spec,
-    split_margins,
-    uniform_draw,
-    validate_fault,
+    selectors_of,
+    split_pair,
 )
 
 __all__ = [
+    "CATEGORY_ALIASES",
     "FAULT_KINDS",
+    "LINK_CATEGORIES",
+    "LINK_KINDS",
     "AnyFault",
+    "CameraDropout",
+    "Delay",
     "DelayLine",
     "Fault",
     "FaultInjector",
@@ -34,15 +42,15 @@ __all__ = [
     "Kill",
     "LinkOutage",
     "RandomLoss",
-    "binomial_check",
-    "check_faults",
-    "fault_windows",
-    "faults_report",
+    "ScenarioLike",
+    "Selector",
+    "end_time",
     "format_spec",
     "injector_for",
+    "outage_selector",
     "parse_selector",
     "parse_spec",
-    "split_margins",
+    "selectors_of",
+    "split_pair",
     "uniform_draw",
-    "validate_fault",
 ]

@@ -1,29 +1,45 @@
 """Scenario files: the validated description of a run (groups, graphs, leaders, obstacles,
-goals, rates, noise, faults), loading with `--set` overrides, and resolution of every
-derived field. `fleet.scenario.generate` writes generated grid scenarios."""
+goals, rates, noise, faults).
 
-from fleet.scenario.schema import (
-    LEADER_CENTROID_MIN_M,
-    Controller,
-    Group,
-    Scenario,
+- `schema`: the pydantic models (Scenario and its parts);
+- `load`: TOML file -> `--set` overrides -> `--fault` specs -> validation, one ScenarioError
+  per bad input; the JSON forms processes receive; run-time fault validation;
+- `resolve`: the cross-field rules and every derived field, one small function per step
+  (with `fault_checks`, `margin` and `fail`, the error shape);
+- `generate`: generated grid scenarios (TOML-shaped data and a TOML writer)."""
+
+from fleet.scenario.fault_checks import check_faults
+from fleet.scenario.load import (
     apply_overrides,
-    ellipse_from_margin,
     load_scenario,
     scenario_from_data,
     scenario_from_json,
     scenario_from_resolved_json,
+    validate_fault,
+)
+from fleet.scenario.margin import ellipse_from_margin
+from fleet.scenario.resolve import resolve
+from fleet.scenario.schema import (
+    LEADER_CENTROID_MIN_M,
+    Controller,
+    Group,
+    Robot,
+    Scenario,
 )
 
 __all__ = [
     "LEADER_CENTROID_MIN_M",
     "Controller",
     "Group",
+    "Robot",
     "Scenario",
     "apply_overrides",
+    "check_faults",
     "ellipse_from_margin",
     "load_scenario",
+    "resolve",
     "scenario_from_data",
     "scenario_from_json",
     "scenario_from_resolved_json",
+    "validate_fault",
 ]

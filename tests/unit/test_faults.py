@@ -1,5 +1,6 @@
-"""fleet.faults: spec syntax, validation against a scenario, the filter's decisions (pure,
-deterministic, windows, directions), the delay line, and the report's measurements."""
+"""fleet.faults (spec syntax, the filter's decisions: pure, deterministic, windows,
+directions; the delay line), fleet.scenario's validation of faults against a scenario, and
+analysis.faults (the report's measurements)."""
 
 from __future__ import annotations
 
@@ -11,23 +12,20 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from analysis.faults import binomial_check, fault_windows, split_margins
 from fleet.errors import ScenarioError
 from fleet.faults import (
     DelayLine,
     FaultInjector,
     LinkOutage,
     RandomLoss,
-    binomial_check,
-    fault_windows,
     format_spec,
     injector_for,
     parse_selector,
     parse_spec,
-    split_margins,
     uniform_draw,
-    validate_fault,
 )
-from fleet.scenario import load_scenario
+from fleet.scenario import load_scenario, validate_fault
 from fleet.wire.messages import Consensus, Ellipse, EllipseState, Pose, State
 
 SC = Path(__file__).resolve().parents[2] / "scenarios"

@@ -1,0 +1,280 @@
+"""Loading a scenario: TOML file -> `--set PATH=VALUE` overrides -> `--fault SPEC` faults ->
+schema validation (pydantic errors translated into one ScenarioError) -> resolution of the
+derived fields (fleet.scenario.resolve). Also the JSON forms processes receive, and the
+validation of a fault injected at run time."""
+
+from __future__ import annotations
+
+import copy
+import json
+import tomllib
+import types
+import typing
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ValidationError
+
+from fleet.errors import ScenarioError
+from fleet.faults import FAULT_KINDS, AnyFault, parse_spec
+from fleet.scenario.fail import format_value
+from fleet.scenario.resolve import resolve
+from fleet.scenario.schema import Scenario
+
+# ------------------------------------------------------------------------ pydantic errors
+
+
+def _fmt_loc(loc: Sequence[Any]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+_PYDANTIC_RULES: dict[str, str] = {
+    "greater_than": "must be > {gt}",
+    "greater_than_equal": "must be >= {ge}",
+    "less_than": "must be < {lt}",
+    "less_than_equal": "must be <= {le}",
+    "string_pattern_mismatch": "must match {pattern} (a simple key chunk)",
+    "extra_forbidden": "unknown field (not in the schema)",
+    "missing": "required field is missing",
+    "too_short": "must have at least {min_length} item(s)",
+    "literal_error": "must be one of {expected}",
+    "float_type": "must be a number",
+    "int_type": "must be an integer",
+    "bool_type": "must be true or false",
+    "string_type": "must be a string",
+    "list_type": "must be a list",
+    "tuple_type": "must be a list",
+    "model_type": "must be a table",
+    "dict_type": "must be a table",
+    "too_long": "must have at most {max_length} item(s)",
+}
+
+
+def _from_validation_error(source: str, exc: ValidationError) -> ScenarioError:
+    """One clear message from pydantic's first error (and a count of the others)."""
+    errors = exc.errors()
+    # Union members (e.g. edges list | "complete") each report; prefer the most specific.
+    first = errors[0]
+    loc = [
+        p
+        for p in first["loc"]
+        if not (isinstance(p, str) and p.startswith(("list[", "literal[", "tuple[")))
+    ]
+    template = _PYDANTIC_RULES.get(first["type"])
+    ctx = first.get("ctx") or {}
+    ctx = {k: (f"{v:g}" if isinstance(v, float) else v) for k, v in ctx.items()}
+    rule = template.format(**ctx) if template else first["msg"]
+    rule = rule.removeprefix("Value error, ")
+    # A fault's kind tag (faults[i].random_loss.p) is not a field: drop it from the path.
+    if len(loc) > 2 and loc[0] == "faults" and loc[2] in FAULT_KINDS:
+        loc = loc[:2] + loc[3:]
+    if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
+        loc = [*loc, "kind"]
+        first = {**first, "input": ctx.get("tag")}
+        rule = f"must be one of {list(FAULT_KINDS)}"
+    path = _fmt_loc(loc)
+    more = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
+    if first["type"] == "missing":
+        return ScenarioError(f"{source}: {path}: {rule}{more}")
+    return ScenarioError(f"{source}: {path} = {format_value(first.get('input'))}: {rule}{more}")
+
+
+# ------------------------------------------------------------------------------- overrides
+
+
+def _unwrap(tp: Any) -> Any:
+    """Strip Optional/Annotated/Union-with-Literal down to the structural type."""
+    while True:
+        origin = typing.get_origin(tp)
+        if origin is Annotated:
+            tp = typing.get_args(tp)[0]
+            continue
+        if origin in (Union, types.UnionType):
+            args = [a for a in typing.get_args(tp) if a is not type(None)]
+            structural = [a for a in args if typing.get_origin(a) is not Literal]
+            tp = structural[0] if structural else args[0]
+            continue
+        return tp
+
+
+def _check_path(parts: list[str], data: Any) -> list[str | int]:
+    """Validate a dotted override path against the schema (and list lengths in data).
+    Returns the parts with list indices as ints; raises KeyError(prefix, why) if unknown."""
+    tp: Any = Scenario
+    node = data
+    out: list[str | int] = []
+    for k, part in enumerate(parts):
+        prefix = ".".join(parts[: k + 1])
+        tp = _unwrap(tp)
+        origin = typing.get_origin(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            extra = tp.model_config.get("extra") == "allow"
+            if part not in tp.model_fields and not extra:
+                raise KeyError(prefix, f"unknown field {part!r}")
+            tp = tp.model_fields[part].annotation if part in tp.model_fields else Any
+            out.append(part)
+            node = node.get(part) if isinstance(node, dict) else None
+        elif origin in (list, tuple):
+            if not part.isdigit():
+                raise KeyError(prefix, f"{part!r} is not a list index")
+            idx = int(part)
+            length = len(node) if isinstance(node, list) else 0
+            if origin is list and idx >= length:
+                raise KeyError(prefix, f"index {idx} out of range (the file has {length})")
+            if origin is tuple and idx >= len(typing.get_args(tp)):
+                raise KeyError(prefix, f"index {idx} out of range")
+            tp = typing.get_args(tp)[0]
+            out.append(idx)
+            node = node[idx] if isinstance(node, list) and idx < len(node) else None
+        elif tp is Any:
+            out.append(part)
+            node = node.get(part) if isinstance(node, dict) else None
+        else:
+            raise KeyError(prefix, "is a value, not a table or list")
+    return out
+
+
+def _parse_value(text: str) -> Any:
+    """An override VALUE: a TOML value when it parses as one, else the plain string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: Iterable[str], source: str) -> dict[str, Any]:
+    """A copy of TOML data with `PATH=VALUE` overrides applied (dotted path, list indices as
+    numbers, e.g. `groups.0.epsilon=0.04`). The caller's data is not modified."""
+    out = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ScenarioError(f"{source}: --set {item!r}: must be PATH=VALUE")
+        path, _, raw = item.partition("=")
+        path = path.strip()
+        parts = path.split(".") if path else []
+        if not parts or any(not p for p in parts):
+            raise ScenarioError(f"{source}: --set {item!r}: empty path")
+        try:
+            keys = _check_path(parts, out)
+        except KeyError as exc:
+            prefix, why = exc.args
+            raise ScenarioError(
+                f"{source}: --set {item!r}: unknown path {prefix!r}: {why}"
+            ) from None
+        node: Any = out
+        for key in keys[:-1]:
+            if isinstance(key, int):
+                node = node[key]
+            else:
+                if not isinstance(node.get(key), dict | list):
+                    node[key] = {}
+                node = node[key]
+        last = keys[-1]
+        value = _parse_value(raw.strip())
+        if isinstance(last, int):
+            if isinstance(node, dict):  # a tuple (e.g. centre) not present in the file
+                raise ScenarioError(f"{source}: --set {item!r}: {path} is not in the file")
+            if last < len(node):
+                node[last] = value
+            else:
+                raise ScenarioError(f"{source}: --set {item!r}: index out of range")
+        else:
+            node[last] = value
+    return out
+
+
+# ------------------------------------------------------------------------------- loading
+
+
+def load_scenario(
+    path: str | Path, overrides: Iterable[str] = (), faults: Iterable[str] = ()
+) -> Scenario:
+    """Read a TOML scenario file, apply `--set PATH=VALUE` overrides, append `--fault SPEC`
+    faults (fleet.faults.parse_spec), validate, derive.
+    Every problem is a ScenarioError naming the file, the field, the value and the rule."""
+    source = str(path)
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{source}: not UTF-8 text: {exc.reason}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: TOML syntax error: {exc}") from None
+    data = apply_overrides(data, overrides, source)
+    specs = list(faults)
+    if specs:
+        data["faults"] = [*data.get("faults", []), *(parse_spec(s) for s in specs)]
+    return scenario_from_data(data, source)
+
+
+def scenario_from_data(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
+    """Validate TOML-shaped data and fill in every derived value (see the module docstring)."""
+    try:
+        scn = Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise _from_validation_error(source, exc) from None
+    return resolve(scn, source)
+
+
+def scenario_from_json(text: str | bytes, source: str = "<scenario json>") -> Scenario:
+    """Inverse of `Scenario.model_dump_json()` for a resolved scenario (validates again; the
+    derived values must then be consistent, and the result equals the original)."""
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise ScenarioError(f"{source}: not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: must be a JSON object")
+    return scenario_from_data(data, source)
+
+
+def scenario_from_resolved_json(text: str | bytes, source: str = "<resolved scenario>") -> Scenario:
+    """Load a scenario the orchestrator already resolved (fleet processes do this at start).
+
+    The schema is validated again (pydantic), but the derivations are not redone: they were
+    checked when the orchestrator loaded the file, and redoing them in every one of 100+
+    processes costs tens of MB of peak memory (the margin-ellipse search) and start-up time.
+    A file without its derived values is refused."""
+    try:
+        scn = Scenario.model_validate_json(text)
+    except ValidationError as exc:
+        raise _from_validation_error(source, exc) from None
+    for k, g in enumerate(scn.groups):
+        missing = [
+            name for name, v in (("edges", None if g.edges == "complete" else g.edges),
+                                 ("distances", g.distances), ("leader", g.leader),
+                                 ("ellipse.a", g.ellipse.a), ("ellipse.b", g.ellipse.b))
+            if v is None
+        ] + [f"robots.{r.id}.goal" for r in g.robots if r.goal is None]
+        if missing:
+            raise ScenarioError(
+                f"{source}: groups[{k}] ({g.id}) lacks derived values {missing}: "
+                "not a resolved scenario (write it with the orchestrator)"
+            )
+    return scn
+
+
+def validate_fault(scn: Scenario, payload: Mapping[str, Any], source: str = "injected fault"
+                   ) -> AnyFault:
+    """A fault injected at run time: payload {"spec": SPEC} or {"fault": {table}}, validated
+    with exactly the rules of a `[[faults]]` entry of `scn`. ScenarioError when invalid."""
+    if isinstance(payload.get("spec"), str):
+        data = parse_spec(payload["spec"])
+    elif isinstance(payload.get("fault"), dict):
+        data = dict(payload["fault"])
+    else:
+        raise ScenarioError(f"{source}: payload needs 'spec' (a string) or 'fault' (a table)")
+    whole = scn.model_dump(mode="json")
+    whole["faults"] = [*whole.get("faults", []), data]
+    checked = scenario_from_data(whole, source)
+    return checked.faults[-1]
