@@ -20,6 +20,8 @@ _DX = 0.5
 _DY = 0.4
 _MARGIN = 0.15  # ellipse margin around every robot [m]
 _GAP = 1.5  # clear space between neighbouring groups' ellipses [m]: room to pass
+# The scenario default robot.lookahead_m [m]: starts are wheel centres, l behind the point.
+_LOOKAHEAD = 0.06
 
 
 def formation(n: int) -> tuple[list[tuple[float, float]], list[tuple[int, int]]]:
@@ -86,7 +88,6 @@ def generate_grid_scenario(
         cols += 1  # even columns so that every group in a full row has a partner
     rows = math.ceil(c_groups / cols)
     width, height = cols * pitch, rows * pitch
-    lookahead = 0.06
 
     def cell_centre(k: int) -> tuple[float, float]:
         r, c = divmod(k, cols)
@@ -97,30 +98,10 @@ def generate_grid_scenario(
         r, c = divmod(k, cols)
         partner = k + 1 if c % 2 == 0 else k - 1
         same_row = partner < c_groups and partner // cols == r
-        cx, cy = cell_centre(k)
-        if same_row:
-            gx, gy = cell_centre(partner)
-            rotation = 0.0
-        else:
-            gx, gy = cx, cy
-            rotation = 180.0
+        goal = cell_centre(partner) if same_row else cell_centre(k)
         jx, jy = (float(v) for v in rng.uniform(-jitter_m, jitter_m, size=2))
-        robots = [
-            {
-                "id": f"g{k}r{i}",
-                "start": [round(cx + ox - lookahead, 9), round(cy + oy, 9), 0.0],
-            }
-            for i, (ox, oy) in enumerate(offsets)
-        ]
-        group: dict[str, Any] = {
-            "id": f"g{k}",
-            "edges": [[f"g{k}r{i}", f"g{k}r{j}"] for i, j in edges],
-            "epsilon": 0.05,
-            "ellipse": {"margin": _MARGIN},
-            "goal": {"centre": [round(gx + jx, 6), round(gy + jy, 6)], "rotation_deg": rotation},
-            "robots": robots,
-        }
-        groups.append(group)
+        groups.append(_group(k, cell_centre(k), (goal[0] + jx, goal[1] + jy),
+                             0.0 if same_row else 180.0, offsets, edges))
     # The longest trip is one pitch at <= 0.1 m/s; allow for detours.
     duration = duration_s if duration_s is not None else max(60.0, 4.0 * pitch / 0.1)
     return {
@@ -138,6 +119,26 @@ def generate_grid_scenario(
         },
         "controller": {"group_avoidance": group_avoidance},
         "groups": groups,
+    }
+
+
+def _group(k: int, centre: tuple[float, float], goal: tuple[float, float], rotation: float,
+           offsets: list[tuple[float, float]], edges: list[tuple[int, int]]) -> dict[str, Any]:
+    """Group `g<k>`'s table: robots `g<k>r<i>` at the look-ahead offsets (n, 2) [m] around
+    `centre` [m] (heading 0, wheel centres l = 0.06 m behind), the formation edges, and the
+    goal: centre [m], rotation [deg]."""
+    cx, cy = centre
+    robots = [
+        {"id": f"g{k}r{i}", "start": [round(cx + ox - _LOOKAHEAD, 9), round(cy + oy, 9), 0.0]}
+        for i, (ox, oy) in enumerate(offsets)
+    ]
+    return {
+        "id": f"g{k}",
+        "edges": [[f"g{k}r{i}", f"g{k}r{j}"] for i, j in edges],
+        "epsilon": 0.05,
+        "ellipse": {"margin": _MARGIN},
+        "goal": {"centre": [round(goal[0], 6), round(goal[1], 6)], "rotation_deg": rotation},
+        "robots": robots,
     }
 
 
