@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 from analysis.figures import Trajectory
-from analysis.report import build_report
+from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
 from analysis.report_md import write_outputs
+from analysis.report_model import RebuiltReport
 from analysis.safety import SafetyMonitor, SafetySample
 from fleet.errors import ConfigError, RecordingError
+from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
 
@@ -35,14 +37,8 @@ class RebuildConfig:
     figures: bool = True
 
 
-@dataclass(frozen=True)
-class _RunInfo:
-    mode: str
-    rate_factor: float | None
-
-
-def rebuild(file: str) -> tuple[dict[str, Any], Any, dict[str, Any], Trajectory]:
-    """(report dict, scenario, safety time series, trajectory) from a recording."""
+def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Trajectory]:
+    """(report, scenario, safety time series, trajectory) from a recording."""
     from recorder.mcap_io import read_recording
 
     rec = read_recording(file)
@@ -72,17 +68,16 @@ def rebuild(file: str) -> tuple[dict[str, Any], Any, dict[str, Any], Trajectory]
     ctl = [r for r in rec.iter_raw(rec.topics(Category.CONTROL))]
     own = [TrafficCount(direction="sent", category=Category.CONTROL, peer="all",
                         messages=len(ctl), bytes=sum(len(r.data) for r in ctl))] if ctl else []
-    report = build_report(
-        scenario=sc, cfg=_RunInfo(mode="unknown", rate_factor=None), run_id=rec.run or "?",
-        monitor=monitor, metrics=metrics, final=final, last_truth=last, last_sample=last_sample,
-        wall_time_s=rec.wall_duration_s, startup_s=None, processes=[], failure=None,
-        failed=[], interrupted=not rec.finalised, orchestrator_traffic=own,
-    )
-    report["rebuilt_from"] = str(Path(file))
-    report["recording_finalised"] = rec.finalised
     plant = metrics.get("plant")
-    if plant is not None and "mode" in plant.extra:
-        report["mode"] = plant.extra["mode"]
+    # the recording does not know the orchestrator's options; the plant reports its mode
+    mode = str(plant.extra["mode"]) if plant is not None and "mode" in plant.extra else "unknown"
+    seen = Observations(monitor=monitor, metrics=metrics, final=final, last_truth=last,
+                        last_sample=last_sample, orchestrator_traffic=own)
+    built = build_report(sc, RunInfo(run_id=rec.run or "?", mode=mode, rate_factor=None),
+                         seen, WallTimes(wall_time_s=rec.wall_duration_s),
+                         Outcome(interrupted=not rec.finalised))
+    report = RebuiltReport(**dict(built), rebuilt_from=str(Path(file)),
+                           recording_finalised=rec.finalised)
     return report, sc, monitor.time_series(), traj
 
 
@@ -97,12 +92,13 @@ def main(cfg: RebuildConfig) -> int:
         )
     report, sc, series, traj = rebuild(cfg.file)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "report.json").write_text(json.dumps(report, indent=2))
-    written = write_outputs(out, sc, report, series, traj.arrays(), figures=cfg.figures)
-    s = report["safety"]
-    print(f"rebuilt {report['run_id']} ({report['scenario']}) from {src}: sim "
-          f"{report['sim_time_s']:.2f} s, min h formation {s['min_h_formation']}, group "
-          f"{s['min_h_group']}, violations {len(s['violations'])}; "
-          f"{report['communication']['total']['messages']} messages")
+    data = report.model_dump()
+    (out / "report.json").write_text(json.dumps(data, indent=2))
+    written = write_outputs(out, sc, data, series, traj.arrays(), figures=cfg.figures)
+    s = report.safety
+    print(f"rebuilt {report.run_id} ({report.scenario}) from {src}: sim "
+          f"{report.sim_time_s:.2f} s, min h formation {s.min_h_formation}, group "
+          f"{s.min_h_group}, violations {len(s.violations)}; "
+          f"{report.communication.total.messages} messages")
     print(f"written: {out / 'report.json'}" + "".join(f", {p.name}" for p in written))
     return 0

@@ -1,17 +1,35 @@
-"""Assemble `report.json` from what a run observed.
+"""Assemble `report.json` (analysis.report_model.Report) from what a run observed.
 
 Safety figures come from the orchestrator's SafetyMonitor, fed with the plant's ground truth;
 QP, latency and communication figures from the processes' final ProcessMetrics messages.
+`build_report(scenario, run, seen, wall, outcome)` takes them grouped: who the run was
+(RunInfo), what was observed (Observations), wall-clock durations (WallTimes) and how it
+ended (Outcome).
 """
 
 from __future__ import annotations
 
 from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from analysis.faults import faults_report
+from analysis.report_model import (
+    Communication,
+    FailedProcess,
+    Faults,
+    Goal,
+    Memory,
+    ProcessEntry,
+    Qp,
+    Report,
+    Safety,
+    Stats,
+    Survival,
+)
 from analysis.safety import SafetyMonitor, SafetySample
 from fleet.faults import AnyFault
 from fleet.scenario import Scenario
@@ -19,28 +37,28 @@ from fleet.wire.keys import Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
 
 
-def _stats(samples: list[float], digits: int = 3) -> dict[str, float | None]:
+def _stats(samples: list[float], digits: int = 3) -> Stats:
     if not samples:
-        return {"median": None, "p99": None, "max": None, "n": 0}
+        return Stats(median=None, p99=None, max=None, n=0)
     a = np.asarray(samples, dtype=float)
-    return {
-        "median": round(float(np.median(a)), digits),
-        "p99": round(float(np.percentile(a, 99)), digits),
-        "max": round(float(a.max()), digits),
-        "n": int(a.size),
-    }
+    return Stats(
+        median=round(float(np.median(a)), digits),
+        p99=round(float(np.percentile(a, 99)), digits),
+        max=round(float(a.max()), digits),
+        n=int(a.size),
+    )
 
 
-def _memory(metrics: dict[str, ProcessMetrics]) -> dict[str, Any]:
+def _memory(metrics: dict[str, ProcessMetrics]) -> Memory:
     """Peak resident memory [MiB] per process and the robot processes' median and max."""
     per = {n: round(m.counters["max_rss_kb"] / 1024, 1)
            for n, m in sorted(metrics.items()) if "max_rss_kb" in m.counters}
     robots = [v for n, v in per.items() if n.startswith("robot-")]
-    return {
-        "max_rss_mib": per,
-        "robot_median_mib": round(float(np.median(robots)), 1) if robots else None,
-        "robot_max_mib": max(robots) if robots else None,
-    }
+    return Memory(
+        max_rss_mib=per,
+        robot_median_mib=round(float(np.median(robots)), 1) if robots else None,
+        robot_max_mib=max(robots) if robots else None,
+    )
 
 
 def communication(
@@ -215,90 +233,134 @@ def inter_group_summary(scenario: Scenario, metrics: dict[str, ProcessMetrics]) 
     }
 
 
-def build_report(
-    *,
-    scenario: Scenario,
-    cfg: Any,
-    run_id: str,
-    monitor: SafetyMonitor,
-    metrics: dict[str, ProcessMetrics],
-    final: Truth | None,
-    last_truth: Truth | None,
-    last_sample: SafetySample | None,
-    wall_time_s: float,
-    startup_s: float | None,
-    run_wall_s: float | None = None,
-    processes: list[dict[str, Any]],
-    failure: str | None,
-    failed: list[dict[str, Any]],
-    interrupted: bool,
-    orchestrator_traffic: list[TrafficCount] | None = None,
-    injected: list[tuple[AnyFault, float]] | None = None,
-    survival: dict[str, Any] | None = None,
-) -> dict[str, Any]:
-    """The report.json dictionary (names fixed by the runtime issue; others add keys)."""
-    sim_t = float(last_truth.stamp) if last_truth is not None else 0.0
-    plant = metrics.get("plant")
-    goal_extra = (plant.extra.get("goal") if plant is not None else None) or {}
-    reached = bool(final.goal_reached) if final is not None else False
-    robots = [m for m in metrics.values() if m.role == "robot"]
-    solve_us = [x for m in robots for x in m.samples.get("qp_solve_us", [])]
-    lat_ms = [x for m in robots for x in m.samples.get("control_latency_ms", [])]
+@dataclass(frozen=True)
+class RunInfo:
+    """Who the run was: its id, the time mode ("lockstep", "realtime"; "unknown" when
+    rebuilt) and the rate factor (None when unknown)."""
 
+    run_id: str
+    mode: str
+    rate_factor: float | None
+
+
+@dataclass(frozen=True)
+class Observations:
+    """What the orchestrator (or a recording) saw: the safety monitor fed with ground truth,
+    the final and the latest truth, the monitor's latest sample, every process's final
+    metrics, the orchestrator's own traffic and the faults injected at run time with the
+    simulated time [s] each arrived."""
+
+    monitor: SafetyMonitor
+    metrics: Mapping[str, ProcessMetrics]
+    final: Truth | None
+    last_truth: Truth | None
+    last_sample: SafetySample | None
+    orchestrator_traffic: list[TrafficCount] | None = None
+    injected: Sequence[tuple[AnyFault, float]] = ()
+
+
+@dataclass(frozen=True)
+class WallTimes:
+    """Wall-clock durations [s]: the whole run, launch to the first ground truth, and
+    Control(start) to the final ground truth (None when unknown)."""
+
+    wall_time_s: float
+    startup_s: float | None = None
+    run_wall_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How the run ended: its processes, the failure (if any) and the processes behind it,
+    whether it was interrupted, and the surviving side of failures (None when rebuilt)."""
+
+    processes: list[ProcessEntry] = field(default_factory=list)
+    failure: str | None = None
+    failed: list[FailedProcess] = field(default_factory=list)
+    interrupted: bool = False
+    survival: Survival | None = None
+
+
+def _round_or_none(x: float | None, digits: int) -> float | None:
+    return round(x, digits) if x is not None else None
+
+
+def _goal(seen: Observations, sim_t: float) -> Goal:
+    """The plant's goal figures, else the final truth's flag and the monitor's last error."""
+    plant = seen.metrics.get("plant")
+    extra = (plant.extra.get("goal") if plant is not None else None) or {}
+    reached = bool(seen.final.goal_reached) if seen.final is not None else False
+    last = seen.last_sample
+    return Goal(
+        reached=reached,
+        time_s=extra.get("time_s", round(sim_t, 6) if reached else None),
+        final_max_error_m=extra.get(
+            "final_max_error_m", float(np.max(last.goal_error)) if last is not None else None
+        ),
+    )
+
+
+def _qp(robots: list[ProcessMetrics]) -> Qp:
     def csum(name: str) -> int:
         return sum(int(m.counters.get(name, 0)) for m in robots)
 
-    safety = monitor.summary()
-    return {
-        "scenario": scenario.name,
-        "run_id": run_id,
-        "mode": cfg.mode,
-        "rate_factor": cfg.rate_factor,
-        "seed": scenario.seed,
-        "group_avoidance": scenario.controller.group_avoidance,
-        "inter_group": scenario.controller.inter_group,
-        "sim_time_s": round(sim_t, 6),
-        "wall_time_s": round(wall_time_s, 3),
-        "startup_s": round(startup_s, 3) if startup_s is not None else None,
-        # Control(start) to the final ground truth: the speed of the simulation itself
-        "run_wall_s": round(run_wall_s, 3) if run_wall_s is not None else None,
-        "realtime_factor": round(sim_t / run_wall_s, 2) if run_wall_s else None,
-        "memory": _memory(metrics),
-        "interrupted": interrupted,
-        "failure": failure,
-        "failed_processes": failed,
-        "processes": processes,
-        "goal": {
-            "reached": reached,
-            "time_s": goal_extra.get("time_s", round(sim_t, 6) if reached else None),
-            "final_max_error_m": goal_extra.get(
-                "final_max_error_m",
-                float(np.max(last_sample.goal_error)) if last_sample is not None else None,
-            ),
-        },
-        "safety": safety,
-        "qp": {
-            "solves": csum("qp_solves"),
-            "relaxed": csum("qp_relaxed"),
-            "stopped": csum("qp_stopped"),
-            "deadlock_nudges": csum("deadlock_nudges"),
-            "max_slack": max((float(m.extra.get("max_slack", 0.0)) for m in robots),
-                             default=0.0),
-            "solve_time_us": _stats(solve_us, 2),
-        },
-        "control_latency_ms": _stats(lat_ms, 4),
-        "communication": communication(
-            metrics, sim_t, scenario=scenario, orchestrator_traffic=orchestrator_traffic
-        ),
-        "plant": {k: v for k, v in (plant.extra if plant is not None else {}).items()
-                  if k not in ("goal", "faults")},
-        "metrics_from": sorted(metrics),
-        # scheduled faults, then those injected at run time (with the time they arrived)
-        # `survival` (orchestration.supervision.survival_report): data ages, holding, detections,
-        # restarts, leader changes (docs/FAILURES.md)
-        "faults": {**faults_report(
-            [*scenario.faults, *(f for f, _ in injected or [])], metrics,
-            monitor.time_series(), monitor.edge_a, sim_t,
-            starts={len(scenario.faults) + j: t for j, (_, t) in enumerate(injected or [])},
-        ), **({"survival": survival} if survival is not None else {})},
-    }
+    return Qp(
+        solves=csum("qp_solves"),
+        relaxed=csum("qp_relaxed"),
+        stopped=csum("qp_stopped"),
+        deadlock_nudges=csum("deadlock_nudges"),
+        max_slack=max((float(m.extra.get("max_slack", 0.0)) for m in robots), default=0.0),
+        solve_time_us=_stats([x for m in robots for x in m.samples.get("qp_solve_us", [])], 2),
+    )
+
+
+def _faults(scenario: Scenario, seen: Observations, sim_t: float,
+            survival: Survival | None) -> Faults:
+    """Scheduled faults, then those injected at run time (from the time they arrived)."""
+    n = len(scenario.faults)
+    section = faults_report(
+        [*scenario.faults, *(f for f, _ in seen.injected)], dict(seen.metrics),
+        seen.monitor.time_series(), seen.monitor.edge_a, sim_t,
+        starts={n + j: t for j, (_, t) in enumerate(seen.injected)},
+    )
+    return Faults(**section, survival=survival)
+
+
+def build_report(scenario: Scenario, run: RunInfo, seen: Observations, wall: WallTimes,
+                 outcome: Outcome) -> Report:
+    """report.json of a run (its model_dump() is the file)."""
+    sim_t = float(seen.last_truth.stamp) if seen.last_truth is not None else 0.0
+    metrics = dict(seen.metrics)
+    plant = metrics.get("plant")
+    robots = [m for m in metrics.values() if m.role == "robot"]
+    lat_ms = [x for m in robots for x in m.samples.get("control_latency_ms", [])]
+    return Report(
+        scenario=scenario.name,
+        run_id=run.run_id,
+        mode=run.mode,
+        rate_factor=run.rate_factor,
+        seed=scenario.seed,
+        group_avoidance=scenario.controller.group_avoidance,
+        inter_group=scenario.controller.inter_group,
+        sim_time_s=round(sim_t, 6),
+        wall_time_s=round(wall.wall_time_s, 3),
+        startup_s=_round_or_none(wall.startup_s, 3),
+        run_wall_s=_round_or_none(wall.run_wall_s, 3),
+        realtime_factor=round(sim_t / wall.run_wall_s, 2) if wall.run_wall_s else None,
+        memory=_memory(metrics),
+        interrupted=outcome.interrupted,
+        failure=outcome.failure,
+        failed_processes=list(outcome.failed),
+        processes=list(outcome.processes),
+        goal=_goal(seen, sim_t),
+        safety=Safety.model_validate(seen.monitor.summary()),
+        qp=_qp(robots),
+        control_latency_ms=_stats(lat_ms, 4),
+        communication=Communication.model_validate(communication(
+            metrics, sim_t, scenario=scenario, orchestrator_traffic=seen.orchestrator_traffic
+        )),
+        plant={k: v for k, v in (plant.extra if plant is not None else {}).items()
+               if k not in ("goal", "faults")},
+        metrics_from=sorted(metrics),
+        faults=_faults(scenario, seen, sim_t, outcome.survival),
+    )

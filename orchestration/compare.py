@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from analysis.report_model import Report
 from fleet.errors import ConfigError
 from fleet.scenario import load_scenario
 from orchestration.runner import RunConfig
@@ -41,28 +42,25 @@ class CompareConfig:
     lockstep_timeout_s: float = 10.0
 
 
-def scheme_summary(report: dict[str, Any], exit_code: int) -> dict[str, Any]:
-    """The numbers `compare` shows for one run, from its report.json dictionary."""
-    comm = report["communication"]
-    per_s = comm.get("per_second", {})
-    s = report["safety"]
-    min_h = {
-        f: s.get(f"min_h_{f}") for f in ("formation", "obstacle", "group")
-    }
+def scheme_summary(report: Report, exit_code: int) -> dict[str, Any]:
+    """The numbers `compare` shows for one run (an entry of compare.json)."""
+    comm = report.communication
+    s = report.safety
     return {
         "exit_code": exit_code,
-        "sim_time_s": report["sim_time_s"],
-        "wall_time_s": report["wall_time_s"],
-        "per_second": per_s,
-        "total": comm["total"],
-        "inter_group": comm.get("inter_group"),
+        "sim_time_s": report.sim_time_s,
+        "wall_time_s": report.wall_time_s,
+        "per_second": {cat: r.model_dump() for cat, r in comm.per_second.items()},
+        "total": comm.total.model_dump(),
+        "inter_group": comm.inter_group.model_dump(),
         "safety": {
-            "min_h": min_h,
-            "violations": len(s["violations"]),
-            "min_intergroup_distance_m": s.get("min_intergroup_distance_m"),
-            "formation_max_abs_error_m": s.get("formation_max_abs_error_m"),
+            "min_h": {"formation": s.min_h_formation, "obstacle": s.min_h_obstacle,
+                      "group": s.min_h_group},
+            "violations": len(s.violations),
+            "min_intergroup_distance_m": s.min_intergroup_distance_m,
+            "formation_max_abs_error_m": s.formation_max_abs_error_m,
         },
-        "goal": report["goal"],
+        "goal": report.goal.model_dump(),
     }
 
 
@@ -140,7 +138,8 @@ def run_both(
         report_path = run_dir / "report.json"
         if not report_path.exists():
             raise ConfigError(f"compare: the {scheme} run wrote no {report_path} (exit {rc})")
-        schemes[scheme] = scheme_summary(json.loads(report_path.read_text()), rc)
+        report = Report.model_validate(json.loads(report_path.read_text()))
+        schemes[scheme] = scheme_summary(report, rc)
     la = (schemes["leaders"]["inter_group"] or {}).get("per_control_step")
     lb = (schemes["all_pairs"]["inter_group"] or {}).get("per_control_step")
     ratio = round(lb / la, 3) if la and lb is not None else None

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from analysis.report_model import Report
 from fleet.errors import ConfigError
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
 from orchestration.runner import RunConfig
@@ -94,18 +95,18 @@ def run_sweep(
             ))
             wall = time.monotonic() - t0
             rp = run_dir / "report.json"
-            rep = json.loads(rp.read_text()) if rp.exists() else None
-            ig = (rep or {}).get("communication", {}).get("inter_group") or {}
+            rep = Report.model_validate(json.loads(rp.read_text())) if rp.exists() else None
+            ig = rep.communication.inter_group if rep is not None else None
             row["schemes"][scheme] = {
                 "exit_code": rc,
-                "failure": (rep or {}).get("failure") if rep else "no report.json",
-                "control_steps": ig.get("control_steps"),
-                "measured_per_control_step": ig.get("per_control_step"),
+                "failure": rep.failure if rep is not None else "no report.json",
+                "control_steps": ig.control_steps if ig else None,
+                "measured_per_control_step": ig.per_control_step if ig else None,
                 "expected_per_control_step": expected_per_step(scheme, c, n),
-                "matches_expected": ig.get("matches_expected"),
-                "bytes_per_control_step": ig.get("bytes_per_control_step"),
-                "deliveries": ig.get("deliveries"),
-                "violations": len((rep or {}).get("safety", {}).get("violations", [])),
+                "matches_expected": ig.matches_expected if ig else None,
+                "bytes_per_control_step": ig.bytes_per_control_step if ig else None,
+                "deliveries": ig.deliveries if ig else None,
+                "violations": len(rep.safety.violations) if rep is not None else 0,
                 "wall_s": round(wall, 2),
             }
         lm = row["schemes"]["leaders"]["measured_per_control_step"]

@@ -9,7 +9,7 @@ from fleet.errors import ConfigError
 from fleet.faults import Freeze, Kill
 from fleet.scenario import Controller, Group, load_scenario
 from leader.election import dissemination_path_after, elect_leader
-from orchestration.supervision import DeathLog, ProcessFaultExecutor, RestartPolicy, process_actions
+from orchestration.supervisor import DeathLog, ProcessFaultExecutor, RestartPolicy, process_actions
 
 
 def _group(edges: list[tuple[str, str]] | str, ids: list[str], leader: str | None = None) -> Group:

@@ -1,32 +1,39 @@
-"""Surviving robot failures (docs/FAILURES.md): the leader re-election rule, the restart
-policy, the schedule of kill/freeze faults, and the orchestrator-side execution of both.
+"""Surviving robot failures (docs/FAILURES.md): the restart policy, the schedule of
+kill/freeze faults, the orchestrator-side execution of both, and who leads each group.
 
-Pure parts (no OS, no Zenoh): `elect_leader`, `dissemination_path_after`, `RestartPolicy`,
-`process_actions`, `DeathLog`, `survival_report`. Process handling: `ProcessFaultExecutor`
-(signals OS processes when ground truth reaches a fault's time).
+Pure parts (no OS, no Zenoh): `RestartPolicy`, `process_actions`, `DeathLog`,
+`survival_report`. Process handling: `ProcessFaultExecutor` (signals OS processes when ground
+truth reaches a fault's time) and `Supervisor` (deaths seen through liveliness and exit
+codes, restarts, leader changes; the leader rule is leader.election.elect_leader, the same
+in every robot).
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import os
 import signal
+import sys
 import threading
+import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
+from analysis.report_model import Survival
 from fleet.errors import ConfigError
+from leader.election import elect_leader
 
 if TYPE_CHECKING:
     from fleet.scenario import Scenario
     from fleet.wire.messages import ProcessMetrics
+    from orchestration.children import Child, Children
+
+log = logging.getLogger(__name__)
 
 RestartMode = Literal["never", "always", "on-failure"]
 RESTART_MODES: tuple[str, ...] = ("never", "always", "on-failure")
-
-
-# ------------------------------------------------------------------ leader re-election
-
 
 
 # ------------------------------------------------------------------------ restarts
@@ -141,7 +148,7 @@ def survival_report(
     deaths: Mapping[str, Any],
     leader_changes: Sequence[Mapping[str, Any]],
     restart_mode: str,
-) -> dict[str, Any]:
+) -> Survival:
     """The surviving side of report.json's `faults` (docs/FAILURES.md): per robot the
     longest age [s] of each data source it saw and the time [s] it spent holding (from the
     robots' final metrics; a restarted robot reports its last incarnation only), the
@@ -165,7 +172,7 @@ def survival_report(
             longest[kind] = max(longest.get(kind, 0.0), float(a))
     limits = [float(m.extra["trust"]["max_age_limit_s"]) for m in metrics.values()
               if isinstance(m.extra.get("trust"), dict) and "max_age_limit_s" in m.extra["trust"]]
-    return {
+    return Survival.model_validate({
         "restart_policy": restart_mode,
         "max_data_age_limit_s": max(limits) if limits else None,
         "longest_data_age_s": {k: round(v, 6) for k, v in sorted(longest.items())},
@@ -173,7 +180,7 @@ def survival_report(
         "robots": robots,
         **dict(deaths),
         "leader_changes": list(leader_changes),
-    }
+    })
 
 
 SIGNALS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP, "cont": signal.SIGCONT}
@@ -218,11 +225,15 @@ class ProcessFaultExecutor:
         name = f"robot-{a.robot}"
         pid = self._pid_of(a.robot)
         if pid is None:
+            log.info("fault %d: %s of %s at t=%.3f s skipped: the process is not running",
+                     a.fault_index, a.action, name, stamp)
             return
         self._log.sent(name, a.action, self._clock(), stamp, a.fault_index)
         try:
             self._send(pid, SIGNALS[a.action])
         except ProcessLookupError:
+            log.info("fault %d: %s of %s: the process had already exited", a.fault_index,
+                     a.action, name)
             return
         if a.action == "stop":
             self.stopped.add(a.robot)
@@ -238,3 +249,112 @@ class ProcessFaultExecutor:
                     with contextlib.suppress(ProcessLookupError):
                         self._send(pid, signal.SIGCONT)
             self.stopped.clear()
+
+
+class Supervisor:
+    """Deaths and restarts of robot processes during the run, and who leads each group.
+
+    Liveliness events arrive from a Zenoh thread (`on_token`), exits from the main loop
+    (`handle_deaths`). `sim_now()` gives the latest simulated time [s] the orchestrator's
+    ground-truth subscriber has seen; the kill/freeze clock may be ahead of it."""
+
+    def __init__(self, scenario: Scenario, policy: RestartPolicy, children: Children,
+                 sim_now: Callable[[], float]) -> None:
+        self._sc = scenario
+        self.policy = policy
+        self._children = children
+        self._sim_seen = sim_now
+        self._lock = threading.Lock()
+        self.deaths = DeathLog()
+        self.proc_faults = ProcessFaultExecutor(
+            process_actions(scenario.faults), children.robot_pid, self.deaths, time.monotonic,
+            os.kill,
+        )
+        self.restarts: dict[str, int] = {}
+        self._rejoining: dict[str, float] = {}  # name -> wall time of its restart
+        self._put_wall: dict[str, float] = {}  # name -> wall time of its latest token PUT
+        self._running = False
+        self._dead_robots: set[str] = set()
+        self.leaders: dict[str, str | None] = {g.id: g.leader for g in scenario.groups}
+        self.leader_changes: list[dict[str, Any]] = []
+
+    def begin(self) -> None:
+        """The run started: robot deaths count from now."""
+        self._running = True
+
+    def end(self) -> None:
+        """The run is stopping: continue every frozen process (it could not hear stop)."""
+        self._running = False
+        self.proc_faults.release_all()
+
+    def sim_now(self) -> float:
+        """Latest simulated time [s] seen by either truth subscriber (the faults' clock does
+        not lag)."""
+        return max(self._sim_seen(), self.proc_faults.now_s)
+
+    def on_token(self, name: str, gone: bool, wall: float, sim: float) -> None:
+        """A liveliness token PUT (gone False) or DELETE at wall time `wall` [s] and
+        simulated time `sim` [s]. Zenoh thread."""
+        with self._lock:
+            if not gone:
+                self._put_wall[name] = wall
+        sim = max(sim, self.proc_faults.now_s)
+        if self._running and name.startswith("robot-"):
+            self._robot_liveliness(name, gone, sim)
+
+    def _robot_liveliness(self, name: str, gone: bool, sim: float) -> None:
+        """A robot's token vanished (detection, with its latency) or came back; the leader
+        of every group follows the same rule as the robots (leader.election)."""
+        rid = name.removeprefix("robot-")
+        with self._lock:
+            if gone:
+                self.deaths.token_gone(name, time.monotonic(), sim)
+                self._dead_robots.add(rid)
+            else:
+                self._dead_robots.discard(rid)
+            if self._sc.controller.inter_group != "leaders":
+                return
+            for g in self._sc.groups:
+                new = elect_leader(g, self._dead_robots, self._sc.robot.lookahead_m)
+                if new != self.leaders[g.id]:
+                    self.leader_changes.append({"group": g.id, "from": self.leaders[g.id],
+                                                "to": new, "sim_time_s": round(sim, 6)})
+                    self.leaders[g.id] = new
+
+    def handle_deaths(self, dead: list[Child]) -> list[Child]:
+        """Restart dead robots as the policy says; a robot killed by a kill fault and not
+        restarted stays dead (the run goes on). Returns the deaths that fail the run."""
+        fatal = []
+        sim = self.sim_now()
+        for ch in dead:
+            if ch.name.startswith("robot-"):
+                n = self.restarts.get(ch.name, 0)
+                if self.policy.should_restart(ch.exit_code or 0, n):
+                    print(f"\n{ch.name} died ({ch.why}) at t={sim:.2f} s: restarting "
+                          f"({n + 1}/{self.policy.max_restarts})", file=sys.stderr)
+                    self.restarts[ch.name] = n + 1
+                    self.deaths.restarted(ch.name, sim, ch.exit_code, ch.why)
+                    with self._lock:
+                        self._rejoining[ch.name] = time.monotonic()
+                    self._children.respawn(ch)
+                    continue
+                if ch.name in self.deaths.killed:
+                    print(f"\n{ch.name} killed by a fault at t={sim:.2f} s (not restarted: "
+                          f"--restart {self.policy.mode})", file=sys.stderr)
+                    continue
+            fatal.append(ch)
+        return fatal
+
+    def rejoined(self) -> list[str]:
+        """Restarted robots whose new token is up, each returned once (they need their own
+        Control(start); the others ignore a second start)."""
+        with self._lock:
+            up = [n for n, t in self._rejoining.items() if self._put_wall.get(n, -1.0) > t]
+            for name in up:
+                del self._rejoining[name]
+        return up
+
+    def survival(self, metrics: Mapping[str, ProcessMetrics]) -> Survival:
+        """report.json's faults.survival."""
+        return survival_report(self._sc, metrics, self.deaths.summary(), self.leader_changes,
+                               self.policy.mode)

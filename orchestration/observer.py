@@ -1,0 +1,264 @@
+"""What the orchestrator sees of a run: its own Zenoh session (the embedded router, or a
+client of the routers given with --connect), the liveliness tokens, the processes' final
+metrics, ground truth (fed to the safety monitor and the figures' hooks), faults injected at
+run time, and the control messages it sends.
+
+Zenoh callbacks only store what arrived (under `Seen.lock`) and wake the main loop
+(`Seen.changed`); the main thread evaluates (`drain_truth`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import zenoh
+
+from analysis.safety import SafetyMonitor, SafetySample
+from fleet.errors import FleetError
+from fleet.faults import AnyFault, format_spec
+from fleet.net import Node, ZenohEndpoints, free_loopback_port, open_session
+from fleet.scenario import Scenario, validate_fault
+from fleet.wire.keys import Category, Keys
+from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
+
+log = logging.getLogger(__name__)
+
+# name, gone (DELETE), wall time [s], latest simulated time [s]
+TokenHandler = Callable[[str, bool, float, float], None]
+
+
+@dataclass
+class Seen:
+    """What the orchestrator's callbacks learn (Zenoh threads write, the main loop reads)."""
+
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    alive: set[str] = field(default_factory=set)
+    ever_alive: set[str] = field(default_factory=set)
+    metrics: dict[str, ProcessMetrics] = field(default_factory=dict)
+    final: Truth | None = None
+    last_truth: Truth | None = None
+    # truths not yet fed to the safety monitor (drained by the main loop in batches)
+    pending_truth: list[Truth] = field(default_factory=list)
+    first_truth_wall: float | None = None  # [monotonic s]
+    final_wall: float | None = None  # final Truth received [monotonic s]
+    changed: threading.Event = field(default_factory=threading.Event)
+
+
+class FaultClock:
+    """Ground-truth stamps for the kill/freeze faults, off a session of their own: the main
+    truth callback (safety monitor, figures) can lag the plant by a second of simulated time
+    under load, which would put the kill that much late (measured: 1.3 s).
+
+    A stamp that cannot be read or acted on is logged (the first one with its traceback)
+    and counted in `failures`: a fault that never fires must not go unnoticed."""
+
+    def __init__(self, endpoints: ZenohEndpoints, keys: Keys,
+                 on_stamp: Callable[[float], None]) -> None:
+        self._on_stamp = on_stamp
+        self._lock = threading.Lock()
+        self.failures = 0
+        self.first_error: str | None = None
+        self._session: zenoh.Session | None = open_session(
+            ZenohEndpoints(mode="client", connect=endpoints.connect))
+        self._session.declare_subscriber(keys.truth(), self._on_truth)
+
+    def _on_truth(self, sample: zenoh.Sample) -> None:
+        try:
+            self._on_stamp(float(json.loads(sample.payload.to_bytes())["stamp"]))
+        except Exception as exc:  # a Zenoh thread: log and count, the run goes on
+            with self._lock:
+                self.failures += 1
+                first = self.first_error is None
+                if first:
+                    self.first_error = repr(exc)
+            if first:
+                log.exception("kill/freeze fault clock: ground truth not handled")
+            else:
+                log.debug("kill/freeze fault clock: ground truth not handled: %r", exc)
+
+    def close(self) -> None:
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception:  # closing at exit: nothing left to lose but the message
+                log.debug("fault clock session did not close cleanly", exc_info=True)
+            self._session = None
+
+
+class Observer:
+    """The orchestrator's Zenoh node and what it observed of the run."""
+
+    def __init__(self, scenario: Scenario, keys: Keys, on_token: TokenHandler) -> None:
+        self.sc = scenario
+        self.keys = keys
+        self.state = Seen()
+        self.monitor = SafetyMonitor(scenario)
+        self.on_truth_hooks: list[Callable[[Truth], None]] = []
+        self.last_sample: SafetySample | None = None
+        # faults injected at run time (orchestrator.py inject) and the sim time they arrived
+        self.injected: list[tuple[AnyFault, float]] = []
+        self.own_traffic: list[TrafficCount] | None = None
+        self.fault_clock: FaultClock | None = None
+        self._on_token = on_token
+        self._node: Node | None = None
+        self._live_sub: Any = None
+
+    # -- Zenoh --------------------------------------------------------------------------
+    def open(self, connect: tuple[str, ...], listen: tuple[str, ...]) -> ZenohEndpoints:
+        """Open the orchestrator's session and subscriptions; returns the endpoints the
+        children connect to."""
+        if connect:
+            own = ZenohEndpoints(mode="client", connect=connect)
+            endpoints = ZenohEndpoints(mode="client", connect=connect)
+        else:
+            ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+            own = ZenohEndpoints(mode="router", listen=(ep, *listen))
+            endpoints = ZenohEndpoints(mode="client", connect=(ep,))
+        session = open_session(own)
+        node = self._node = Node("orchestrator", "orchestrator", session, self.keys)
+        self._live_sub = session.liveliness().declare_subscriber(
+            self.keys.alive_all(), self._on_alive, history=True
+        )
+        node.subscribe_raw(f"{self.keys.root}/metrics/*", self._on_metrics)
+        node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
+        self._ctl_pub = node.publisher(self.keys.control(), Category.CONTROL, "all")
+        self._ack_pub = node.publisher(self.keys.ack(), Category.SHUTDOWN, "all")
+        node.subscribe(self.keys.control(), Control, Category.CONTROL, "inject",
+                       self._on_control)
+        node.declare_alive()
+        return endpoints
+
+    def open_fault_clock(self, endpoints: ZenohEndpoints,
+                         on_stamp: Callable[[float], None]) -> None:
+        self.fault_clock = FaultClock(endpoints, self.keys, on_stamp)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        st = self.state
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        gone = sample.kind == zenoh.SampleKind.DELETE
+        with st.lock:
+            if gone:
+                st.alive.discard(name)
+            else:
+                st.alive.add(name)
+                st.ever_alive.add(name)
+            wall = time.monotonic()
+            sim = st.last_truth.stamp if st.last_truth is not None else 0.0
+        self._on_token(name, gone, wall, sim)
+        st.changed.set()
+
+    def _on_metrics(self, sample: zenoh.Sample) -> None:
+        m = decode(ProcessMetrics, sample.payload.to_bytes(), key=str(sample.key_expr))
+        with self.state.lock:
+            self.state.metrics[m.name] = m
+        self.state.changed.set()
+
+    def _on_truth(self, msg: Truth) -> None:
+        st = self.state
+        with st.lock:
+            st.pending_truth.append(msg)
+            st.last_truth = msg
+            if st.first_truth_wall is None:
+                st.first_truth_wall = time.monotonic()
+            if msg.final:
+                st.final = msg
+                st.final_wall = time.monotonic()
+        if msg.final:
+            st.changed.set()
+
+    def _on_control(self, msg: Control) -> None:
+        """Record a fault injected at run time, from the latest simulated time (report)."""
+        if msg.command != "fault":
+            return
+        try:
+            fault = validate_fault(self.sc, msg.payload)
+        except FleetError as exc:
+            print(f"\ninjected fault rejected: {exc}", file=sys.stderr)
+            return
+        with self.state.lock:
+            now = self.state.last_truth.stamp if self.state.last_truth is not None else 0.0
+            self.injected.append((fault, float(now)))
+        print(f"\ninjected at t={now:.2f} s: {format_spec(fault)}", file=sys.stderr)
+
+    # -- main thread ----------------------------------------------------------------------
+    def drain_truth(self) -> None:
+        """Feed the truths received since the last call to the safety monitor (one vectorised
+        batch) and to the hooks, in arrival order. Main thread only: evaluating in the Zenoh
+        callback, once per message, cost the router process CPU at the very moments the
+        camera and the robots needed it (lockstep runs 5-10 % slower)."""
+        with self.state.lock:
+            batch, self.state.pending_truth = self.state.pending_truth, []
+        if not batch:
+            return
+        ts: list[float] = []
+        poses: list[list[tuple[float, float, float]]] = []
+        for m in batch:
+            t_m, p_m = m.samples()
+            ts += t_m
+            poses += p_m
+        self.last_sample = self.monitor.update_many(ts, poses)
+        for m in batch:
+            for hook in self.on_truth_hooks:
+                hook(m)
+
+    def sim_now(self) -> float:
+        """The latest ground-truth stamp received [s] (0 before the first)."""
+        with self.state.lock:
+            return self.state.last_truth.stamp if self.state.last_truth is not None else 0.0
+
+    def last_truth(self) -> Truth | None:
+        with self.state.lock:
+            return self.state.last_truth
+
+    def final(self) -> Truth | None:
+        with self.state.lock:
+            return self.state.final
+
+    def missing(self, want: set[str]) -> set[str]:
+        """The names in `want` whose liveliness token is not up."""
+        with self.state.lock:
+            return want - self.state.alive
+
+    def metrics(self) -> dict[str, ProcessMetrics]:
+        """A copy of the final metrics received so far, by process name."""
+        with self.state.lock:
+            return dict(self.state.metrics)
+
+    def wait(self, timeout_s: float) -> None:
+        """Block until a callback reports something or timeout_s [s] passes."""
+        self.state.changed.wait(timeout_s)
+        self.state.changed.clear()
+
+    def wake(self) -> None:
+        self.state.changed.set()
+
+    def control(self, command: Literal["start", "stop", "fault", "ack"], **payload: Any) -> None:
+        msg = Control(seq=self._ctl_pub.next_seq(), stamp=0.0, sender="orchestrator",
+                      command=command, payload=payload)
+        self._ctl_pub.put(msg)
+
+    def ack(self, names: list[str]) -> None:
+        """Tell processes their metrics arrived (they wait for this before closing their
+        sessions: fleet/runtime.py)."""
+        self._ack_pub.put(Control(seq=self._ack_pub.next_seq(), stamp=0.0,
+                                  sender="orchestrator", command="ack",
+                                  payload={"names": names}))
+
+    def close(self) -> None:
+        if self.fault_clock is not None:
+            self.fault_clock.close()  # kept: its failure count goes into the summary
+        if self._node is not None:
+            self.own_traffic = self._node.traffic()
+            try:
+                self._live_sub.undeclare()
+            except Exception:  # closing at exit: nothing left to lose but the message
+                log.debug("liveliness subscriber did not undeclare cleanly", exc_info=True)
+            self._node.close()
+            self._node = None
