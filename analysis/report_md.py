@@ -37,10 +37,7 @@ def _v(x: Any, spec: str = ".4g") -> str:
     return str(x)
 
 
-def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None = None) -> str:
-    """The report.md text for a report.json dictionary and figure file names (in DIR)."""
-    g, s, q = report["goal"], report["safety"], report.get("qp", {})
-    c = report["communication"]
+def _header(report: dict[str, Any]) -> list[str]:
     lines = [
         f"# Run {report.get('run_id', '?')}: {report.get('scenario', '?')}",
         "",
@@ -52,7 +49,12 @@ def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None
     ]
     if report.get("failure"):
         lines += [f"**Failure:** {report['failure']}", ""]
-    lines += [
+    return lines
+
+
+def _outcome(g: dict[str, Any], s: dict[str, Any], q: dict[str, Any]) -> list[str]:
+    """The outcome table: goal, safety and QP figures."""
+    return [
         "## Outcome",
         "",
         "| quantity | value |",
@@ -71,25 +73,37 @@ def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None
         f"| QP solve time median [us] | {_v((q.get('solve_time_us') or {}).get('median'))} |",
         "",
     ]
-    viol = s.get("violations", [])
-    if viol:
-        lines += ["### Violations (ground truth h < 0)", "",
-                  "| family | who | start [s] | end [s] | worst h |", "|---|---|---:|---:|---:|"]
-        for ep in viol[:20]:
-            lines.append(f"| {ep['family']} | {ep['who']} | {_v(ep['start_s'], '.2f')} | "
-                         f"{_v(ep['end_s'], '.2f')} | {_v(ep['worst'])} |")
-        if len(viol) > 20:
-            lines.append(f"| ... {len(viol) - 20} more | | | | |")
-        lines.append("")
+
+
+def _violations(viol: list[dict[str, Any]]) -> list[str]:
+    """The first 20 violation episodes (none: no section)."""
+    if not viol:
+        return []
+    lines = ["### Violations (ground truth h < 0)", "",
+             "| family | who | start [s] | end [s] | worst h |", "|---|---|---:|---:|---:|"]
+    for ep in viol[:20]:
+        lines.append(f"| {ep['family']} | {ep['who']} | {_v(ep['start_s'], '.2f')} | "
+                     f"{_v(ep['end_s'], '.2f')} | {_v(ep['worst'])} |")
+    if len(viol) > 20:
+        lines.append(f"| ... {len(viol) - 20} more | | | | |")
+    return [*lines, ""]
+
+
+def _fault_windows(report: dict[str, Any]) -> list[str]:
     faults = report.get("faults") or {}
     windows = faults.get("windows") if isinstance(faults, dict) else None
-    if windows:
-        lines += ["### Fault windows (shaded in the time plots)", "",
-                  "| kind | start [s] | end [s] |", "|---|---:|---:|"]
-        for w in windows:
-            lines.append(f"| {w.get('kind')} | {_v(w.get('start_s'))} | {_v(w.get('end_s'))} |")
-        lines.append("")
-    lines += [
+    if not windows:
+        return []
+    lines = ["### Fault windows (shaded in the time plots)", "",
+             "| kind | start [s] | end [s] |", "|---|---:|---:|"]
+    for w in windows:
+        lines.append(f"| {w.get('kind')} | {_v(w.get('start_s'))} | {_v(w.get('end_s'))} |")
+    return [*lines, ""]
+
+
+def _communication(c: dict[str, Any]) -> list[str]:
+    """Totals, the per-category table and the inter-group traffic sentence."""
+    lines = [
         "## Communication",
         "",
         f"Total: {c['total']['messages']} publications ({c['total']['bytes']} bytes), "
@@ -114,7 +128,19 @@ def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None
             f"{ig['control_steps']} control steps; by kind: "
             + ", ".join(f"{k} {v}" for k, v in ig["deliveries"].items()) + ".",
         ]
-    lines.append("")
+    return [*lines, ""]
+
+
+def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None = None) -> str:
+    """The report.md text for a report.json dictionary and figure file names (in DIR)."""
+    s = report["safety"]
+    lines = [
+        *_header(report),
+        *_outcome(report["goal"], s, report.get("qp", {})),
+        *_violations(s.get("violations", [])),
+        *_fault_windows(report),
+        *_communication(report["communication"]),
+    ]
     if figures:
         lines += ["## Figures", ""]
         for f in figures:
