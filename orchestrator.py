@@ -7,11 +7,14 @@ Argument parsing lives only in `cli`; each subcommand builds a config object and
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import sys
 from collections.abc import Sequence
 
 from fleet.errors import EXIT_BAD_INPUT, FleetError
+
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -19,6 +22,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="orchestrator.py",
         description="Run formations of robots with a CBF safety certificate over Zenoh.",
     )
+    p.add_argument("--log-level", choices=_LOG_LEVELS, default="WARNING", type=str.upper,
+                   help="the orchestrator's own diagnostics on stderr (default WARNING)")
     sub = p.add_subparsers(dest="command", required=True)
 
     c = sub.add_parser("check", help="validate a scenario file and summarise it")
@@ -108,6 +113,10 @@ def _run_config(args: argparse.Namespace) -> object:
 
 def cli(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    # diagnostics only (skipped faults, failures while shutting down); what a user reads
+    # of a run is printed, unchanged by the level
+    logging.basicConfig(level=args.log_level, stream=sys.stderr,
+                        format="%(levelname)s %(name)s: %(message)s")
     try:
         if args.command == "check":
             from analysis.check import CheckConfig

@@ -59,20 +59,24 @@ class FaultClock:
     A stamp that cannot be read or acted on is logged (the first one with its traceback)
     and counted in `failures`: a fault that never fires must not go unnoticed."""
 
-    def __init__(self, endpoints: ZenohEndpoints, keys: Keys,
-                 on_stamp: Callable[[float], None]) -> None:
+    def __init__(self, on_stamp: Callable[[float], None]) -> None:
         self._on_stamp = on_stamp
         self._lock = threading.Lock()
         self.failures = 0
         self.first_error: str | None = None
-        self._session: zenoh.Session | None = open_session(
-            ZenohEndpoints(mode="client", connect=endpoints.connect))
-        self._session.declare_subscriber(keys.truth(), self._on_truth)
+        self._session: zenoh.Session | None = None
 
-    def _on_truth(self, sample: zenoh.Sample) -> None:
+    def open(self, endpoints: ZenohEndpoints, keys: Keys) -> None:
+        """Subscribe to the run's ground truth on a new client session."""
+        self._session = open_session(ZenohEndpoints(mode="client", connect=endpoints.connect))
+        self._session.declare_subscriber(
+            keys.truth(), lambda sample: self.handle(sample.payload.to_bytes()))
+
+    def handle(self, payload: bytes) -> None:
+        """One ground-truth message (JSON with a `stamp` [s]). Zenoh thread: never raises."""
         try:
-            self._on_stamp(float(json.loads(sample.payload.to_bytes())["stamp"]))
-        except Exception as exc:  # a Zenoh thread: log and count, the run goes on
+            self._on_stamp(float(json.loads(payload)["stamp"]))
+        except Exception as exc:  # log and count: the run goes on, the summary says so
             with self._lock:
                 self.failures += 1
                 first = self.first_error is None
@@ -137,7 +141,8 @@ class Observer:
 
     def open_fault_clock(self, endpoints: ZenohEndpoints,
                          on_stamp: Callable[[float], None]) -> None:
-        self.fault_clock = FaultClock(endpoints, self.keys, on_stamp)
+        self.fault_clock = FaultClock(on_stamp)
+        self.fault_clock.open(endpoints, self.keys)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         st = self.state
