@@ -1,5 +1,5 @@
 """The smallest ellipse around discs: how a group's `ellipse.margin` becomes semi-axes a, b
-(docs/SCENARIO.md, "Ellipse"). Pure numpy."""
+(docs/SCENARIO.md, "Ellipse rule"). Pure numpy."""
 
 from __future__ import annotations
 

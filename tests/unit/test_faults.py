@@ -5,6 +5,7 @@ analysis.faults (the report's measurements)."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from analysis.faults import binomial_check, fault_windows, split_margins
+from analysis.faults import (
+    binomial_check,
+    dropped_by_link,
+    fault_windows,
+    in_windows,
+    split_margins,
+)
 from fleet.errors import ScenarioError
 from fleet.faults import (
     DelayLine,
@@ -26,7 +33,15 @@ from fleet.faults import (
     uniform_draw,
 )
 from fleet.scenario import load_scenario, validate_fault
-from fleet.wire.messages import Consensus, Ellipse, EllipseState, Pose, State
+from fleet.wire.messages import (
+    Consensus,
+    Ellipse,
+    EllipseState,
+    Pose,
+    ProcessMetrics,
+    State,
+    TrafficCount,
+)
 
 SC = Path(__file__).resolve().parents[2] / "scenarios"
 S1 = SC / "paper_s1.toml"
@@ -286,6 +301,58 @@ def test_windows_and_margins_split() -> None:
     assert out["inside"]["samples"] == 2 and out["inside"]["min_h"]["formation"] == 1.0
     assert out["inside"]["formation_max_abs_error_m"] == pytest.approx(0.3)
     assert out["outside"]["min_h"] == {"formation": 5.0, "group": None}
+
+
+def test_in_windows_is_closed_on_both_ends() -> None:
+    t = np.array([0.0, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0])
+    windows = [{"start_s": 0.5, "end_s": 1.0}, {"start_s": 2.5, "end_s": 2.5}]
+    assert in_windows(t, windows).tolist() == [False, True, True, False, False, True, False]
+    assert not in_windows(t, []).any()
+
+
+def test_dropped_by_link_sums_every_process_counter() -> None:
+    def metrics(name: str, traffic: list[TrafficCount]) -> ProcessMetrics:
+        return ProcessMetrics(seq=0, stamp=0.0, tick=0, sender=name, name=name, role="robot",
+                              pid=1, traffic=traffic)
+
+    out = dropped_by_link({
+        "robot-r2": metrics("robot-r2", [
+            TrafficCount(direction="dropped", category="formation_state", peer="r1", messages=3),
+            TrafficCount(direction="dropped", category="consensus", peer="r1", messages=2),
+            TrafficCount(direction="received", category="formation_state", peer="r1",
+                         messages=9),
+            TrafficCount(direction="dropped", category="consensus", peer="r3", messages=0),
+        ]),
+        "robot-r1": metrics("robot-r1", [
+            TrafficCount(direction="dropped", category="pose", peer="camera", messages=4),
+        ]),
+    })
+    assert out == {"camera->robot-r1": {"pose": 4},
+                   "r1->robot-r2": {"formation_state": 3, "consensus": 2}}
+
+
+def test_injector_for_takes_any_scenario_shaped_object() -> None:
+    # fleet.faults knows no Scenario class: anything with seed, faults, robot_ids, group_of
+    @dataclass
+    class _G:
+        id: str
+
+    @dataclass
+    class _Scn:
+        seed: int
+        faults: list[LinkOutage]
+
+        def robot_ids(self) -> list[str]:
+            return list(GROUPS)
+
+        def group_of(self, robot_id: str) -> _G:
+            return _G(GROUPS[robot_id])
+
+    scn = _Scn(7, [LinkOutage(edge=("r1", "r2"), at_s=1.0, duration_s=1.0)])
+    inj = injector_for(scn, "robot-r2")
+    assert inj.seed == 7 and inj.groups == GROUPS
+    assert inj.admit("formation_state", "r1", "robot-r2", _state("r1", 0, 1.5)) is None
+    assert inj.admit("formation_state", "r1", "robot-r2", _state("r1", 1, 2.0)) == 0.0
 
 
 def test_messages_that_match_nothing_are_untouched() -> None:

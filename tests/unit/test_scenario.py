@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fleet.errors import ScenarioError
-from fleet.geometry import choose_leader, is_rigid, principal_angle, rigidity_rank
+from fleet.geometry import choose_leader, is_rigid, lookahead_point, principal_angle, rigidity_rank
 from fleet.scenario import (
     apply_overrides,
     ellipse_from_margin,
@@ -522,6 +522,33 @@ def test_missing_file(tmp_path: Path) -> None:
 def test_bad_json() -> None:
     with pytest.raises(ScenarioError, match="not JSON"):
         scenario_from_json("{")
+
+
+@pytest.mark.parametrize(
+    ("override", "expect"),
+    [
+        ("groups.0.robots.1.start.0=nan", "groups[0].robots[1].start = [NaN, "),
+        ("groups.0.robots.0.start.2=inf",
+         "groups[0].robots[0].start = [-1.36, -0.85, Infinity]: must be finite"),
+        ("robot.lookahead_m=inf", "robot.lookahead_m = inf: must be a finite number > 0 [m]"),
+    ],
+)
+def test_non_finite_pose_or_lookahead_is_one_error(override: str, expect: str) -> None:
+    # TOML spells inf and nan; no look-ahead point exists for them (a crash before)
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(S1, [override])
+    msg = str(info.value)
+    assert msg.startswith(str(S1)) and expect in msg, msg
+
+
+def test_lookahead_point_is_the_geometry_formula() -> None:
+    s = load_scenario(S1)
+    ell = s.robot.lookahead_m
+    for pose in [(0.0, 0.0, 0.0), (1.0, 2.0, math.pi / 2), (-0.3, 0.7, -2.5)]:
+        p = s.lookahead_point(pose)
+        assert p == (pose[0] + ell * math.cos(pose[2]), pose[1] + ell * math.sin(pose[2]))
+        assert p == tuple(lookahead_point(pose, ell))
+    assert s.lookahead_point((1.0, 2.0, 0.0)) == (1.0 + ell, 2.0)
 
 
 def test_scenario_from_data_does_not_mutate() -> None:
