@@ -15,7 +15,7 @@ control tick on the lockstep critical path.
 
 from __future__ import annotations
 
-import sys
+import logging
 import threading
 from collections import deque
 from collections.abc import Sequence
@@ -23,13 +23,15 @@ from collections.abc import Sequence
 import numpy as np
 import zenoh
 
-from camera_sim.noise import camera_rng, noisy_poses
+from camera_sim.noise import NoiseInputError, camera_rng, noisy_poses
 from fleet.errors import ConfigError, FleetError
 from fleet.net import Publisher
-from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import Pose, Truth
+
+log = logging.getLogger(__name__)
 
 # How long the main thread sleeps between checks of `stopping` [s] (a stop also wakes it).
 _IDLE_WAIT_S = 1.0
@@ -77,10 +79,7 @@ class Camera:
             for r in g.robots:
                 self.pubs.append(node.publisher(keys.pose(g.id, r.id), Category.POSE, r.id))
         node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
-        sub = node.session.liveliness().declare_subscriber(
-            keys.alive("orchestrator"), self._on_orchestrator, history=True
-        )
-        node._entities.append(sub)
+        node.watch_liveliness(keys.alive("orchestrator"), self._on_orchestrator, history=True)
 
     def _on_orchestrator(self, sample: zenoh.Sample) -> None:
         # An orphaned camera must not run on forever.
@@ -143,6 +142,9 @@ class Camera:
             except FleetError as exc:  # bad input ends the process (raised again by `run`)
                 self.error = exc
                 self.rt.request_stop()
+            except NoiseInputError as exc:  # the maths' own error, as the CLI's
+                self.error = ConfigError(f"camera: {exc}")
+                self.rt.request_stop()
 
     def run(self) -> None:
         """Wait for the stop; the truth callback does the work. Raises its error, if any."""
@@ -180,11 +182,8 @@ def main(config: ProcessConfig) -> int:
         cam.declare()
         unmatched = rt.ready(cam.pubs)
         if unmatched:
-            print(
-                f"camera: no subscriber yet for {len(unmatched)} pose key(s), e.g. "
-                f"{unmatched[0].key}",
-                file=sys.stderr,
-                flush=True,
+            log.warning(
+                "no subscriber yet for %d pose key(s), e.g. %s", len(unmatched), unmatched[0].key
             )
         try:
             rt.wait_start()
@@ -196,9 +195,4 @@ def main(config: ProcessConfig) -> int:
 
 def cli(argv: Sequence[str] | None = None) -> int:
     """Parse arguments (the only place that does) and run `main`."""
-    try:
-        config = config_from_args(build_parser("camera_sim").parse_args(argv))
-        return main(config)
-    except FleetError as exc:
-        print(f"camera_sim: {exc}", file=sys.stderr)
-        return exc.exit_code
+    return run_cli("camera_sim", main, argv)

@@ -1,5 +1,6 @@
-"""What every fleet process shares: its configuration, signal handling, the control topic,
-liveliness and the final metrics message. Process modules build on `ProcessRuntime`.
+"""What every fleet process shares: its configuration, its command line (`run_cli`), logging,
+signal handling, the control topic, liveliness and the final metrics message. Process
+modules build on `ProcessRuntime`.
 
 A process module looks like::
 
@@ -13,23 +14,26 @@ A process module looks like::
         return 0
 
     def cli(argv=None) -> int:   # the only place that parses arguments
-        return main(config_from_args(build_parser("plant").parse_args(argv)))
+        return run_cli("plant_sim", main, argv)
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import math
 import os
 import resource
 import signal
 import sys
 import threading
-import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType, TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, NoReturn, TypeVar
+
+import zenoh
 
 from fleet.errors import ConfigError, FleetError
 from fleet.faults import FaultInjector, injector_for
@@ -38,7 +42,15 @@ from fleet.scenario import Scenario, validate_fault
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics
 
+log = logging.getLogger(__name__)
+
 Mode = Literal["lockstep", "realtime"]
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+# Zenoh's own log (to stdout, which the orchestrator sends to the same file as stderr) when
+# RUST_LOG does not say otherwise: errors only, so that a normal run's log stays as it was.
+ZENOH_LOG_DEFAULT = "error"
+
+C = TypeVar("C")
 
 
 @dataclass(frozen=True)
@@ -59,17 +71,34 @@ class ProcessConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def load_scenario(self) -> Scenario:
+        """The resolved scenario; ConfigError if the file cannot be read or `ident` names no
+        robot of it (ScenarioError if it is not a valid resolved scenario)."""
         try:
             text = Path(self.scenario_json).read_text()
-        except OSError as exc:
+        except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"--scenario-json {self.scenario_json}: cannot read: {exc}") from exc
         from fleet.scenario import scenario_from_resolved_json
 
-        return scenario_from_resolved_json(text, source=self.scenario_json)
+        scenario = scenario_from_resolved_json(text, source=self.scenario_json)
+        ids = scenario.robot_ids()
+        if self.ident is not None and self.ident not in ids:
+            raise ConfigError(
+                f"--id {self.ident}: no such robot in {self.scenario_json} (robots: "
+                f"{', '.join(ids)})"
+            )
+        return scenario
 
 
-def build_parser(prog: str, *, with_ident: bool = False) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog)
+class CliParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors raise ConfigError (one line, exit 2 through
+    `run_cli`) instead of printing the usage and exiting."""
+
+    def error(self, message: str) -> NoReturn:
+        raise ConfigError(message)
+
+
+def add_process_arguments(p: argparse.ArgumentParser, *, with_ident: bool = False) -> None:
+    """The options every fleet process takes (`config_from_args` reads them)."""
     p.add_argument("--run", required=True, help="run id (one key chunk)")
     p.add_argument("--scenario-json", required=True, help="resolved scenario JSON file")
     p.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep")
@@ -78,14 +107,29 @@ def build_parser(prog: str, *, with_ident: bool = False) -> argparse.ArgumentPar
     p.add_argument("--zenoh-mode", choices=["client", "peer", "router"], default="client")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--log-level", choices=LOG_LEVELS, default="WARNING", type=str.upper,
+                   help="threshold of this process's log (stderr) [default WARNING]; "
+                   "Zenoh's own log follows RUST_LOG")
     if with_ident:
         p.add_argument("--id", required=True, dest="ident")
+
+
+def build_parser(prog: str, *, with_ident: bool = False) -> argparse.ArgumentParser:
+    """A plain ArgumentParser with the process options (argparse's own error handling);
+    `run_cli` uses a `CliParser` instead."""
+    p = argparse.ArgumentParser(prog=prog)
+    add_process_arguments(p, with_ident=with_ident)
     return p
 
 
 def config_from_args(args: argparse.Namespace) -> ProcessConfig:
-    if args.rate_factor <= 0:
-        raise ConfigError(f"--rate-factor = {args.rate_factor}: must be > 0")
+    """The ProcessConfig of parsed process options; ConfigError for a value out of range."""
+    if not (args.rate_factor > 0 and math.isfinite(args.rate_factor)):
+        raise ConfigError(f"--rate-factor = {args.rate_factor}: must be finite and > 0")
+    if not (args.lockstep_timeout > 0 and math.isfinite(args.lockstep_timeout)):
+        raise ConfigError(
+            f"--lockstep-timeout = {args.lockstep_timeout}: must be finite and > 0 [s]"
+        )
     return ProcessConfig(
         run=args.run,
         scenario_json=args.scenario_json,
@@ -97,6 +141,61 @@ def config_from_args(args: argparse.Namespace) -> ProcessConfig:
         ident=getattr(args, "ident", None),
         lockstep_timeout_s=args.lockstep_timeout,
     )
+
+
+def setup_logging(level: str) -> None:
+    """This process's `logging` to stderr at `level` (one of LOG_LEVELS), and Zenoh's log
+    from RUST_LOG (else ZENOH_LOG_DEFAULT). The orchestrator sends a child's stderr and
+    stdout to its log file in the run directory."""
+    logging.basicConfig(
+        level=level,
+        stream=sys.stderr,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
+    zenoh.init_log_from_env_or(ZENOH_LOG_DEFAULT)
+
+
+def _one_line(text: str) -> str:
+    """A message as one line (a validation error can span several)."""
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip()) or "error"
+
+
+def run_parsed(
+    prog: str,
+    parser: argparse.ArgumentParser,
+    to_config: Callable[[argparse.Namespace], C],
+    main: Callable[[C], int],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """`run_cli` for a process with its own options: parse `argv` with `parser` (a
+    CliParser with `add_process_arguments`), set up logging, build the config with
+    `to_config` and run `main`. Returns main's exit code; a FleetError anywhere (a bad
+    argument, an unreadable scenario, a Zenoh session that cannot open) is one line
+    `<prog>: <message>` on stderr and its exit code (2 for bad input), never a traceback."""
+    try:
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as exc:  # --help: argparse printed it
+            return exc.code if isinstance(exc.code, int) else 0
+        setup_logging(args.log_level)
+        return main(to_config(args))
+    except FleetError as exc:
+        print(f"{prog}: {_one_line(str(exc))}", file=sys.stderr, flush=True)
+        return exc.exit_code
+
+
+def run_cli(
+    prog: str,
+    main: Callable[[ProcessConfig], int],
+    argv: Sequence[str] | None = None,
+    *,
+    with_ident: bool = False,
+) -> int:
+    """The command line of a fleet process: the common options (plus `--id` with
+    `with_ident`), then `main(config)`; see `run_parsed` for the error handling."""
+    parser = CliParser(prog=prog)
+    add_process_arguments(parser, with_ident=with_ident)
+    return run_parsed(prog, parser, config_from_args, main, argv)
 
 
 class ProcessRuntime:
@@ -189,7 +288,7 @@ class ProcessRuntime:
         try:
             fault = validate_fault(self._fault_scenario, msg.payload)
         except FleetError as exc:
-            print(f"{self.name}: injected fault rejected: {exc}", file=sys.stderr, flush=True)
+            log.warning("%s: injected fault rejected: %s", self.name, exc)
             return
         self.faults.add(fault, start_s=self.faults.now_s)
 
@@ -262,7 +361,3 @@ def _max_rss_kb() -> int:
     except OSError:
         pass
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
-
-
-def monotonic() -> float:
-    return time.monotonic()

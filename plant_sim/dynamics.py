@@ -2,7 +2,9 @@
 
 State of robot i: wheel-centre pose [x m, y m, phi rad] in the world frame (phi counter-
 clockwise from +x). Input: [v m/s, omega rad/s]. Model: x' = v cos phi, y' = v sin phi,
-phi' = omega. Every function returns new arrays and never mutates its inputs.
+phi' = omega. Every function returns new arrays and never mutates its inputs; arguments it
+cannot use raise DynamicsInputError (a ValueError; the plant process maps it to its exit
+code).
 """
 
 from __future__ import annotations
@@ -12,21 +14,26 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fleet.errors import ConfigError
 from fleet.geometry import wrap_angles
 
 FloatArray = NDArray[np.float64]
+
+
+class DynamicsInputError(ValueError):
+    """An argument of the unicycle maths is unusable (shape, sign, finiteness); the message
+    names it and the value."""
 
 
 def _as_poses_commands(poses: ArrayLike, commands: ArrayLike) -> tuple[FloatArray, FloatArray]:
     p = np.asarray(poses, dtype=float)
     u = np.asarray(commands, dtype=float)
     if p.ndim != 2 or p.shape[1] != 3:
-        raise ConfigError(f"poses must have shape (N, 3) [x, y, phi], got {p.shape}")
+        raise DynamicsInputError(f"poses must have shape (N, 3) [x, y, phi], got {p.shape}")
     if u.shape != (p.shape[0], 2):
-        raise ConfigError(f"commands must have shape ({p.shape[0]}, 2) [v, omega], got {u.shape}")
+        raise DynamicsInputError(
+            f"commands must have shape ({p.shape[0]}, 2) [v, omega], got {u.shape}"
+        )
     return p, u
-
 
 
 def step_unicycle(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArray:
@@ -40,7 +47,7 @@ def step_unicycle(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArra
     straight line as omega -> 0 without a branch or a division by a small omega.
     """
     if dt < 0 or not math.isfinite(dt):
-        raise ConfigError(f"dt = {dt}: must be finite and >= 0 [s]")
+        raise DynamicsInputError(f"dt = {dt}: must be finite and >= 0 [s]")
     p, u = _as_poses_commands(poses, commands)
     v = u[:, 0]
     dphi = u[:, 1] * dt
@@ -69,7 +76,7 @@ def rk4_step(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArray:
     poses (N, 3) [x m, y m, phi rad]; commands (N, 2) [v m/s, omega rad/s]; returns (N, 3)
     with the heading wrapped into (-pi, pi]."""
     if dt < 0 or not math.isfinite(dt):
-        raise ConfigError(f"dt = {dt}: must be finite and >= 0 [s]")
+        raise DynamicsInputError(f"dt = {dt}: must be finite and >= 0 [s]")
     p, u = _as_poses_commands(poses, commands)
     k1 = _rhs(p, u)
     k2 = _rhs(p + 0.5 * dt * k1, u)
@@ -87,10 +94,10 @@ def saturate(commands: ArrayLike, v_max: float, omega_max: float) -> FloatArray:
     separately); non-finite values are replaced by 0 (a garbled command must not move a
     robot). Returns a new (N, 2) array."""
     if not (v_max > 0 and omega_max > 0):
-        raise ConfigError(f"v_max = {v_max}, omega_max = {omega_max}: must be > 0")
+        raise DynamicsInputError(f"v_max = {v_max}, omega_max = {omega_max}: must be > 0")
     u = np.asarray(commands, dtype=float)
     if u.ndim != 2 or u.shape[1] != 2:
-        raise ConfigError(f"commands must have shape (N, 2) [v, omega], got {u.shape}")
+        raise DynamicsInputError(f"commands must have shape (N, 2) [v, omega], got {u.shape}")
     out = np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
     np.clip(out[:, 0], -v_max, v_max, out=out[:, 0])
     np.clip(out[:, 1], -omega_max, omega_max, out=out[:, 1])

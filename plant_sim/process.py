@@ -9,25 +9,40 @@ robot is applied (braked when older than `robot.command_timeout_s` of simulated 
 
 from __future__ import annotations
 
-import sys
+import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import zenoh
 
-from fleet.errors import ConfigError, FleetError
+from fleet.errors import ConfigError
 from fleet.geometry import lookahead_points
-from fleet.net import Publisher
-from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.net import Publisher, Slot
+from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import Command, Truth
-from plant_sim.dynamics import saturate, step_unicycle
+from plant_sim.dynamics import DynamicsInputError, saturate, step_unicycle
 
 ROBOT_PREFIX = "robot-"
+log = logging.getLogger(__name__)
+
+
+PoseRow = tuple[float, float, float]
+
+
+def pose_rows(poses: np.ndarray) -> list[PoseRow]:
+    """Poses (N, 3) [x m, y m, phi rad] as the wire's list of (x, y, phi) tuples."""
+    return [(x, y, phi) for x, y, phi in poses.tolist()]
+
+
+def command_slot(rid: str) -> Slot[Command]:
+    """Where the plant's mailbox keeps robot `rid`'s commands."""
+    return Slot(Command, "cmd", rid)
 
 
 def steps_per(numer_hz: float, denom_hz: float, what: str) -> int:
@@ -123,7 +138,7 @@ class Plant:
         self.steps_per_control = steps_per(rates.plant_hz, rates.control_hz, "plant/control")
         self.steps_per_camera = steps_per(rates.plant_hz, rates.camera_hz, "plant/camera")
         # poses of the plant steps since the last Truth (sent with the next one as substeps)
-        self._substeps: list[list[list[float]]] = []
+        self._substeps: list[list[PoseRow]] = []
         steps_per(rates.camera_hz, rates.control_hz, "camera/control")
         self.final_step = max(1, round(scenario.duration_s * rates.plant_hz))
         self.poses = np.array(
@@ -153,22 +168,21 @@ class Plant:
         keys = self.rt.keys
         for g in self.sc.groups:
             for r in g.robots:
-                slot = ("cmd", r.id)
-                node.subscribe(
-                    keys.command(g.id, r.id),
-                    Command,
-                    Category.COMMAND,
-                    r.id,
-                    lambda m, s=slot: self.rt.mailbox.put(s, m),  # type: ignore[misc]
-                    # A command dropped by a fault settles the lockstep wait (deterministic).
-                    on_drop=lambda m, s=slot: self.rt.mailbox.settle(s, m.tick),  # type: ignore[misc]
-                )
+                self._subscribe_commands(keys.command(g.id, r.id), r.id)
         # history=True: tokens declared before this subscriber are reported too.
-        sub = node.session.liveliness().declare_subscriber(
-            keys.alive_all(), self.liveness.on_sample, history=True
-        )
-        node._entities.append(sub)
+        node.watch_liveliness(keys.alive_all(), self.liveness.on_sample, history=True)
         self._truth_pub = node.publisher(keys.truth(), Category.TRUTH, "*")
+
+    def _subscribe_commands(self, key: str, rid: str) -> None:
+        mb, slot = self.rt.mailbox, command_slot(rid)
+
+        def on_drop(msg: Command) -> None:
+            # A command dropped by a fault settles the lockstep wait (deterministic).
+            mb.settle(slot, msg.tick)
+
+        self.rt.node.subscribe(
+            key, Command, Category.COMMAND, rid, partial(mb.put, slot), on_drop=on_drop
+        )
 
     # -- helpers ---------------------------------------------------------------------------
     def _publish_truth(
@@ -184,9 +198,9 @@ class Plant:
             tick=tick,
             sender=self.rt.name,
             robots=self.ids,
-            poses=self.poses.tolist(),  # type: ignore[arg-type]
-            commands=self.commands.tolist(),  # type: ignore[arg-type]
-            substeps=self._substeps,  # type: ignore[arg-type]
+            poses=pose_rows(self.poses),
+            commands=[(v, w) for v, w in self.commands.tolist()],
+            substeps=self._substeps,
             plant_dt=self.dt,
             braked=braked,
             control_tick=control_tick,
@@ -220,9 +234,9 @@ class Plant:
         braked = np.zeros(self.n, dtype=bool)
         ctl_hz = self.sc.rates.control_hz
         for i, rid in enumerate(self.ids):
-            msg = mb.get(("cmd", rid), tick) if tick is not None else None
+            msg = mb.get(command_slot(rid), tick) if tick is not None else None
             if msg is None:
-                msg = mb.latest(("cmd", rid))
+                msg = mb.latest(command_slot(rid))
             # No command yet counts as a zero command sent at t = 0 (not braked at start-up).
             sent_s = 0.0 if msg is None else msg.tick / ctl_hz
             stale = (now_s - sent_s) >= self.cmd_timeout_s - 1e-9
@@ -249,18 +263,20 @@ class Plant:
         # camera pose of this tick is only now being published).
         self.unresponsive |= self.liveness.take_rejoined()
         for rid in list(self.unresponsive):
-            m = mb.latest(("cmd", rid))
+            m = mb.latest(command_slot(rid))
             if m is not None and m.tick >= tick - 2:
                 self.unresponsive.discard(rid)
         while not self.rt.stopping:
             version = self.liveness.version
             dead = self.liveness.dead()
-            want = [("cmd", r) for r in self.ids if r not in dead and r not in self.unresponsive]
+
+            def abort(v: int = version) -> bool:
+                return self.rt.stopping or self.liveness.version != v
+
+            want = [command_slot(r) for r in self.ids
+                    if r not in dead and r not in self.unresponsive]
             missing = mb.wait_settled(
-                want,
-                tick,
-                timeout_s=max(0.0, deadline - time.monotonic()),
-                abort=lambda v=version: self.rt.stopping or self.liveness.version != v,  # type: ignore[misc]
+                want, tick, timeout_s=max(0.0, deadline - time.monotonic()), abort=abort
             )
             if self.rt.stopping:
                 break
@@ -268,13 +284,11 @@ class Plant:
                 continue  # somebody died: wait for the others only
             missing_set = set(missing)
             for rid in self.ids:
-                if ("cmd", rid) not in missing_set or rid in self.liveness.dead():
+                if command_slot(rid) not in missing_set or rid in self.liveness.dead():
                     continue
-                print(
-                    f"plant: robot {rid} sent no Command(tick={tick}) within "
-                    f"{self.rt.config.lockstep_timeout_s} s: braking it and carrying on",
-                    file=sys.stderr,
-                    flush=True,
+                log.warning(
+                    "robot %s sent no Command(tick=%d) within %s s: braking it and "
+                    "carrying on", rid, tick, self.rt.config.lockstep_timeout_s
                 )
                 self.stats.command_timeouts[rid] += 1
                 self.unresponsive.add(rid)
@@ -324,7 +338,7 @@ class Plant:
             if final or step % self.steps_per_camera == 0:
                 self._publish_truth(step, tick, control, final, reached)
             else:
-                self._substeps.append(self.poses.tolist())
+                self._substeps.append(pose_rows(self.poses))
             if final:
                 break
 
@@ -385,6 +399,8 @@ def main(config: ProcessConfig) -> int:
             # orchestrator's token vanishing.
             while not rt.stopping:
                 rt.wait_stop(3600.0)
+        except DynamicsInputError as exc:  # the maths' own error, as the CLI's
+            raise ConfigError(f"plant: {exc}") from exc
         finally:
             plant.metrics()
     return 0
@@ -392,9 +408,4 @@ def main(config: ProcessConfig) -> int:
 
 def cli(argv: Sequence[str] | None = None) -> int:
     """Parse arguments (the only place that does) and run `main`."""
-    try:
-        config = config_from_args(build_parser("plant_sim").parse_args(argv))
-        return main(config)
-    except FleetError as exc:
-        print(f"plant_sim: {exc}", file=sys.stderr)
-        return exc.exit_code
+    return run_cli("plant_sim", main, argv)

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from fleet.geometry import ellipse_angle, principal_angle
+from fleet.geometry import ellipse_angle, lookahead_point, principal_angle
 from fleet.scenario import Scenario
 from fleet.wire.messages import Telemetry, Truth
 
@@ -307,12 +307,18 @@ class SceneBuilder:
         return out
 
     def lookahead_points(self, truth: Truth) -> dict[str, tuple[float, float]]:
-        """Look-ahead point [m] of every robot in `truth` (p = wheel centre + l (cos, sin))."""
+        """Look-ahead point (x, y) [m], world frame, of every robot in `truth` (eq. 13,
+        fleet.geometry.lookahead_point); (nan, nan) for a pose that is not finite, so that one
+        bad sample is drawn nowhere instead of ending the recording."""
         ell = self._lookahead
-        return {
-            rid: (p[0] + ell * math.cos(p[2]), p[1] + ell * math.sin(p[2]))
-            for rid, p in zip(truth.robots, truth.poses, strict=False)
-        }
+        out: dict[str, tuple[float, float]] = {}
+        for rid, pose in zip(truth.robots, truth.poses, strict=False):
+            try:
+                x, y = lookahead_point(pose, ell).tolist()
+            except ValueError:
+                x = y = math.nan
+            out[rid] = (x, y)
+        return out
 
     def group_ellipse(
         self, gi: int, points: dict[str, tuple[float, float]]

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import io
 import math
 import os
 import queue
@@ -29,8 +28,15 @@ from typing import Any, Literal
 
 import zenoh
 
-from fleet.errors import ConfigError, FleetError, RecordingError, TransportError
-from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.errors import ConfigError, RecordingError, TransportError
+from fleet.runtime import (
+    CliParser,
+    ProcessConfig,
+    ProcessRuntime,
+    add_process_arguments,
+    config_from_args,
+    run_parsed,
+)
 from fleet.wire.keys import Category
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove
@@ -386,8 +392,7 @@ def main(config: RecorderConfig) -> int:
             else:
                 handler: Any = (zenoh.handlers.FifoChannel(config.queue_max) if writing
                                 else zenoh.handlers.RingChannel(1))  # one slot, never read
-                sub = rt.node.session.declare_subscriber(rt.keys.everything(), handler)
-                rt.node._entities.append(sub)
+                sub = rt.node.subscribe_channel(rt.keys.everything(), handler)
                 if writing:
                     rec.attach(sub)
                     rec.start()
@@ -436,8 +441,11 @@ def _last_stamp(writer: RecordingWriter) -> float:
     return hi if math.isfinite(hi) else 0.0
 
 
-def build_recorder_parser() -> argparse.ArgumentParser:
-    p = build_parser("recorder")
+def build_recorder_parser() -> CliParser:
+    """The recorder's command line: the process options and its own; errors raise
+    ConfigError."""
+    p = CliParser(prog="recorder")
+    add_process_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR", help="directory of run.mcap")
     p.add_argument("--scene-hz", type=float, default=10.0, help="/scene rate [Hz sim time]")
     p.add_argument("--linger", type=float, default=1.0, help="max wait for late messages [s]")
@@ -478,13 +486,10 @@ def check_recorder_args(extra: Sequence[str]) -> None:
         else:
             marks[dest] = None if opt in ("--connect", "--listen") else unset
     parser.set_defaults(**{d: m for d, m in marks.items() if not isinstance(m, str)})
-    err = io.StringIO()
-    with contextlib.redirect_stderr(err):
-        try:
-            args = parser.parse_args([*required, *extra])
-        except SystemExit:
-            last = (err.getvalue().strip().splitlines() or ["invalid"])[-1]
-            raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: {last}") from None
+    try:
+        args = parser.parse_args([*required, *extra])
+    except ConfigError as exc:
+        raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: {exc}") from None
     for opt, dest in owned.items():
         if getattr(args, dest) is not marks[dest]:
             raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: sets {opt}, which the "
@@ -517,14 +522,10 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
     )
 
 
-def cli(argv: list[str] | None = None) -> int:
-    """Parse arguments, run, and turn a FleetError into its message and exit code."""
-    args = build_recorder_parser().parse_args(argv)
-    try:
-        return main(config_from_recorder_args(args))
-    except FleetError as exc:
-        print(f"recorder: {exc}", flush=True)
-        return exc.exit_code
+def cli(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments (the only place that does) and run `main`; a FleetError is one line
+    on stderr and its exit code (see fleet.runtime.run_parsed)."""
+    return run_parsed("recorder", build_recorder_parser(), config_from_recorder_args, main, argv)
 
 
 __all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "check_recorder_args",

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from camera_sim.noise import camera_rng, noisy_pose, noisy_poses
+from camera_sim.noise import NoiseInputError, camera_rng, noisy_pose, noisy_poses
 from camera_sim.process import camera_schedule
 from fleet.errors import ConfigError
 
@@ -63,9 +63,9 @@ def test_input_not_mutated_and_validation() -> None:
     pose = np.array([1.0, 2.0, 3.0])
     noisy_pose(pose, camera_rng(0), 0.1, 0.1)
     np.testing.assert_array_equal(pose, [1.0, 2.0, 3.0])
-    with pytest.raises(ConfigError):
+    with pytest.raises(NoiseInputError):
         noisy_pose(pose, camera_rng(0), -1.0, 0.1)
-    with pytest.raises(ConfigError):
+    with pytest.raises(NoiseInputError):
         noisy_pose(np.zeros(2), camera_rng(0), 0.1, 0.1)
 
 

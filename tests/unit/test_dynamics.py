@@ -9,8 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet.errors import ConfigError
-from plant_sim.dynamics import rk4_step, saturate, step_unicycle, wrap_angles
+from plant_sim.dynamics import (
+    DynamicsInputError,
+    rk4_step,
+    saturate,
+    step_unicycle,
+    wrap_angles,
+)
 
 
 def test_straight_line() -> None:
@@ -75,14 +80,14 @@ def test_saturate() -> None:
     np.testing.assert_allclose(saturate(u, 0.22, 2.84), [[0.22, -2.84], [-0.22, 1.0], [0.0, 0.0]])
 
 
-def test_bad_shapes_raise_fleet_errors() -> None:
-    with pytest.raises(ConfigError):
+def test_bad_shapes_raise_the_maths_own_error() -> None:
+    with pytest.raises(DynamicsInputError):
         step_unicycle(np.zeros((2, 3)), np.zeros((3, 2)), 0.1)
-    with pytest.raises(ConfigError):
+    with pytest.raises(DynamicsInputError):
         step_unicycle(np.zeros((2, 2)), np.zeros((2, 2)), 0.1)
-    with pytest.raises(ConfigError):
+    with pytest.raises(DynamicsInputError):
         step_unicycle(np.zeros((1, 3)), np.zeros((1, 2)), -0.1)
-    with pytest.raises(ConfigError):
+    with pytest.raises(DynamicsInputError):
         saturate(np.zeros((1, 2)), 0.0, 1.0)
 
 
