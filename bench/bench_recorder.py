@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from analysis.report_model import Report
 from bench._md import replace_section
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -50,11 +51,12 @@ def _one(root: Path, scenario: str, duration: float, record: bool, out: Path,
     rp = out / "report.json"
     if not rp.exists():
         raise SystemExit(f"run failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    r = json.loads(rp.read_text())
-    if r.get("failure"):
-        raise SystemExit(f"run failed: {r['failure']}")
-    return (float(r["run_wall_s"]), float(r["wall_time_s"]) - float(r["startup_s"] or 0.0),
-            total)
+    r = Report.model_validate(json.loads(rp.read_text()))
+    if r.failure:
+        raise SystemExit(f"run failed: {r.failure}")
+    if r.run_wall_s is None:
+        raise SystemExit(f"run failed: no final ground truth in {rp}")
+    return (float(r.run_wall_s), float(r.wall_time_s) - float(r.startup_s or 0.0), total)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -20,22 +20,23 @@ import statistics
 import subprocess
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
+from analysis.report_model import Report
 from bench._md import machine, replace_section
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Runtime (lockstep fleet)"
 
 
-def one_run(scenario: str, out: Path, record: bool, extra: list[str]) -> dict[str, Any]:
+def one_run(scenario: str, out: Path, record: bool, extra: list[str]) -> Report:
     cmd = [sys.executable, str(ROOT / "orchestrator.py"), "run", scenario, "--out", str(out),
            "--no-progress", *([] if record else ["--no-record"]), *extra]
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=900)
     if p.returncode != 0:
         raise SystemExit(f"run failed ({p.returncode}): {p.stderr[-2000:]}")
-    return dict(json.loads((out / "report.json").read_text()))
+    return Report.model_validate(json.loads((out / "report.json").read_text()))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -46,24 +47,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--write", type=Path, default=None)
     a = ap.parse_args(argv)
     info = machine()
-    rows = []
+    rows: list[Report] = []
     with tempfile.TemporaryDirectory() as d:
         for i in range(a.runs):
             r = one_run(a.scenario, Path(d) / f"r{i}", a.record, [])
             rows.append(r)
-            print(f"run {i}: factor {r['realtime_factor']}x, start-up {r['startup_s']} s, "
-                  f"latency p99 {r['control_latency_ms']['p99']} ms", file=sys.stderr)
+            print(f"run {i}: factor {r.realtime_factor}x, start-up {r.startup_s} s, "
+                  f"latency p99 {r.control_latency_ms.p99} ms", file=sys.stderr)
 
-    def med(key: str, sub: str | None = None) -> float:
-        vals = [r[key][sub] if sub else r[key] for r in rows]
-        return float(statistics.median(vals))
+    def med(field: Callable[[Report], float | None]) -> float:
+        vals = [field(r) for r in rows]
+        return float(statistics.median(v for v in vals if v is not None))
 
-    factor = med("realtime_factor")
-    lat50 = med("control_latency_ms", "median")
-    lat99 = med("control_latency_ms", "p99")
-    start = med("startup_s")
-    mem = med("memory", "robot_max_mib")
-    sim = rows[0]["sim_time_s"]
+    factor = med(lambda r: r.realtime_factor)
+    lat50 = med(lambda r: r.control_latency_ms.median)
+    lat99 = med(lambda r: r.control_latency_ms.p99)
+    start = med(lambda r: r.startup_s)
+    mem = med(lambda r: r.memory.robot_max_mib)
+    sim = rows[0].sim_time_s
     verdict = {
         "factor": "met" if factor >= 10 else "NOT met",
         "latency": "met" if lat99 <= 2.0 else "NOT met",
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
 {a.runs}{' --record' if a.record else ''} --write BENCHMARKS.md`
 
 Machine: {info}. Shared and noisy: medians over {a.runs} runs made one after another.
-Each run: {len(rows[0]['processes'])} OS processes, {sim:.1f} s of simulated time, lockstep,
+Each run: {len(rows[0].processes)} OS processes, {sim:.1f} s of simulated time, lockstep,
 recorder {'on' if a.record else 'off'}.
 
 | figure | median over runs | target | |
@@ -87,7 +88,7 @@ recorder {'on' if a.record else 'off'}.
 {verdict['memory']} |
 
 Per run (factor, start-up s, latency p99 ms): {', '.join(
-    f"({r['realtime_factor']}, {r['startup_s']}, {r['control_latency_ms']['p99']})"
+    f"({r.realtime_factor}, {r.startup_s}, {r.control_latency_ms.p99})"
     for r in rows)}.
 
 Reading (the floor under each figure: "Floor (null fleet, bare process)" below):

@@ -16,6 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from analysis.report_model import Report
 from bench._md import machine, replace_section
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -45,14 +46,13 @@ def _fmt(v: Any, digits: int = 3) -> str:
     return str(v)
 
 
-def run_one(scenario: str, extra: list[str], out: Path) -> dict[str, Any]:
+def run_one(scenario: str, extra: list[str], out: Path) -> tuple[Report, int]:
+    """One run's report and exit code."""
     cmd = [sys.executable, str(ROOT / "orchestrator.py"), "run",
            str(ROOT / "scenarios" / f"{scenario}.toml"), "--out", str(out), "--no-progress",
            "--no-record", *extra]
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=1200)
-    report = dict(json.loads((out / "report.json").read_text()))
-    report["_exit_code"] = p.returncode
-    return report
+    return Report.model_validate(json.loads((out / "report.json").read_text())), p.returncode
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,15 +70,15 @@ def main(argv: list[str] | None = None) -> int:
         for i, (label, scen, extra) in enumerate(EXPERIMENTS):
             if a.only and a.only not in label:
                 continue
-            r = run_one(scen, extra, Path(d) / f"e{i}")
-            s, g = r["safety"], r["goal"]
-            goal = _fmt(g["time_s"], 2) if g["reached"] else "not reached"
+            r, code = run_one(scen, extra, Path(d) / f"e{i}")
+            s, g = r.safety, r.goal
+            goal = _fmt(g.time_s, 2) if g.reached else "not reached"
             lines.append(
-                f"| {label} | {r['_exit_code']} | {goal} "
-                f"| {_fmt(s['formation_max_abs_error_m'], 4)} | {_fmt(s['min_h_formation'], 4)} "
-                f"| {_fmt(s['min_h_obstacle'], 4)} | {_fmt(s['min_h_group'], 3)} "
-                f"| {_fmt(s['min_intergroup_distance_m'], 3)} | {len(s['violations'])} "
-                f"| {r['qp']['relaxed']} |"
+                f"| {label} | {code} | {goal} "
+                f"| {_fmt(s.formation_max_abs_error_m, 4)} | {_fmt(s.min_h_formation, 4)} "
+                f"| {_fmt(s.min_h_obstacle, 4)} | {_fmt(s.min_h_group, 3)} "
+                f"| {_fmt(s.min_intergroup_distance_m, 3)} | {len(s.violations)} "
+                f"| {r.qp.relaxed} |"
             )
             print(lines[-1], file=sys.stderr)
     cmds = "\n".join(
