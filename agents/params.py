@@ -1,0 +1,125 @@
+"""What one robot process knows before its first tick: everything derived once from the
+scenario and its robot id (graph neighbours, consensus weights, trust limits, obstacles,
+the CBF family settings). Frozen: the control loop never changes it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.consensus import metropolis_weights
+from agents.trust import TrustLimits, default_max_age, point_speed_bound
+from fleet.scenario import Group, Scenario
+
+FloatArray = NDArray[np.float64]
+
+Circle = tuple[tuple[float, float], float]  # centre [m], radius [m]
+EllipseSpec = tuple[tuple[float, float], float, float, float]  # centre, a, b [m], theta [rad]
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Static view of robot `id` in scenario `sc`.
+
+    neigh: (neighbour id, desired distance [m]) per formation edge, scenario order;
+    weights: (len(neigh),) Metropolis consensus weights; others: the other groups;
+    rounds: consensus rounds per tick (fixed at start, also when the dissemination path
+    changes later); needs_consensus: the centroid serves an ellipse (another group exists
+    and the leader scheme runs); goal: (2,) [m]; dt: control period [s]; shape: (n_k, 2)
+    start look-ahead points [m] of the group (the desired shape for rigidity tests);
+    obstacles / obstacle_ellipses: circles and ellipses as `safe_input` takes them;
+    field: (x0, x1, y0, y1) [m] when the boundary CBF is on; power: exponent per family."""
+
+    sc: Scenario
+    id: str
+    group: Group
+    all_pairs: bool
+    neigh: tuple[tuple[str, float], ...]
+    neigh_ids: tuple[str, ...]
+    weights: FloatArray
+    others: tuple[Group, ...]
+    n_k: int
+    rounds: int
+    needs_consensus: bool
+    goal: FloatArray
+    start: tuple[float, float, float]
+    theta_form: float
+    dt: float
+    limits: TrustLimits
+    shape: FloatArray
+    obstacles: tuple[Circle, ...]
+    obstacle_ellipses: tuple[EllipseSpec, ...]
+    field: tuple[float, float, float, float] | None
+    power: dict[str, float]
+
+    @property
+    def lookahead_m(self) -> float:
+        return self.sc.robot.lookahead_m
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario, robot_id: str) -> RobotParams:
+        """KeyError when robot_id is not a robot of the scenario (checked by `main`)."""
+        group = scenario.group_of(robot_id)
+        me = scenario.robot_by_id(robot_id)
+        ctl = scenario.controller
+        all_pairs = ctl.inter_group == "all_pairs"
+        neigh = tuple(group.neighbours(robot_id))
+        neigh_ids = tuple(n for n, _ in neigh)
+        weights = (
+            metropolis_weights(group.degree(robot_id), [group.degree(n) for n in neigh_ids])
+            if neigh_ids
+            else np.zeros(0)
+        )
+        path = group.dissemination_path(ctl)
+        others = tuple(g for g in scenario.groups if g.id != group.id)
+        hz, lat = scenario.rates.control_hz, scenario.noise.latency_s
+        rm = scenario.robot
+        ell = rm.lookahead_m
+        f = scenario.field
+        g = scenario.gains
+        x0, y0, phi0 = me.start
+        return cls(
+            sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
+            neigh_ids=neigh_ids, weights=_frozen(weights), others=others,
+            n_k=len(group.robots),
+            rounds=max(ctl.consensus_rounds,
+                       ctl.dissemination_rounds if (path == "consensus" and not all_pairs)
+                       else 1),
+            # The centroid only serves the ellipse: with no other group to avoid (or in the
+            # all_pairs baseline) there is nothing to estimate, so no consensus traffic.
+            needs_consensus=bool(others) and not all_pairs,
+            goal=_frozen(np.asarray(me.goal, dtype=float)),
+            start=(x0, y0, phi0),
+            theta_form=float(me.theta_form or 0.0),
+            dt=1.0 / scenario.rates.control_hz,
+            limits=TrustLimits(
+                max_age_s=ctl.max_data_age_s if ctl.max_data_age_s is not None
+                else default_max_age(hz, lat),
+                expected_ellipse_age_s=lat + 1.0 / hz,
+                speed_bound_m_s=point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box),
+            ),
+            shape=_frozen(np.array([[r.start[0] + ell * math.cos(r.start[2]),
+                                     r.start[1] + ell * math.sin(r.start[2])]
+                                    for r in group.robots])),
+            obstacles=tuple(((o.centre[0], o.centre[1]), float(o.radius or 0.0))
+                            for o in scenario.obstacles if o.shape == "circle"),
+            obstacle_ellipses=tuple(
+                ((o.centre[0], o.centre[1]), float(o.a or 0), float(o.b or 0), o.theta)
+                for o in scenario.obstacles if o.shape == "ellipse"
+            ),
+            field=(f.x[0], f.x[1], f.y[0], f.y[1]) if f.boundary_cbf else None,
+            power={
+                "formation": g.formation.power,
+                "obstacle": g.obstacle.power,
+                "group": (g.robot if all_pairs else g.group).power,
+                "field": g.boundary.power,
+            },
+        )

@@ -1,0 +1,281 @@
+"""The robot's ports: what it needs from the process runtime (as protocols, so that
+`fleet.testing.FakeRuntime` can stand in for Zenoh), its publishers and subscriptions, the
+mailbox slots they fill, and the State it sends from the pose callback.
+
+Slots of the mailbox: ("state", id) and ("cons", id) per neighbour, ("ap", id) per robot
+of another group (all_pairs baseline), ("ell", g) per other group (leader), ("dis",) the
+own group's dissemination (direct path, members)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass
+from typing import Any, Protocol, TypedDict, TypeVar, cast
+
+from agents.params import RobotParams
+from fleet.geometry import lookahead_point
+from fleet.net import Mailbox
+from fleet.runtime import ProcessConfig
+from fleet.wire.keys import Category, Keys
+from fleet.wire.messages import (
+    AllPairsState,
+    Consensus,
+    Dissemination,
+    Ellipse,
+    Message,
+    Pose,
+    State,
+)
+
+M = TypeVar("M", bound=Message)
+
+
+class PublisherPort(Protocol):
+    """What the robot uses of `fleet.net.Publisher`."""
+
+    @property
+    def key(self) -> str: ...
+
+    def next_seq(self) -> int: ...
+
+    def put(self, msg: Message) -> int: ...
+
+    def has_subscribers(self) -> bool: ...
+
+
+class NodePort(Protocol):
+    """What the robot uses of `fleet.net.Node` (the liveliness subscriptions go through
+    `session.liveliness()` and are kept with the node's entities)."""
+
+    _entities: list[Any]
+
+    @property
+    def session(self) -> Any: ...
+
+    def publisher(self, key: str, category: Category, peer: str = "*") -> PublisherPort: ...
+
+    def subscribe(self, key: str, model: type[M], category: Category, peer: str,
+                  on_message: Callable[[M], None], *,
+                  on_drop: Callable[[M], None] | None = None) -> None: ...
+
+    def release_due(self, now_s: float) -> int: ...
+
+    def count_missing(self, category: Category, peer: str, n: int = 1) -> None: ...
+
+
+class RuntimePort(Protocol):
+    """What the robot uses of `fleet.runtime.ProcessRuntime`."""
+
+    @property
+    def config(self) -> ProcessConfig: ...
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def keys(self) -> Keys: ...
+
+    @property
+    def mailbox(self) -> Mailbox: ...
+
+    @property
+    def node(self) -> NodePort: ...
+
+    @property
+    def stopping(self) -> bool: ...
+
+
+class Header(TypedDict):
+    """Message header fields of one tick: image time [s], tick, sending process."""
+
+    stamp: float
+    tick: int
+    sender: str
+
+
+@dataclass(frozen=True)
+class PoseMissed:
+    """The camera pose of control tick `tick` (image time `stamp` [s]) was dropped or
+    delayed by a fault: the robot still acts on that tick, with the newest pose it holds."""
+
+    tick: int
+    stamp: float
+
+
+PoseEvent = tuple[Pose | PoseMissed, float]  # (event, perf_counter time of receipt [s])
+
+
+class RobotPorts:
+    """Publishers and subscriptions of one robot. Publishers that exist only in some
+    configurations are None otherwise: `ap` (all_pairs baseline), `ell` (leader scheme with
+    another group: every member has it, idle unless leading), `dis` (direct path, n_k > 1)."""
+
+    def __init__(self, rt: RuntimePort, params: RobotParams) -> None:
+        self.rt = rt
+        self.params = params
+        node, keys, gid, rid = rt.node, rt.keys, params.group.id, params.id
+        self.state = node.publisher(keys.state(gid, rid), Category.STATE, f"group:{gid}")
+        self.cons = node.publisher(keys.consensus(gid, rid), Category.CONSENSUS, f"group:{gid}")
+        self.cmd = node.publisher(keys.command(gid, rid), Category.COMMAND, "plant")
+        self.tel = node.publisher(keys.telemetry(gid, rid), Category.TELEMETRY, "recorder")
+        self.ap: PublisherPort | None = None
+        self.ell: PublisherPort | None = None
+        self.dis: PublisherPort | None = None
+        self._leading_subs = False
+
+    def declare(self, path: str, is_leader: bool, poses: PoseInbox,
+                watch: Callable[[str], None]) -> list[PublisherPort]:
+        """Declare the remaining publishers and every subscriber; `watch(process)` follows a
+        peer's liveliness. Returns the publishers that must match before the robot is
+        ready."""
+        prm, keys, node = self.params, self.rt.keys, self.rt.node
+        gid, rid = prm.group.id, prm.id
+        must_match = [self.cmd]
+        if prm.neigh_ids:
+            must_match.append(self.state)
+            if prm.needs_consensus:
+                must_match.append(self.cons)
+        node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", poses.on_pose,
+                       on_drop=poses.on_pose_lost)
+        for nid in prm.neigh_ids:
+            self.sub_slot(keys.state(gid, nid), State, Category.STATE, nid, ("state", nid))
+            if prm.needs_consensus:
+                self.sub_slot(keys.consensus(gid, nid), Consensus, Category.CONSENSUS, nid,
+                              ("cons", nid))
+        if prm.all_pairs:
+            self.ap = node.publisher(keys.all_pairs(gid, rid), Category.ALL_PAIRS,
+                                     "other-groups")
+            if prm.others:
+                must_match.append(self.ap)
+            for og in prm.others:
+                for r in og.robots:
+                    self.sub_slot(keys.all_pairs(og.id, r.id), AllPairsState,
+                                  Category.ALL_PAIRS, r.id, ("ap", r.id))
+                    watch(f"robot-{r.id}")
+        elif prm.others:
+            must_match += self._declare_group_level(path, is_leader, watch)
+        for r in prm.group.robots:
+            if r.id != rid:
+                watch(f"robot-{r.id}")
+        return must_match
+
+    def _declare_group_level(self, path: str, is_leader: bool,
+                             watch: Callable[[str], None]) -> list[PublisherPort]:
+        # Every member can become its group's leader (docs/FAILURES.md): the group-level
+        # publishers exist from the start (idle unless leading), so that a new leader's
+        # first ellipse reaches subscribers that already exist on the same key.
+        prm, keys, node = self.params, self.rt.keys, self.rt.node
+        gid = prm.group.id
+        must_match: list[PublisherPort] = []
+        self.ell = node.publisher(keys.ellipse(gid), Category.ELLIPSE, "leaders")
+        if path == "direct" and prm.n_k > 1:
+            self.dis = node.publisher(keys.dissemination(gid), Category.DISSEMINATION,
+                                      f"group:{gid}")
+        if is_leader:
+            must_match.append(self.ell)
+            if self.dis is not None:
+                must_match.append(self.dis)
+            self.lead_subscriptions()
+        elif path == "direct":
+            self.sub_slot(keys.dissemination(gid), Dissemination, Category.DISSEMINATION,
+                          f"leader:{gid}", ("dis",))
+        for og in prm.others:
+            for r in og.robots:
+                watch(f"robot-{r.id}")
+        return must_match
+
+    def lead_subscriptions(self) -> None:
+        """Subscribe to the other leaders' ellipses (once: kept after stepping down)."""
+        if self._leading_subs:
+            return
+        self._leading_subs = True
+        for og in self.params.others:
+            self.sub_slot(self.rt.keys.ellipse(og.id), Ellipse, Category.ELLIPSE,
+                          f"leader:{og.id}", ("ell", og.id))
+
+    def sub_slot(self, key: str, model: type[Message], cat: Category, peer: str,
+                 slot: Hashable) -> None:
+        """Subscribe `key` into mailbox `slot`; a message dropped by a fault settles its
+        (tick, round) so that a lockstep wait does not block on it."""
+        mb = self.rt.mailbox
+
+        def on_msg(msg: Message) -> None:
+            mb.put(slot, msg, getattr(msg, "round", 0))
+
+        def on_drop(msg: Message) -> None:
+            mb.settle(slot, msg.tick, getattr(msg, "round", 0))
+
+        self.rt.node.subscribe(key, model, cat, peer, on_msg, on_drop=on_drop)
+
+    def read(self, slot: Hashable, tick: int, model: type[M], rnd: int = 10**9) -> M | None:
+        """The newest message of `slot` with (tick, round) <= (tick, rnd) (`model` is what
+        the slot's subscription decodes)."""
+        return cast("M | None", self.rt.mailbox.latest_at_most(slot, tick, rnd))
+
+
+class PoseInbox:
+    """The robot's own camera poses: the newest one (by image stamp; the start pose until
+    the first arrives), the pose events of the control loop, and the State sent once per
+    tick, from the Zenoh callback when the pose arrives."""
+
+    def __init__(self, rt: RuntimePort, params: RobotParams, ports: RobotPorts) -> None:
+        self.rt = rt
+        self.params = params
+        self.ports = ports
+        x0, y0, phi0 = params.start
+        self.last_pose = Pose(seq=0, stamp=0.0, tick=-1, sender="scenario", robot=params.id,
+                              x=x0, y=y0, phi=phi0)
+        self._lock = threading.Lock()
+        self._state_tick = -1  # newest tick whose State was published (under _lock)
+        self._state_closed = False  # set before the final metrics: nothing sent after them
+        # the pose callback publishes State only while the control loop runs: a restarted
+        # process gets poses before its Control(start), and a State then would tell the
+        # neighbours it is back before it acts (they would stop holding too early)
+        self.state_open = False
+
+    def on_pose(self, msg: Pose) -> None:
+        t_recv = time.perf_counter()
+        with self._lock:
+            if msg.stamp >= self.last_pose.stamp:
+                self.last_pose = msg
+        # The neighbours wait for our state of this tick: publish it right here, in the
+        # Zenoh callback thread, instead of after waking the control thread (one context
+        # switch less on the lockstep critical path).
+        if self.state_open:
+            self.publish_state(msg)
+        self.rt.mailbox.push_event((msg, t_recv))
+
+    def on_pose_lost(self, msg: Pose) -> None:
+        # A pose dropped (or delayed) by a fault: the tick still happens, with older data.
+        self.rt.mailbox.push_event((PoseMissed(msg.tick, msg.stamp), time.perf_counter()))
+
+    def newest_as(self, tick: int) -> Pose:
+        """The newest pose held, re-ticked to `tick` (its stamp tells its age)."""
+        with self._lock:
+            return self.last_pose.model_copy(update={"tick": tick})
+
+    def publish_state(self, pose: Pose) -> None:
+        """Publish State (and, in the all_pairs baseline, AllPairsState) for pose.tick once:
+        from the pose callback, or from the control thread when the pose of the tick was
+        lost (then `pose` is the newest one held, re-ticked). Older ticks are never sent."""
+        with self._lock:
+            k = pose.tick
+            if k <= self._state_tick or self._state_closed:
+                return
+            self._state_tick = k
+            p = lookahead_point((pose.x, pose.y, pose.phi), self.params.lookahead_m)
+            hdr = Header(stamp=pose.stamp, tick=k, sender=self.rt.name)
+            st = self.ports.state
+            st.put(State(seq=st.next_seq(), robot=self.params.id, point=(p[0], p[1]), **hdr))
+            ap = self.ports.ap
+            if self.params.all_pairs and ap is not None:
+                ap.put(AllPairsState(seq=ap.next_seq(), robot=self.params.id,
+                                     group=self.params.group.id, point=(p[0], p[1]), **hdr))
+
+    def close(self) -> None:
+        """No State from the pose callback after this (waits for one in flight), so the
+        final metrics count every message this robot sends."""
+        with self._lock:
+            self._state_closed = True

@@ -1,0 +1,519 @@
+"""The control loop of one robot (docs/DESIGN.md), moving messages through its ports.
+
+A tick (`Robot.step`): gather the inputs (State out, the other groups' ellipses and the
+dissemination, consensus rounds, neighbours' points, the trust decision), plan the tick
+with `plan_tick` (pure: nominal input, deadlock nudge, safety filter, unicycle map,
+limits), then publish the command and telemetry. Collaborators: `RobotPorts` and
+`PoseInbox` (publishers, subscriptions, State), `PeerWatch` (liveliness, waits, data
+ages, trust), `ConsensusState`, `Leadership` (LeaderRole and re-election)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Hashable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.cbf import QPWorkspace, safe_input
+from agents.consensus_state import ConsensusState, dissemination_references
+from agents.control import (
+    deadlock_nudge,
+    nominal_input,
+    unicycle_from_point_velocity,
+    update_still_timer,
+)
+from agents.leadership import Leadership
+from agents.params import EllipseSpec, RobotParams
+from agents.peers import PeerWatch
+from agents.ports import (
+    Header,
+    PoseEvent,
+    PoseInbox,
+    PoseMissed,
+    PublisherPort,
+    RobotPorts,
+    RuntimePort,
+)
+from agents.trust import POSE, ellipse_source, enlarge_ellipse, neighbour_source
+from fleet.geometry import lookahead_point
+from fleet.scenario import Scenario
+from fleet.wire.keys import Category
+from fleet.wire.messages import (
+    AllPairsState,
+    Command,
+    Consensus,
+    Dissemination,
+    Ellipse,
+    EllipseState,
+    Pose,
+    State,
+    Telemetry,
+)
+from leader.role import unpack
+
+FloatArray = NDArray[np.float64]
+Rate = tuple[tuple[float, float], float]  # centre velocity [m/s], theta rate [rad/s]
+
+
+def scale_to_limits(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:
+    """Scale (v [m/s], omega [rad/s]) by one factor so |v| <= v_max and |omega| <= omega_max.
+
+    Scaling both keeps the look-ahead point's velocity direction, so the scaled input is
+    c * u with c in [0, 1]: a convex combination of the safe u and the always-safe 0, hence
+    still satisfies every CBF row (clipping each separately would not)."""
+    c = 1.0
+    if abs(v) > v_max:
+        c = min(c, v_max / abs(v))
+    if abs(omega) > omega_max:
+        c = min(c, omega_max / abs(omega))
+    return v * c, omega * c
+
+
+class SolveResult(Protocol):
+    """What the robot reads of `agents.cbf.safe_input`'s result."""
+
+    @property
+    def u(self) -> FloatArray: ...
+
+    @property
+    def status(self) -> str: ...
+
+    @property
+    def slack(self) -> float: ...
+
+    @property
+    def solve_time_s(self) -> float: ...
+
+    @property
+    def h(self) -> Mapping[str, FloatArray]: ...
+
+
+@dataclass(frozen=True)
+class TickInputs:
+    """Everything a tick's command depends on. point: (2,) [m] own look-ahead point; phi:
+    heading [rad] of the pose acted on; hold: the trust policy asks for u = 0; neighbours:
+    (point (2,) [m], desired distance [m]); ellipses / rates: the other groups (or robots
+    of the all_pairs baseline) and their rates for the `moving` rule."""
+
+    point: FloatArray
+    phi: float
+    hold: bool
+    neighbours: list[tuple[FloatArray, float]]
+    ellipses: list[EllipseSpec]
+    rates: list[Rate]
+
+
+@dataclass(frozen=True)
+class Motion:
+    """Deadlock bookkeeping carried across ticks: the last commanded point speed [m/s] and
+    how long [s] it has been below the deadlock threshold."""
+
+    speed: float = 1.0
+    still_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class TickPlan:
+    """The tick's decision: the point (2,) [m] it acts from, u_nominal (2,) [m/s] after any
+    nudge, the filter's result, the safe u (2,) [m/s] and the unicycle command (v [m/s],
+    omega [rad/s])."""
+
+    point: FloatArray
+    u_nominal: FloatArray
+    nudged: bool
+    result: SolveResult
+    u: FloatArray
+    v: float
+    omega: float
+    hold: bool
+
+
+def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
+              solver: QPWorkspace) -> TickPlan:
+    """Nominal input (14) (+ deadlock nudge), safety filter QP (12), map (13) and one scale
+    factor for the unicycle limits. Pure but for the solver's workspace."""
+    sc = params.sc
+    ctl = sc.controller
+    p = inputs.point
+    u_nom = nominal_input(p, params.goal, ctl.kp, ctl.speed_limit)
+    nudged = False
+    if ctl.deadlock_resolution:
+        u_nom2 = deadlock_nudge(
+            u_nom, p, params.goal, speed=motion.speed, still_s=motion.still_s,
+            speed_threshold=ctl.deadlock_speed_m_s, time_threshold=ctl.deadlock_time_s,
+            goal_tolerance=sc.goal_tolerance_m, speed_limit=ctl.speed_limit,
+        )
+        nudged = not np.array_equal(u_nom2, u_nom)
+        u_nom = u_nom2
+    gains = sc.gains
+    # Holding aims at u = 0 (feasible inside the safe set under the static rule, and it
+    # keeps a stale edge rigid: trust.py) but still goes through the filter: when an
+    # approaching ellipse (the `moving` rule) or a boundary makes standing still unsafe,
+    # the robot takes the smallest safe input instead of waiting to be run into.
+    res = safe_input(
+        p, np.zeros(2) if inputs.hold else u_nom,
+        neighbours=inputs.neighbours,
+        epsilon=params.group.epsilon,
+        obstacles=params.obstacles,
+        ellipses=inputs.ellipses,
+        gamma_formation=gains.formation.gamma,
+        gamma_obstacle=gains.obstacle.gamma,
+        gamma_group=(gains.robot if params.all_pairs else gains.group).gamma,
+        power=params.power,
+        u_box=ctl.u_box,
+        ellipse_rates=inputs.rates if ctl.group_avoidance == "moving" else None,
+        obstacle_ellipses=params.obstacle_ellipses,
+        field=params.field,
+        gamma_field=gains.boundary.gamma,
+        field_margin=sc.field.margin_m,
+        solver=solver,
+    )
+    u = np.asarray(res.u)
+    v, w = unicycle_from_point_velocity(u, inputs.phi, sc.robot.lookahead_m)
+    v, w = scale_to_limits(v, w, sc.robot.v_max, sc.robot.omega_max)
+    return TickPlan(point=p, u_nominal=u_nom, nudged=nudged, result=res, u=u, v=v, omega=w,
+                    hold=inputs.hold)
+
+
+def next_motion(motion: Motion, plan: TickPlan, params: RobotParams) -> Motion:
+    """Holding is not a deadlock: the still timer only runs while the QP decides."""
+    if plan.hold:
+        return motion
+    speed = float(math.hypot(plan.u[0], plan.u[1]))
+    return Motion(speed=speed, still_s=update_still_timer(
+        motion.still_s, speed, params.dt, params.sc.controller.deadlock_speed_m_s))
+
+
+@dataclass
+class Stats:
+    solve_us: list[float] = field(default_factory=list)
+    latency_ms: list[float] = field(default_factory=list)
+    solves: int = 0
+    relaxed: int = 0
+    stopped: int = 0
+    ticks: int = 0
+    max_slack: float = 0.0
+    nudges: int = 0
+    held: int = 0
+
+    def account(self, res: SolveResult) -> None:
+        self.ticks += 1
+        self.solves += 1
+        self.solve_us.append(float(res.solve_time_s) * 1e6)
+        if res.status == "relaxed":
+            self.relaxed += 1
+            self.max_slack = max(self.max_slack, float(res.slack))
+        elif res.status == "stopped":
+            self.stopped += 1
+
+
+@dataclass(frozen=True)
+class RobotMetrics:
+    """The robot's part of its ProcessMetrics (`ProcessRuntime.publish_metrics`)."""
+
+    samples: dict[str, list[float]]
+    counters: dict[str, int]
+    extra: dict[str, Any]
+
+
+class Robot:
+    """The control loop of one robot. Built once, `declare()`d, then `run()` until stopped
+    (or driven tick by tick with `step`, as the unit tests do through fleet.testing)."""
+
+    def __init__(self, rt: RuntimePort, scenario: Scenario, robot_id: str) -> None:
+        self.rt = rt
+        self.sc = scenario
+        self.id = robot_id
+        self.params = RobotParams.from_scenario(scenario, robot_id)
+        self.group = self.params.group
+        self.lockstep = rt.config.mode == "lockstep"
+        self.dt = self.params.dt
+        self.ports = RobotPorts(rt, self.params)
+        self.poses = PoseInbox(rt, self.params, self.ports)
+        self.peers = PeerWatch(rt, self.params)
+        self.lead = Leadership(self.params)
+        self.cons = ConsensusState()
+        self.qp = QPWorkspace()
+        self.stats = Stats()
+        self.motion = Motion()
+        self.known: dict[str, EllipseState] = {}
+        self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
+        self._now_s = 0.0  # simulated time of the tick being processed [s]
+        # Telemetry only feeds observers (the recorder): decided once, at start, from whether
+        # any subscriber matches (declarations reach us before Control(start), so the same
+        # configuration always gives the same traffic).
+        self.telemetry_on = True
+
+    # -- set-up ---------------------------------------------------------------------------
+    def declare(self) -> list[PublisherPort]:
+        """Declare every publisher and subscriber; returns the publishers that must match a
+        subscriber before the robot is ready."""
+        return self.ports.declare(self.lead.path, self.lead.is_leader, self.poses,
+                                  self.peers.watch)
+
+    def close_states(self) -> None:
+        """No State from the pose callback after this (waits for one in flight), so the
+        final metrics count every message this robot sends."""
+        self.poses.close()
+
+    @property
+    def is_leader(self) -> bool:
+        return self.lead.is_leader
+
+    # -- helpers of a tick ----------------------------------------------------------------
+    def _wait(self, slots: dict[Hashable, str], tick: int, rnd: int, deadline: float,
+              cat: Category) -> list[Hashable]:
+        return self.peers.wait(slots, tick, rnd, deadline, cat, self._now_s)
+
+    def _deadline(self) -> float:
+        if self.lockstep:
+            return time.monotonic() + self.rt.config.lockstep_timeout_s
+        # realtime: at most half a control period of wall time for all waits of a tick
+        return time.monotonic() + 0.5 * self.dt / self.rt.config.rate_factor
+
+    def _supervise(self, k: int, now: float) -> None:
+        """Re-elect leaders when the set of dead robots changed (docs/FAILURES.md)."""
+        if self.lead.update(self.peers.dead_now(), k, now, self.known.values()):
+            self.ports.lead_subscriptions()
+        for g in self.params.others:
+            if self.lead.leaders.get(g.id) is None:
+                # every robot of g is dead, hence braked by the plant: its last ellipse stays
+                # valid (a margin of one control period of motion)
+                self.peers.ages.seen(ellipse_source(g.id),
+                                     now - self.peers.limits.expected_ellipse_age_s - self.dt)
+
+    def _leader_knowledge(self, k: int, hdr: Header, deadline: float) -> None:
+        """Leader: the other leaders' ellipses of tick k-1, then the direct dissemination."""
+        role, prm, lead = self.lead.role, self.params, self.lead
+        if role is None:
+            return
+        if k >= 1 and prm.others:
+            slots: dict[Hashable, str] = {
+                ("ell", g.id): str(lead.leaders[g.id]) for g in prm.others
+                if lead.settled(g.id, k) and lead.settled(prm.group.id, k)
+            }
+            self._wait(slots, k - 1, 0, deadline, Category.ELLIPSE)
+            for g in prm.others:
+                m = self.ports.read(("ell", g.id), k - 1, Ellipse)
+                if m is not None:
+                    role.receive(m.ellipse, m.tick)
+        self.known = dict(role.known)
+        for ke in self.known.values():
+            self.peers.ages.seen(ellipse_source(ke.group),
+                                 ke.stamp if ke.stamp is not None else 0.0)
+        dp = self.ports.dis
+        if dp is not None and lead.path == "direct":
+            dp.put(Dissemination(seq=dp.next_seq(), group=prm.group.id,
+                                 ellipses=list(self.known.values()), **hdr))
+
+    def _member_knowledge(self, k: int, deadline: float) -> None:
+        """Member on the direct path: the leader's dissemination of this tick."""
+        gid = self.group.id
+        if self.lead.settled(gid, k):
+            self._wait({("dis",): str(self.lead.leaders[gid])}, k, 0, deadline,
+                       Category.DISSEMINATION)
+        m = self.ports.read(("dis",), k, Dissemination)
+        if m is not None:
+            self.known = {es.group: es for es in m.ellipses}
+            for es in m.ellipses:
+                self.peers.ages.seen(ellipse_source(es.group),
+                                     es.stamp if es.stamp is not None else m.stamp)
+
+    def _consensus(self, k: int, p: FloatArray, hdr: Header, deadline: float) -> FloatArray:
+        """Dynamic average consensus of the centroid (and, on the consensus dissemination
+        path, of the other groups' packed ellipses): reference step, then R rounds."""
+        prm = self.params
+        r_z: dict[str, FloatArray] = {}
+        if self.lead.path == "consensus" and not prm.all_pairs:
+            r_z = dissemination_references([g.id for g in prm.others], self.known,
+                                           self.lead.is_leader, prm.n_k)
+        x_c = self.cons.start_tick(p, r_z, self.peers.take_reset())
+        if not prm.neigh_ids or not prm.needs_consensus:
+            return x_c
+        cp = self.ports.cons
+        slots: dict[Hashable, str] = {("cons", n): n for n in prm.neigh_ids}
+        for rnd in range(prm.rounds):
+            centroid, zeta = self.cons.message_fields()
+            cp.put(Consensus(seq=cp.next_seq(), robot=self.id, round=rnd, centroid=centroid,
+                             zeta=zeta, **hdr))
+            self._wait(slots, k, rnd, deadline, Category.CONSENSUS)
+            heard = [(self.ports.read(("cons", nid), k, Consensus, rnd), nid in self.peers.dead)
+                     for nid in prm.neigh_ids]
+            xs_c, xs_z = self.cons.neighbour_values(heard)
+            x_c = self.cons.mix(xs_c, xs_z, prm.weights)
+        return x_c
+
+    def _disseminated(self) -> None:
+        """Member on the consensus path: the other groups' ellipses from the estimates."""
+        self.known = {}
+        for g in self.params.others:
+            e = unpack(g.id, self.cons.x_z[g.id], float(g.ellipse.a or 0),
+                       float(g.ellipse.b or 0))
+            if e is not None:
+                self.known[g.id] = e
+                self.peers.ages.seen(ellipse_source(g.id), e.stamp or 0.0)
+
+    def _neighbour_points(self, k: int, deadline: float) -> list[tuple[FloatArray, float]]:
+        neighbours: list[tuple[FloatArray, float]] = []
+        prm = self.params
+        if prm.neigh_ids:
+            self._wait({("state", n): n for n in prm.neigh_ids}, k, 0, deadline,
+                       Category.STATE)
+            for nid, dist in prm.neigh:
+                m = self.ports.read(("state", nid), k, State)
+                if m is not None:
+                    neighbours.append((np.asarray(m.point), dist))
+                    self.peers.ages.seen(neighbour_source(nid), m.stamp)
+        return neighbours
+
+    def _inter_group(self, k: int, deadline: float) -> tuple[list[EllipseSpec], list[Rate]]:
+        """The other groups as ellipses (leader scheme) or every other robot as a circle
+        (all_pairs baseline), with their rates for the `moving` rule."""
+        ellipses: list[EllipseSpec] = []
+        rates: list[Rate] = []
+        if self.params.all_pairs:
+            slots: dict[Hashable, str] = {
+                ("ap", r.id): r.id for g in self.params.others for r in g.robots
+            }
+            if slots:
+                self._wait(slots, k, 0, deadline, Category.ALL_PAIRS)
+            rad = self.sc.controller.robot_avoid_radius_m
+            for slot in slots:
+                m = self.ports.read(slot, k, AllPairsState)
+                if m is None:
+                    continue
+                ellipses.append(((m.point[0], m.point[1]), rad, rad, 0.0))
+                rates.append(self._point_rate(slot, m))
+            return ellipses, rates
+        for e in self.known.values():
+            # aged ellipses grown by speed bound x excess age (agents/trust.py)
+            ellipses.append(enlarge_ellipse(e.centre, e.a, e.b, e.theta,
+                                            self.peers.margins.get(e.group, 0.0)))
+            rates.append((e.centre_velocity, e.theta_rate))
+        return ellipses, rates
+
+    def _point_rate(self, slot: Hashable, m: AllPairsState) -> Rate:
+        """Velocity of another robot's point from its last two states (baseline `moving`)."""
+        prev = self._ap_prev.get(slot)
+        self._ap_prev[slot] = (m.stamp, m.point)
+        if prev is None or m.stamp <= prev[0]:
+            return ((0.0, 0.0), 0.0)
+        dt = m.stamp - prev[0]
+        return (((m.point[0] - prev[1][0]) / dt, (m.point[1] - prev[1][1]) / dt), 0.0)
+
+    # -- one control tick -----------------------------------------------------------------
+    def gather(self, pose: Pose) -> TickInputs:
+        """Steps 1-5 of a tick: State out, inter-group knowledge (ellipses of tick k-1,
+        dissemination), consensus, neighbours' points, the leader's own ellipse, trust."""
+        k, t = pose.tick, pose.stamp
+        now = k * self.dt
+        self.peers.ages.seen(POSE, t)
+        self._supervise(k, now)
+        deadline = self._deadline()
+        p = lookahead_point((pose.x, pose.y, pose.phi), self.sc.robot.lookahead_m)
+        hdr = Header(stamp=t, tick=k, sender=self.rt.name)
+        self.poses.publish_state(pose)  # no-op when the pose callback already sent it
+        prm, lead = self.params, self.lead
+        if lead.role is not None:
+            self._leader_knowledge(k, hdr, deadline)
+        elif lead.path == "direct" and prm.others and not prm.all_pairs:
+            self._member_knowledge(k, deadline)
+        centroid = self._consensus(k, p, hdr, deadline)
+        if lead.path == "consensus" and not lead.is_leader and not prm.all_pairs:
+            self._disseminated()
+        neighbours = self._neighbour_points(k, deadline)
+        ep = self.ports.ell
+        if lead.role is not None and ep is not None:
+            own = lead.role.own_ellipse(t, p, centroid)
+            ep.put(Ellipse(seq=ep.next_seq(), ellipse=own, **hdr))
+        # trust policy (agents/trust.py): hold on stale data, enlarge aged ellipses
+        decision = self.peers.trust(now)
+        ellipses, rates = self._inter_group(k, deadline)
+        return TickInputs(point=p, phi=pose.phi, hold=decision.hold, neighbours=neighbours,
+                          ellipses=ellipses, rates=rates)
+
+    def step(self, pose: Pose, t_recv: float) -> None:
+        """One control tick for `pose` (received at perf_counter time t_recv [s]): gather
+        the inputs, plan, publish the command (and telemetry)."""
+        inputs = self.gather(pose)
+        plan = plan_tick(self.params, inputs, self.motion, self.qp)
+        self.publish(plan, Header(stamp=pose.stamp, tick=pose.tick, sender=self.rt.name),
+                     t_recv)
+
+    def publish(self, plan: TickPlan, hdr: Header, t_recv: float) -> None:
+        """Command, bookkeeping and telemetry of a planned tick."""
+        cp = self.ports.cmd
+        cp.put(Command(seq=cp.next_seq(), robot=self.id, v=plan.v, omega=plan.omega, **hdr))
+        self.stats.latency_ms.append((time.perf_counter() - t_recv) * 1e3)
+        if plan.nudged:
+            self.stats.nudges += 1
+        res = plan.result
+        self.stats.account(res)
+        if plan.hold:
+            self.stats.held += 1
+        self.motion = next_motion(self.motion, plan, self.params)
+        k = hdr["tick"]
+        if self.telemetry_on:
+            u, u_nom = plan.u, plan.u_nominal
+            tp = self.ports.tel
+            tp.put(Telemetry(
+                seq=tp.next_seq(), robot=self.id, status=res.status,
+                u=(float(u[0]), float(u[1])),
+                u_nominal=(float(u_nom[0]), float(u_nom[1])),
+                slack=float(res.slack),
+                h={k2: [float(x) for x in v2] for k2, v2 in res.h.items()},
+                solve_time_us=res.solve_time_s * 1e6,
+                point=(plan.point[0], plan.point[1]), holding=plan.hold, **hdr,
+            ))
+        self.rt.mailbox.forget_before(k - 2)
+
+    # -- main loop ------------------------------------------------------------------------
+    def run(self) -> None:
+        last_tick = -1
+        mb = self.rt.mailbox
+        self.poses.state_open = True
+        while not self.rt.stopping:
+            events = mb.wait_event(0.5, abort=lambda: self.rt.stopping)
+            poses: list[PoseEvent] = [
+                e for e in events if isinstance(e, tuple) and isinstance(e[0], Pose | PoseMissed)
+            ]
+            fresh = [e for e in poses if e[0].tick > last_tick]
+            if not fresh:
+                continue
+            # lockstep: the plant waits for us, so there is exactly one new tick; realtime:
+            # act on the newest pose only, stale ones are worthless.
+            # (after a freeze, SIGSTOP then SIGCONT, lockstep too: catch up on the newest)
+            todo: Sequence[PoseEvent] = fresh[-1:]
+            for ev, t_recv in todo:
+                if ev.tick <= last_tick or self.rt.stopping:
+                    continue
+                self.handle(ev, t_recv)
+                last_tick = ev.tick
+
+    def handle(self, ev: Pose | PoseMissed, t_recv: float) -> None:
+        """Act on one pose event of the loop: tick ev.tick, with the pose, or with the
+        newest pose held when the tick's pose was lost (its stamp tells its age)."""
+        # delayed messages due by this tick's simulated time reach the mailbox first
+        self._now_s = ev.tick * self.dt
+        self.rt.node.release_due(self._now_s)
+        pose = self.poses.newest_as(ev.tick) if isinstance(ev, PoseMissed) else ev
+        self.step(pose, t_recv)
+
+    def metrics(self) -> RobotMetrics:
+        s = self.stats
+        return RobotMetrics(
+            samples={"qp_solve_us": s.solve_us, "control_latency_ms": s.latency_ms},
+            counters={
+                "qp_solves": s.solves, "qp_relaxed": s.relaxed, "qp_stopped": s.stopped,
+                "ticks": s.ticks, "deadlock_nudges": s.nudges, "hold_ticks": s.held,
+            },
+            extra={"max_slack": s.max_slack, "leader": self.lead.is_leader,
+                   "trust": {**self.peers.ages.summary(),
+                             "max_age_limit_s": self.peers.limits.max_age_s},
+                   "leader_changes": self.lead.changes,
+                   "group": self.group.id, "dissemination": self.lead.path},
+        )
