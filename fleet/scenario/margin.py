@@ -1,11 +1,13 @@
 """The smallest ellipse around discs: how a group's `ellipse.margin` becomes semi-axes a, b
-(docs/SCENARIO.md, "Ellipse rule"). Pure numpy."""
+(docs/SCENARIO.md, "Ellipse rule"). Pure numpy; h of eq. (7) from fleet.geometry."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from fleet.geometry import ellipse_h
 
 
 def ellipse_from_margin(uv: np.ndarray, margin: float, sides: int = 64) -> tuple[float, float]:
@@ -54,4 +56,4 @@ def _discs_inside(uv: np.ndarray, r: float, a: float, b: float, samples: int = 9
     ang = np.linspace(0.0, 2 * math.pi, samples, endpoint=False)
     u = uv[:, 0:1] + r * np.cos(ang)[None, :]
     v = uv[:, 1:2] + r * np.sin(ang)[None, :]
-    return bool(((u / a) ** 2 + (v / b) ** 2 <= 1.0 + 1e-9).all())
+    return bool((ellipse_h(u, v, a, b, 0.0) <= 1e-9).all())  # (u, v): ellipse frame

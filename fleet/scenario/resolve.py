@@ -312,15 +312,18 @@ def _check_axes(s: _Shape, uv: FloatArray, axes: tuple[float, float],
         raise fail(
             f"{gp}.ellipse.b", f"a single robot has no orientation: must equal a = {ax!r}", bx
         )
-    for i, (u, v) in enumerate(uv):
-        if (u / ax) ** 2 + (v / bx) ** 2 > 1.0 + 1e-12:
-            raise fail(
-                f"{gp}.ellipse",
-                f"a = {ax!r}, b = {bx!r} does not enclose robot "
-                f"{s.ids[i]!r} of the start shape (centroid-frame point "
-                f"({u:.4g}, {v:.4g}))",
-                show=False,
-            )
+    # uv is already in the ellipse frame: h of eq. (7) with theta = 0
+    outside = np.flatnonzero(ellipse_h(uv[:, 0], uv[:, 1], ax, bx, 0.0) > 1e-12)
+    if outside.size:
+        i = int(outside[0])
+        u, v = uv[i]
+        raise fail(
+            f"{gp}.ellipse",
+            f"a = {ax!r}, b = {bx!r} does not enclose robot "
+            f"{s.ids[i]!r} of the start shape (centroid-frame point "
+            f"({u:.4g}, {v:.4g}))",
+            show=False,
+        )
 
 
 def _resolve_goals(s: _Shape, centroid: FloatArray, distances: Sequence[float]) -> list[Vec2]:
