@@ -12,9 +12,9 @@ Policy (why: docs/FAILURES.md):
   speed_bound * excess age (times a shape factor, `enlarge_ellipse`): a robot of that group
   moved at most that far.
 - any source older than max_age_s: the robot holds (the filter is asked for u = 0, so
-  it stands still unless standing still is unsafe: agents/process.py). u = 0 is feasible inside the
-  safe set (agents/cbf.py), and it keeps every edge whose data is stale at either end
-  rigid: both ends of a stale edge hold, or the end that holds is seen fresh by the other,
+  it stands still unless standing still is unsafe: agents/robot.py). u = 0 is feasible
+  inside the safe set (agents/cbf.py), and it keeps every edge whose data is stale at either
+  end rigid: both ends of a stale edge hold, or the end that holds is seen fresh by the other,
   whose CBF then works on exact data.
 - it resumes on the first tick at which every source is trusted again.
 """
@@ -52,7 +52,7 @@ def point_speed_bound(
 ) -> float:
     """Largest speed [m/s] of a look-ahead point: |p_dot|^2 = v^2 + (l omega)^2 under the
     unicycle limits, and |u| <= sqrt(2) u_box when the QP has a box (the command is a scaled
-    copy of u, agents/process.scale_to_limits)."""
+    copy of u, agents/robot.scale_to_limits)."""
     s = math.hypot(v_max, lookahead_m * omega_max)
     if u_box is not None:
         s = min(s, math.sqrt(2.0) * u_box)
@@ -149,21 +149,10 @@ class DataAges:
             self.newest.setdefault(s, 0.0)
             self.max_age.setdefault(s, 0.0)
 
-    def add_source(self, source: str) -> None:
-        """Start tracking a source (e.g. a group's ellipse after becoming leader)."""
-        if source not in self.sources:
-            self.sources = (*self.sources, source)
-            self.newest.setdefault(source, 0.0)
-            self.max_age.setdefault(source, 0.0)
-
     def seen(self, source: str, stamp: float) -> None:
         """Data of `source` referring to time `stamp` [s] was used; keeps the newest."""
         if stamp > self.newest.get(source, -math.inf):
             self.newest[source] = stamp
-
-    def reset(self, source: str, now: float) -> None:
-        """Forget a source's history (a peer restarted): it counts as heard at `now`."""
-        self.newest[source] = now
 
     def ages(self, now: float) -> dict[str, float]:
         """Age [s] of every source at `now` [s] (no bookkeeping: see `record`)."""

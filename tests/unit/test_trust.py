@@ -125,12 +125,23 @@ def test_enlarged_ellipse_contains_the_parallel_body(
 
 
 def test_inputs_not_mutated() -> None:
-    ages_in = {POSE: 0.2}
+    ages_in = {POSE: 0.2, ellipse_source("g2"): 0.3}
     decide(ages_in, LIM)
-    assert ages_in == {POSE: 0.2}
-    arr = np.array([1.0, 2.0])
-    enlarge_ellipse((float(arr[0]), float(arr[1])), 1.0, 0.5, 0.0, 0.1)
-    np.testing.assert_array_equal(arr, [1.0, 2.0])
+    assert ages_in == {POSE: 0.2, ellipse_source("g2"): 0.3}
+    booked = {POSE: 0.4}
+    DataAges([POSE]).record(booked, True, 0.05)
+    assert booked == {POSE: 0.4}
+    # the caller's shape array reaches the rigidity test without a copy: read-only, any
+    # write on the way raises, and it comes back equal
+    from agents.trust import rigid_without
+
+    ids = ["r1", "r2", "r3", "r4"]
+    shape = np.array([[0.5, -0.25], [0.5, 0.25], [-0.5, 0.25], [-0.5, -0.25]])
+    before = shape.copy()
+    shape.setflags(write=False)
+    k4 = [(a, b) for i, a in enumerate(ids) for b in ids[i + 1:]]
+    assert rigid_without(ids, k4, shape, [("r1", "r2")])
+    np.testing.assert_array_equal(shape, before)
 
 
 def test_rigid_without_known_answers() -> None:
