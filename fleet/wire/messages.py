@@ -8,7 +8,7 @@ are in the world frame [m], headings and angles [rad] counter-clockwise from +x.
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, Literal, TypedDict, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -16,6 +16,16 @@ from fleet.errors import TransportError
 
 Vec2 = tuple[float, float]
 NonNeg = Annotated[int, Field(ge=0)]
+
+
+class Header(TypedDict):
+    """The header fields a process fills once per tick, for every message it publishes in
+    it (all but the per-publisher `seq`): `Command(seq=pub.next_seq(), ..., **hdr)` with
+    `hdr: Header` is type-checked field by field, unlike a dict[str, Any]."""
+
+    stamp: float
+    tick: int
+    sender: str
 
 
 class Message(BaseModel):
@@ -100,8 +110,9 @@ class Consensus(Message):
     """One round of dynamic average consensus between graph neighbours.
 
     centroid: this robot's estimate of its formation's centroid [m];
-    zeta: dissemination estimates, group id -> [cx, cy, theta, vcx, vcy, theta_rate]
-    (only in the consensus dissemination path; empty otherwise)."""
+    zeta: dissemination estimates, group id -> the 8-vector of `leader.role.pack`,
+    n_k-scaled at the leader: [1, cx, cy, theta, vcx, vcy, theta_rate, stamp] (only in the
+    consensus dissemination path; empty otherwise)."""
 
     robot: str
     round: NonNeg

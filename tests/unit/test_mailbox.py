@@ -5,7 +5,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-from fleet.net import Mailbox
+from fleet.net import Mailbox, Slot
 from fleet.wire.messages import State
 
 
@@ -95,3 +95,47 @@ def test_notify_wakes_a_waiter_for_its_abort_check() -> None:
     th.join(5.0)
     assert not th.is_alive()
     assert out["missing"] == ["a"]
+
+
+def test_typed_slots_keep_their_messages_apart_and_order_by_tick_and_round() -> None:
+    mb = Mailbox()
+    r2 = Slot(State, "state", "r2")
+    r3 = Slot(State, "state", "r3")
+    assert mb.latest(r2) is None
+    mb.put(r2, _state(4, "r2"))
+    mb.put(r2, _state(2, "r2"))  # late: not the latest, but kept for its tick
+    mb.put(r3, _state(1, "r3"))
+    latest = mb.latest(r2)
+    assert latest is not None and latest.tick == 4 and latest.point == (0.0, 0.0)
+    got = mb.get(r2, 2)
+    assert got is not None and got.tick == 2
+    assert mb.get(r2, 3) is None
+    at_most = mb.latest_at_most(r2, 3)
+    assert at_most is not None and at_most.tick == 2
+    assert mb.latest_at_most(r3, 0) is None
+    # a Slot is a tuple: equal slots built apart are the same slot
+    assert mb.latest(Slot(State, "state", "r3")) is mb.latest(r3)
+    assert mb.wait_settled([r2, r3], 1, timeout_s=0.01) == [r2]
+
+
+def test_events_are_queued_in_order_and_popped_once() -> None:
+    mb = Mailbox()
+    mb.push_event("a")
+    mb.push_event(("b", 1.0))
+    assert mb.wait_event(1.0) == ["a", ("b", 1.0)]
+    assert mb.wait_event(0.01) == []
+    assert mb.wait_event(10.0, abort=lambda: True) == []
+
+
+def test_forget_before_drops_old_ticks_but_keeps_the_latest() -> None:
+    mb = Mailbox()
+    slot = Slot(State, "state", "r1")
+    for k in range(5):
+        mb.put(slot, _state(k, "r1"))
+    mb.forget_before(3)
+    assert mb.get(slot, 2) is None
+    assert mb.get(slot, 3) is not None
+    latest = mb.latest(slot)
+    assert latest is not None and latest.tick == 4
+    # an entry forgotten is no longer settled: a wait for it times out
+    assert mb.wait_settled([slot], 1, timeout_s=0.01) == [slot]
