@@ -12,7 +12,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pytest
@@ -202,8 +202,8 @@ class Harness:
         self.control("start")
         return up
 
-    def control(self, command: str) -> None:
-        self.ctl.put(encode(Control(seq=0, stamp=0.0, sender="orchestrator", command=command)))  # type: ignore[arg-type]
+    def control(self, command: Literal["start", "stop"]) -> None:
+        self.ctl.put(encode(Control(seq=0, stamp=0.0, sender="orchestrator", command=command)))
 
     def wait_final(self, timeout_s: float = 15.0) -> Truth:
         assert self.wait_for(lambda: bool(self.truths) and self.truths[-1].final, timeout_s)

@@ -13,6 +13,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import jsonschema
 import pytest
@@ -286,7 +287,8 @@ def test_discard_intake_receives_everything_and_records_nothing(
     proc, path = _start_recorder(router, children, tmp_path, scenario, run,
                                  ("--intake", "discard"))
     probe = router.session.declare_publisher(keys.truth())
-    assert probe.matching_status.matching, "the discarding recorder is not subscribed"
+    status: Any = probe.matching_status  # typed bool by the stubs, a MatchingStatus at run time
+    assert status.matching, "the discarding recorder is not subscribed"
     probe.undeclare()
     _, metrics = _feed_and_stop(router, proc, scenario, keys, 50)
     rec = read_recording(path)

@@ -156,3 +156,18 @@ def test_ellipse_outline_points_lie_on_the_ellipse() -> None:
 
     for x, y in foxglove.ellipse_outline(0.3, -0.2, 0.6, 0.4, 0.7, n=16):
         assert abs(ellipse_h(x - 0.3, y + 0.2, 0.6, 0.4, 0.7)) < 1e-12
+
+
+def test_lookahead_points_are_eq_13_and_a_bad_pose_is_drawn_nowhere() -> None:
+    scn = load_scenario(SCENARIOS / "paper_s1.toml")
+    builder = foxglove.SceneBuilder(scn)
+    ell = scn.robot.lookahead_m
+    truth = _truth(scn)
+    pts = builder.lookahead_points(truth)
+    for rid, (x, y, phi) in zip(truth.robots, truth.poses, strict=True):
+        assert pts[rid] == (x + ell * math.cos(phi), y + ell * math.sin(phi))
+    bad = truth.model_copy(update={"poses": [(math.nan, 0.0, 0.0), *truth.poses[1:]]})
+    pts = builder.lookahead_points(bad)
+    assert all(math.isnan(v) for v in pts[truth.robots[0]])
+    assert pts[truth.robots[1]] == builder.lookahead_points(truth)[truth.robots[1]]
+    json.dumps(builder.scene_update(bad, 0))  # still a scene
