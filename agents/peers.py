@@ -69,10 +69,7 @@ class PeerWatch:
         def on_live(sample: Any) -> None:
             self.liveliness(*liveliness_robot(sample))
 
-        node = self.rt.node
-        sub = node.session.liveliness().declare_subscriber(self.rt.keys.alive(process),
-                                                           on_live)
-        node._entities.append(sub)
+        self.rt.node.watch_liveliness(self.rt.keys.alive(process), on_live)
 
     def liveliness(self, rid: str, alive: bool) -> None:
         """Robot `rid`'s liveliness token appeared (alive) or went away."""

@@ -2,21 +2,21 @@
 `fleet.testing.FakeRuntime` can stand in for Zenoh), its publishers and subscriptions, the
 mailbox slots they fill, and the State it sends from the pose callback.
 
-Slots of the mailbox: ("state", id) and ("cons", id) per neighbour, ("ap", id) per robot
-of another group (all_pairs baseline), ("ell", g) per other group (leader), ("dis",) the
-own group's dissemination (direct path, members)."""
+Typed slots of the mailbox (`fleet.net.Slot`): `state_slot(id)` and `cons_slot(id)` per
+neighbour, `ap_slot(id)` per robot of another group (all_pairs baseline), `ell_slot(g)` per
+other group (leader), `DIS_SLOT` the own group's dissemination (direct path, members)."""
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Hashable
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol, TypedDict, TypeVar, cast
+from typing import Any, Protocol, TypeVar
 
 from agents.params import RobotParams
 from fleet.geometry import lookahead_point
-from fleet.net import Mailbox
+from fleet.net import Mailbox, Slot
 from fleet.runtime import ProcessConfig
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import (
@@ -24,6 +24,7 @@ from fleet.wire.messages import (
     Consensus,
     Dissemination,
     Ellipse,
+    Header,
     Message,
     Pose,
     State,
@@ -46,13 +47,7 @@ class PublisherPort(Protocol):
 
 
 class NodePort(Protocol):
-    """What the robot uses of `fleet.net.Node` (the liveliness subscriptions go through
-    `session.liveliness()` and are kept with the node's entities)."""
-
-    _entities: list[Any]
-
-    @property
-    def session(self) -> Any: ...
+    """What the robot uses of `fleet.net.Node`."""
 
     def publisher(self, key: str, category: Category, peer: str = "*") -> PublisherPort: ...
 
@@ -63,6 +58,9 @@ class NodePort(Protocol):
     def release_due(self, now_s: float) -> int: ...
 
     def count_missing(self, category: Category, peer: str, n: int = 1) -> None: ...
+
+    def watch_liveliness(self, key: str, callback: Callable[[Any], None], *,
+                         history: bool = False) -> None: ...
 
 
 class RuntimePort(Protocol):
@@ -87,14 +85,6 @@ class RuntimePort(Protocol):
     def stopping(self) -> bool: ...
 
 
-class Header(TypedDict):
-    """Message header fields of one tick: image time [s], tick, sending process."""
-
-    stamp: float
-    tick: int
-    sender: str
-
-
 @dataclass(frozen=True)
 class PoseMissed:
     """The camera pose of control tick `tick` (image time `stamp` [s]) was dropped or
@@ -105,6 +95,24 @@ class PoseMissed:
 
 
 PoseEvent = tuple[Pose | PoseMissed, float]  # (event, perf_counter time of receipt [s])
+
+DIS_SLOT = Slot(Dissemination, "dis")
+
+
+def state_slot(robot: str) -> Slot[State]:
+    return Slot(State, "state", robot)
+
+
+def cons_slot(robot: str) -> Slot[Consensus]:
+    return Slot(Consensus, "cons", robot)
+
+
+def ap_slot(robot: str) -> Slot[AllPairsState]:
+    return Slot(AllPairsState, "ap", robot)
+
+
+def ell_slot(group: str) -> Slot[Ellipse]:
+    return Slot(Ellipse, "ell", group)
 
 
 class RobotPorts:
@@ -140,10 +148,10 @@ class RobotPorts:
         node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", poses.on_pose,
                        on_drop=poses.on_pose_lost)
         for nid in prm.neigh_ids:
-            self.sub_slot(keys.state(gid, nid), State, Category.STATE, nid, ("state", nid))
+            self.sub_slot(keys.state(gid, nid), state_slot(nid), Category.STATE, nid)
             if prm.needs_consensus:
-                self.sub_slot(keys.consensus(gid, nid), Consensus, Category.CONSENSUS, nid,
-                              ("cons", nid))
+                self.sub_slot(keys.consensus(gid, nid), cons_slot(nid), Category.CONSENSUS,
+                              nid)
         if prm.all_pairs:
             self.ap = node.publisher(keys.all_pairs(gid, rid), Category.ALL_PAIRS,
                                      "other-groups")
@@ -151,8 +159,8 @@ class RobotPorts:
                 must_match.append(self.ap)
             for og in prm.others:
                 for r in og.robots:
-                    self.sub_slot(keys.all_pairs(og.id, r.id), AllPairsState,
-                                  Category.ALL_PAIRS, r.id, ("ap", r.id))
+                    self.sub_slot(keys.all_pairs(og.id, r.id), ap_slot(r.id),
+                                  Category.ALL_PAIRS, r.id)
                     watch(f"robot-{r.id}")
         elif prm.others:
             must_match += self._declare_group_level(path, is_leader, watch)
@@ -179,8 +187,8 @@ class RobotPorts:
                 must_match.append(self.dis)
             self.lead_subscriptions()
         elif path == "direct":
-            self.sub_slot(keys.dissemination(gid), Dissemination, Category.DISSEMINATION,
-                          f"leader:{gid}", ("dis",))
+            self.sub_slot(keys.dissemination(gid), DIS_SLOT, Category.DISSEMINATION,
+                          f"leader:{gid}")
         for og in prm.others:
             for r in og.robots:
                 watch(f"robot-{r.id}")
@@ -192,13 +200,12 @@ class RobotPorts:
             return
         self._leading_subs = True
         for og in self.params.others:
-            self.sub_slot(self.rt.keys.ellipse(og.id), Ellipse, Category.ELLIPSE,
-                          f"leader:{og.id}", ("ell", og.id))
+            self.sub_slot(self.rt.keys.ellipse(og.id), ell_slot(og.id), Category.ELLIPSE,
+                          f"leader:{og.id}")
 
-    def sub_slot(self, key: str, model: type[Message], cat: Category, peer: str,
-                 slot: Hashable) -> None:
-        """Subscribe `key` into mailbox `slot`; a message dropped by a fault settles its
-        (tick, round) so that a lockstep wait does not block on it."""
+    def sub_slot(self, key: str, slot: Slot[Any], cat: Category, peer: str) -> None:
+        """Subscribe `key` (messages of slot.model) into mailbox `slot`; a message dropped
+        by a fault settles its (tick, round) so that a lockstep wait does not block on it."""
         mb = self.rt.mailbox
 
         def on_msg(msg: Message) -> None:
@@ -207,12 +214,11 @@ class RobotPorts:
         def on_drop(msg: Message) -> None:
             mb.settle(slot, msg.tick, getattr(msg, "round", 0))
 
-        self.rt.node.subscribe(key, model, cat, peer, on_msg, on_drop=on_drop)
+        self.rt.node.subscribe(key, slot.model, cat, peer, on_msg, on_drop=on_drop)
 
-    def read(self, slot: Hashable, tick: int, model: type[M], rnd: int = 10**9) -> M | None:
-        """The newest message of `slot` with (tick, round) <= (tick, rnd) (`model` is what
-        the slot's subscription decodes)."""
-        return cast("M | None", self.rt.mailbox.latest_at_most(slot, tick, rnd))
+    def read(self, slot: Slot[M], tick: int, rnd: int = 10**9) -> M | None:
+        """The newest message of `slot` with (tick, round) <= (tick, rnd), or None."""
+        return self.rt.mailbox.latest_at_most(slot, tick, rnd)
 
 
 class PoseInbox:

@@ -16,29 +16,20 @@ from typing import cast
 
 from agents.ports import PoseMissed
 from agents.robot import Robot, scale_to_limits
-from fleet.errors import FleetError
+from fleet.errors import ConfigError
 from fleet.net import Publisher
-from fleet.runtime import ProcessConfig, ProcessRuntime, build_parser, config_from_args
+from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
 
 __all__ = ["PoseMissed", "Robot", "cli", "main", "scale_to_limits"]
 
 
 def main(config: ProcessConfig) -> int:
-    """Run one robot until Control(stop) or a signal. Returns 0, or 2 on bad input (one
-    line on stderr: a missing or unknown --id, an unreadable scenario)."""
+    """Run one robot until Control(stop) or a signal; returns 0. Bad input raises a
+    FleetError (ConfigError for a missing --id, or one that names no robot of the scenario:
+    the message names it and the known ids), which `cli` prints as one line, exit 2."""
     if config.ident is None:
-        print("robot: --id is required", file=sys.stderr)
-        return 2
-    try:
-        scenario = config.load_scenario()
-    except FleetError as exc:
-        print(f"robot-{config.ident}: {exc}", file=sys.stderr)
-        return exc.exit_code
-    known = scenario.robot_ids()
-    if config.ident not in known:
-        print(f"robot: --id {config.ident!r} is not a robot of scenario {scenario.name!r} "
-              f"(known ids: {', '.join(known)})", file=sys.stderr)
-        return 2
+        raise ConfigError("--id is required")
+    scenario = config.load_scenario()
     with ProcessRuntime(config, role="robot") as rt:
         rt.install_faults(scenario)
         robot = Robot(rt, scenario, config.ident)
@@ -60,6 +51,5 @@ def main(config: ProcessConfig) -> int:
 
 
 def cli(argv: Sequence[str] | None = None) -> int:
-    """The command line: parse the arguments, then `main`."""
-    args = build_parser("agents", with_ident=True).parse_args(argv)
-    return main(config_from_args(args))
+    """Parse arguments (the only place that does) and run `main`."""
+    return run_cli("agents", main, argv, with_ident=True)

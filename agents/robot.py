@@ -30,13 +30,17 @@ from agents.leadership import Leadership
 from agents.params import EllipseSpec, RobotParams
 from agents.peers import PeerWatch
 from agents.ports import (
-    Header,
+    DIS_SLOT,
     PoseEvent,
     PoseInbox,
     PoseMissed,
     PublisherPort,
     RobotPorts,
     RuntimePort,
+    ap_slot,
+    cons_slot,
+    ell_slot,
+    state_slot,
 )
 from agents.trust import POSE, ellipse_source, enlarge_ellipse, neighbour_source
 from fleet.geometry import lookahead_point
@@ -49,8 +53,8 @@ from fleet.wire.messages import (
     Dissemination,
     Ellipse,
     EllipseState,
+    Header,
     Pose,
-    State,
     Telemetry,
 )
 from leader.role import unpack
@@ -293,12 +297,12 @@ class Robot:
             return
         if k >= 1 and prm.others:
             slots: dict[Hashable, str] = {
-                ("ell", g.id): str(lead.leaders[g.id]) for g in prm.others
+                ell_slot(g.id): str(lead.leaders[g.id]) for g in prm.others
                 if lead.settled(g.id, k) and lead.settled(prm.group.id, k)
             }
             self._wait(slots, k - 1, 0, deadline, Category.ELLIPSE)
             for g in prm.others:
-                m = self.ports.read(("ell", g.id), k - 1, Ellipse)
+                m = self.ports.read(ell_slot(g.id), k - 1)
                 if m is not None:
                     role.receive(m.ellipse, m.tick)
         self.known = dict(role.known)
@@ -314,9 +318,9 @@ class Robot:
         """Member on the direct path: the leader's dissemination of this tick."""
         gid = self.group.id
         if self.lead.settled(gid, k):
-            self._wait({("dis",): str(self.lead.leaders[gid])}, k, 0, deadline,
+            self._wait({DIS_SLOT: str(self.lead.leaders[gid])}, k, 0, deadline,
                        Category.DISSEMINATION)
-        m = self.ports.read(("dis",), k, Dissemination)
+        m = self.ports.read(DIS_SLOT, k)
         if m is not None:
             self.known = {es.group: es for es in m.ellipses}
             for es in m.ellipses:
@@ -335,13 +339,13 @@ class Robot:
         if not prm.neigh_ids or not prm.needs_consensus:
             return x_c
         cp = self.ports.cons
-        slots: dict[Hashable, str] = {("cons", n): n for n in prm.neigh_ids}
+        slots: dict[Hashable, str] = {cons_slot(n): n for n in prm.neigh_ids}
         for rnd in range(prm.rounds):
             centroid, zeta = self.cons.message_fields()
             cp.put(Consensus(seq=cp.next_seq(), robot=self.id, round=rnd, centroid=centroid,
                              zeta=zeta, **hdr))
             self._wait(slots, k, rnd, deadline, Category.CONSENSUS)
-            heard = [(self.ports.read(("cons", nid), k, Consensus, rnd), nid in self.peers.dead)
+            heard = [(self.ports.read(cons_slot(nid), k, rnd), nid in self.peers.dead)
                      for nid in prm.neigh_ids]
             xs_c, xs_z = self.cons.neighbour_values(heard)
             x_c = self.cons.mix(xs_c, xs_z, prm.weights)
@@ -361,10 +365,10 @@ class Robot:
         neighbours: list[tuple[FloatArray, float]] = []
         prm = self.params
         if prm.neigh_ids:
-            self._wait({("state", n): n for n in prm.neigh_ids}, k, 0, deadline,
+            self._wait({state_slot(n): n for n in prm.neigh_ids}, k, 0, deadline,
                        Category.STATE)
             for nid, dist in prm.neigh:
-                m = self.ports.read(("state", nid), k, State)
+                m = self.ports.read(state_slot(nid), k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
                     self.peers.ages.seen(neighbour_source(nid), m.stamp)
@@ -376,14 +380,13 @@ class Robot:
         ellipses: list[EllipseSpec] = []
         rates: list[Rate] = []
         if self.params.all_pairs:
-            slots: dict[Hashable, str] = {
-                ("ap", r.id): r.id for g in self.params.others for r in g.robots
-            }
+            aps = [ap_slot(r.id) for g in self.params.others for r in g.robots]
+            slots: dict[Hashable, str] = {s: s.source for s in aps}
             if slots:
                 self._wait(slots, k, 0, deadline, Category.ALL_PAIRS)
             rad = self.sc.controller.robot_avoid_radius_m
-            for slot in slots:
-                m = self.ports.read(slot, k, AllPairsState)
+            for slot in aps:
+                m = self.ports.read(slot, k)
                 if m is None:
                     continue
                 ellipses.append(((m.point[0], m.point[1]), rad, rad, 0.0))

@@ -2,7 +2,7 @@
 MockNode): `FakeRuntime` has the attributes a process uses of `fleet.runtime.ProcessRuntime`
 (config, name, keys, a real `Mailbox`, node, stopping, ready, wait_start, publish_metrics),
 and `FakeNode` those of `fleet.net.Node` (publisher, subscribe, release_due, count_missing,
-liveliness subscriptions through `session.liveliness()`).
+watch_liveliness, declare_alive).
 
 A test drives it from both ends::
 
@@ -61,47 +61,6 @@ class FakeSample:
     kind: zenoh.SampleKind
 
 
-class FakeEntity:
-    """A declared subscriber; `undeclare` only marks it."""
-
-    def __init__(self) -> None:
-        self.undeclared = False
-
-    def undeclare(self) -> None:
-        self.undeclared = True
-
-
-class FakeLiveliness:
-    def __init__(self) -> None:
-        self.subscribers: list[tuple[str, Callable[[Any], None]]] = []
-        self.tokens: list[str] = []
-
-    def declare_subscriber(self, key: str, handler: Callable[[Any], None]) -> FakeEntity:
-        self.subscribers.append((key, handler))
-        return FakeEntity()
-
-    def declare_token(self, key: str) -> FakeEntity:
-        self.tokens.append(key)
-        return FakeEntity()
-
-
-class FakeSession:
-    """Stands in for `zenoh.Session` where processes reach it directly (liveliness)."""
-
-    def __init__(self) -> None:
-        self._liveliness = FakeLiveliness()
-        self.closed = False
-
-    def liveliness(self) -> FakeLiveliness:
-        return self._liveliness
-
-    def is_closed(self) -> bool:
-        return self.closed
-
-    def close(self) -> None:
-        self.closed = True
-
-
 class FakePublisher:
     """A publisher that records into its node. `subscribers` is what `has_subscribers`
     answers (True: as if the recorder and every peer were there)."""
@@ -132,21 +91,22 @@ class FakePublisher:
 
 class FakeNode:
     """A node whose traffic stays in memory: `published` in publication order,
-    `subscriptions` by key, `missing` the (category, peer) of every expected delivery that
-    never came, `released` the clock values passed to `release_due`."""
+    `subscriptions` by key, `watches` the liveliness watches (key, callback), `missing` the
+    (category, peer) of every expected delivery that never came, `released` the clock
+    values passed to `release_due`."""
 
     def __init__(self, name: str, role: str, keys: Keys) -> None:
         self.name = name
         self.role = role
         self.keys = keys
-        self.session = FakeSession()
         self.published: list[Published] = []
         self.subscriptions: dict[str, list[Subscription]] = {}
         self.missing: list[tuple[Category, str]] = []
         self.released: list[float] = []
         self.publishers: list[FakePublisher] = []
+        self.watches: list[tuple[str, Callable[[Any], None]]] = []
         self.alive = False
-        self._entities: list[Any] = []
+        self.closed = False
 
     # -- the Node interface ---------------------------------------------------------------
     def publisher(self, key: str, category: Category, peer: str = "*") -> FakePublisher:
@@ -163,7 +123,6 @@ class FakeNode:
         on_message: Callable[[Any], None],
         *,
         on_drop: Callable[[Any], None] | None = None,
-        on_delay: Callable[[Any, float], None] | None = None,
     ) -> None:
         self.subscriptions.setdefault(key, []).append(
             Subscription(key, model, category, peer, on_message, on_drop))
@@ -175,6 +134,10 @@ class FakeNode:
     def count_missing(self, category: Category, peer: str, n: int = 1) -> None:
         self.missing.extend([(category, peer)] * n)
 
+    def watch_liveliness(self, key: str, callback: Callable[[Any], None], *,
+                         history: bool = False) -> None:
+        self.watches.append((key, callback))
+
     def declare_alive(self) -> None:
         self.alive = True
 
@@ -182,7 +145,7 @@ class FakeNode:
         return []
 
     def close(self) -> None:
-        self.session.close()
+        self.closed = True
 
     # -- the test's side ------------------------------------------------------------------
     def deliver(self, key: str, msg: Message) -> int:
@@ -209,7 +172,7 @@ class FakeNode:
         many liveliness subscriptions saw it."""
         key = self.keys.alive(process)
         kind = zenoh.SampleKind.PUT if alive else zenoh.SampleKind.DELETE
-        subs = [h for k, h in self.session.liveliness().subscribers if k == key]
+        subs = [h for k, h in self.watches if k == key]
         for h in subs:
             h(FakeSample(key, kind))
         return len(subs)

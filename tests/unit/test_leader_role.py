@@ -11,13 +11,20 @@ import numpy as np
 import pytest
 
 from agents.consensus import consensus_step
-from agents.ports import Header
 from agents.robot import Robot
 from fleet.geometry import lookahead_point
 from fleet.scenario import Scenario, load_scenario
 from fleet.testing import FakeRuntime
 from fleet.wire.keys import Category
-from fleet.wire.messages import Consensus, Dissemination, Ellipse, EllipseState, Pose, State
+from fleet.wire.messages import (
+    Consensus,
+    Dissemination,
+    Ellipse,
+    EllipseState,
+    Header,
+    Pose,
+    State,
+)
 from leader.role import PACK_LEN, LeaderRole, pack, unpack
 
 DT = 0.05

@@ -17,6 +17,7 @@ from agents.control import nominal_input, unicycle_from_point_velocity
 from agents.ports import PoseMissed
 from agents.process import cli, main
 from agents.robot import Robot, scale_to_limits
+from fleet.errors import ConfigError
 from fleet.geometry import lookahead_point
 from fleet.net import ZenohEndpoints
 from fleet.runtime import ProcessConfig
@@ -286,8 +287,11 @@ def test_unknown_id_is_one_line_and_exit_2(tmp_path: Any, capsys: Any) -> None:
     path.write_text(sc.model_dump_json())
     cfg = ProcessConfig(run="t", scenario_json=str(path), endpoints=ZenohEndpoints(),
                         ident="nope")
-    assert main(cfg) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "nope" in err[0] and "r1, r2, r3, r4" in err[0]
+    with pytest.raises(ConfigError, match=r"nope.*r1, r2, r3, r4"):
+        main(cfg)
+    with pytest.raises(ConfigError, match="--id"):
+        main(ProcessConfig(run="t", scenario_json=str(path), endpoints=ZenohEndpoints()))
     assert cli(["--run", "t", "--scenario-json", str(path), "--id", "nope"]) == 2
-    assert "r1, r2, r3, r4" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("agents: ") and "nope" in err[0]
+    assert "r1, r2, r3, r4" in err[0]
