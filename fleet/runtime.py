@@ -38,7 +38,7 @@ import zenoh
 from fleet.errors import ConfigError, FleetError
 from fleet.faults import FaultInjector, injector_for
 from fleet.net import Mailbox, Node, Publisher, ZenohEndpoints, open_session, wait_matching
-from fleet.scenario import Scenario, validate_fault
+from fleet.scenario import Scenario, scenario_from_resolved_json, validate_fault
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics
 
@@ -77,8 +77,6 @@ class ProcessConfig:
             text = Path(self.scenario_json).read_text()
         except (OSError, UnicodeDecodeError) as exc:
             raise ConfigError(f"--scenario-json {self.scenario_json}: cannot read: {exc}") from exc
-        from fleet.scenario import scenario_from_resolved_json
-
         scenario = scenario_from_resolved_json(text, source=self.scenario_json)
         ids = scenario.robot_ids()
         if self.ident is not None and self.ident not in ids:
