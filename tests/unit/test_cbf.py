@@ -25,6 +25,7 @@ from agents.cbf import (
     h_formation_upper,
     safe_input,
 )
+from agents.cbf import qp as cbf_qp
 
 GAINS = {"gamma_formation": 1000.0, "gamma_obstacle": 1000.0, "gamma_group": 0.1}
 
@@ -268,7 +269,7 @@ def test_relaxed_failure_stops(monkeypatch: pytest.MonkeyPatch) -> None:
 
             x = np.array([9.0, 9.0])
 
-    monkeypatch.setattr(cbf, "_solve_relaxed", lambda *a: (_Fail(), piqp.PIQP_NUMERICS))
+    monkeypatch.setattr(cbf_qp, "_solve_relaxed", lambda *a: (_Fail(), piqp.PIQP_NUMERICS))
     r = safe_input(np.zeros(2), np.array([0.0, 0.1]), **_infeasible_kw())
     assert r.status == "stopped"
     np.testing.assert_array_equal(r.u, [0.0, 0.0])

@@ -1,0 +1,166 @@
+"""`CbfParams`: the safety filter's parameters, validated once.
+
+Gains and powers per family (FAMILIES), the formation tolerance, the input box and the field
+box. A robot can build one per run; `safe_input` builds one per call from its keyword
+arguments (which is why this is a cheap tuple and not a dataclass: it is on the per-tick
+path). Every error is a ValueError naming the field and the value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
+
+__all__ = ["FAMILIES", "CbfParams"]
+
+# Families of class-K gains and powers, in the order of `CbfParams.gamma` / `.power`.
+FAMILIES = ("formation", "obstacle", "group", "field")
+Quad = tuple[float, float, float, float]
+_INF = math.inf
+
+
+def _positive(v: Any, name: str) -> float:
+    """float(v) if it is finite and > 0 (NaN fails `0 < v < inf` too), else ValueError."""
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        f = math.nan
+    if not 0.0 < f < _INF:
+        raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    return f
+
+
+def _all_gains(gf: Any, go: Any, gg: Any) -> bool:
+    """True if the three are floats, finite and > 0 (the fast path of `_gains`)."""
+    return (type(gf) is float and type(go) is float and type(gg) is float
+            and 0.0 < gf < _INF and 0.0 < go < _INF and 0.0 < gg < _INF)
+
+
+def _gains(gamma: Mapping[str, float] | Sequence[float | None]) -> Quad:
+    """(formation, obstacle, group, field) gains from a family mapping or a 3- or 4-sequence
+    in FAMILIES order; the field gain defaults to the obstacle gain."""
+    if type(gamma) is tuple and len(gamma) == 4:  # the per-call path of safe_input
+        gf, go, gg, gfd = gamma
+        if type(gf) is float and type(go) is float and type(gg) is float and 0.0 < gf < _INF \
+                and 0.0 < go < _INF and 0.0 < gg < _INF:
+            if gfd is None:
+                return gf, go, gg, go
+            if type(gfd) is float and 0.0 < gfd < _INF:
+                return gf, go, gg, gfd
+    if isinstance(gamma, Mapping):
+        unknown = set(gamma) - set(FAMILIES)
+        if unknown:
+            raise ValueError(f"unknown gamma families {sorted(unknown)}; use {FAMILIES}")
+        missing = [f for f in FAMILIES[:3] if f not in gamma]
+        if missing:
+            raise ValueError(f"gamma has no gain for {missing}")
+        vals: list[Any] = [gamma[f] for f in FAMILIES[:3]]
+        if gamma.get("field") is not None:
+            vals.append(gamma["field"])
+    else:
+        vals = list(gamma)
+        if len(vals) == 4 and vals[3] is None:
+            vals.pop()
+        if len(vals) not in (3, 4):
+            raise ValueError(f"gamma must have 3 or 4 gains {FAMILIES}, got {gamma!r}")
+    out = [_positive(v, f"gamma[{f!r}]") for f, v in zip(FAMILIES, vals, strict=False)]
+    if len(out) == 3:
+        out.append(out[1])
+    return out[0], out[1], out[2], out[3]
+
+
+def _powers(power: float | Mapping[str, float] | Sequence[float]) -> Quad:
+    """(formation, obstacle, group, field) powers from a number, a family mapping (missing
+    families default to 3) or a 4-sequence in FAMILIES order."""
+    if type(power) is int or type(power) is float:  # the common case first
+        v = _positive(power, "power")
+        return v, v, v, v
+    if isinstance(power, Mapping):
+        unknown = set(power) - set(FAMILIES)
+        if unknown:
+            raise ValueError(f"unknown power families {sorted(unknown)}; use {FAMILIES}")
+        vals = [power.get(f, 3.0) for f in FAMILIES]
+    elif isinstance(power, Sequence) and not isinstance(power, str) and len(power) == 4:
+        vals = list(power)
+    else:
+        vals = [_positive(power, "power")] * 4
+    out = [_positive(v, f"power for family {f!r}") for f, v in zip(FAMILIES, vals, strict=True)]
+    return out[0], out[1], out[2], out[3]
+
+
+def _field(field: Sequence[float], margin: float) -> Quad:
+    try:
+        xmin, xmax, ymin, ymax = (float(v) for v in field)
+    except (TypeError, ValueError):
+        raise ValueError(f"field must be (xmin, xmax, ymin, ymax) [m], got {field!r}") from None
+    if not (xmin + margin < xmax - margin and ymin + margin < ymax - margin):
+        raise ValueError(f"field {tuple(field)} with margin {margin} is empty")
+    return xmin, xmax, ymin, ymax
+
+
+class _Fields(NamedTuple):
+    epsilon: float
+    gamma: Quad
+    power: Quad
+    u_box: float | None
+    field: Quad | None
+    field_margin: float
+
+
+class CbfParams(_Fields):
+    """Validated parameters of the safety filter (immutable).
+
+    epsilon: formation tolerance [m] (> 0; every desired distance must exceed it).
+    gamma: class-K gains (> 0) per family, a mapping {"formation", "obstacle", "group",
+        optional "field"} or a sequence in FAMILIES order; the field gain defaults to the
+        obstacle gain. Stored as a 4-tuple (formation, obstacle, group, field).
+    power: class-K powers (> 0): one number, a family mapping (missing families: 3) or a
+        4-sequence. Stored as a 4-tuple. beta(h) = gamma sign(h) |h|**power.
+    u_box: bound on |u_x| and |u_y| [m/s] (finite, >= 0), or None for no box.
+    field: (xmin, xmax, ymin, ymax) [m] world frame -> four boundary rows, or None.
+    field_margin: the field is shrunk by this [m] on every side (finite; the shrunk field
+        must not be empty).
+
+    Raises ValueError naming the field and the value. `_replace` validates again.
+    """
+
+    __slots__ = ()
+
+    def __new__(
+        cls,
+        epsilon: float,
+        gamma: Mapping[str, float] | Sequence[float | None],
+        power: float | Mapping[str, float] | Sequence[float] = 3,
+        u_box: float | None = None,
+        field: Sequence[float] | None = None,
+        field_margin: float = 0.0,
+    ) -> CbfParams:
+        eps = epsilon if type(epsilon) is float and 0.0 < epsilon < _INF else _positive(
+            epsilon, "epsilon"
+        )  # fmt: skip
+        gains: Quad
+        g: Any = gamma
+        if type(g) is tuple and len(g) == 4 and g[3] is None and _all_gains(g[0], g[1], g[2]):
+            gains = (g[0], g[1], g[2], g[1])  # safe_input's common case
+        else:
+            gains = _gains(gamma)
+        if type(power) is int and power > 0:  # the common case (safe_input's default 3)
+            pw = float(power)
+            powers: Quad = (pw, pw, pw, pw)
+        else:
+            powers = _powers(power)
+        box: float | None = None
+        if u_box is not None:
+            box = float(u_box)
+            if not 0.0 <= box < _INF:
+                raise ValueError(f"u_box must be a finite number >= 0 or None, got {u_box!r}")
+        mg = float(field_margin)
+        if not -_INF < mg < _INF:
+            raise ValueError(f"field_margin must be a finite number [m], got {field_margin!r}")
+        fields = (eps, gains, powers, box, None if field is None else _field(field, mg), mg)
+        return tuple.__new__(cls, fields)
+
+    def _replace(self, **changes: Any) -> CbfParams:
+        """A copy with `changes`, validated like a new one (NamedTuple's would skip it)."""
+        return CbfParams(**{**self._asdict(), **changes})

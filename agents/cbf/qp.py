@@ -1,0 +1,347 @@
+"""QP (12) on the rows of `build_rows`: min ||u - u_nominal||^2 s.t. the rows, solved with
+piqp and polished by an exact 2-D active-set step; the relaxed and stopped fallbacks.
+
+u, u_nominal: (2,) [m/s] world frame. The result is a frozen `SafeInput`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from dataclasses import field as dc_field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import piqp
+from numpy.typing import ArrayLike, NDArray
+
+from agents.cbf.barriers import xy
+from agents.cbf.rows import CbfRows, Label, max_violation
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["CbfError", "QPWorkspace", "SafeInput", "solve"]
+
+# Tolerances. FEAS_TOL: u_hat within this of every row is returned unchanged (fast path) and
+# a polished/solved u must meet every row to ACCEPT_TOL.
+FEAS_TOL = 1e-12
+ACCEPT_TOL = 1e-7
+# Rows whose line passes within this distance [m/s] of piqp's answer enter the exact polish.
+POLISH_WINDOW = 1e-4
+# Relaxed QP: penalty rho * sum(s^2) + lin * sum(s) on slacks s >= 0 of the CBF rows.
+RELAX_RHO = 1e6
+RELAX_LIN = 1e3
+_INF = math.inf
+
+
+class CbfError(RuntimeError):
+    """The QP solver returned something that cannot be used (never raised for mere
+    infeasibility: that is status `relaxed` or `stopped`; never for bad input: ValueError).
+    The safety filter's own error: a command line maps it to an exit code."""
+
+
+@dataclass(frozen=True)
+class SafeInput:
+    """Result of `safe_input` / `solve`.
+
+    u: (2,) [m/s] world frame, the input to apply (read-only array).
+    status: "optimal" (QP (12) solved, or u_nominal already feasible), "relaxed" (QP
+        infeasible; slacked QP solved, CBF rows may be violated by up to `slack`) or
+        "stopped" (no usable solution; u = 0).
+    slack: max violation of the CBF rows by u (0.0 unless relaxed) [units of the row].
+    solve_time_s: wall time of the whole call [s] (row building + solve for `safe_input`).
+    u_nominal: (2,) [m/s] copy of the nominal input (read-only array).
+    iterations: piqp iterations (0 on the fast path).
+    h: family -> (m,) values of the constraint functions at p (keys H_KEYS, read-only).
+    active: labels (family, index) of rows active at u (|row residual| <= 1e-7), see
+        `CbfRows.labels`, including ("box", k).
+    rows: (G (m, 2), lower (m,), labels) of every row, box included, as `build_constraints`.
+    cbf_rows: the `CbfRows` the input was computed from.
+
+    h, active and rows are computed on first access from `cbf_rows` (they are off the
+    per-tick hot path; most ticks never read them).
+    """
+
+    u: FloatArray
+    status: str
+    slack: float
+    solve_time_s: float
+    u_nominal: FloatArray
+    iterations: int
+    cbf_rows: CbfRows = dc_field(repr=False, compare=False)
+
+    @classmethod
+    def of(
+        cls,
+        u: FloatArray,
+        status: str,
+        slack: float,
+        solve_time_s: float,
+        u_nominal: FloatArray,
+        iterations: int,
+        cbf_rows: CbfRows,
+    ) -> SafeInput:
+        """The same as the constructor, at less than half the cost of a frozen dataclass's
+        __init__ (seven object.__setattr__ calls): it runs once per tick per robot."""
+        obj = object.__new__(cls)
+        d = obj.__dict__
+        d["u"] = u
+        d["status"] = status
+        d["slack"] = slack
+        d["solve_time_s"] = solve_time_s
+        d["u_nominal"] = u_nominal
+        d["iterations"] = iterations
+        d["cbf_rows"] = cbf_rows
+        return obj
+
+    @cached_property
+    def h(self) -> dict[str, FloatArray]:
+        return self.cbf_rows.h_by_family()
+
+    @cached_property
+    def active(self) -> tuple[Label, ...]:
+        return self.cbf_rows.active(self.u)
+
+    @cached_property
+    def rows(self) -> tuple[FloatArray, FloatArray, list[Label]]:
+        return self.cbf_rows.matrices()
+
+
+# --- piqp ---------------------------------------------------------------------------------
+
+
+def _new_solver() -> Any:
+    s = piqp.DenseSolver()
+    st = s.settings
+    # tight tolerances keep the interior-point answer well inside the polish's window
+    st.eps_abs = 1e-9
+    st.eps_rel = 1e-10
+    st.max_iter = 100
+    return s
+
+
+_P2 = np.asfortranarray(2.0 * np.eye(2))
+_P2.setflags(write=False)  # immutable constant (Hessian of ||u - u_hat||^2), not state
+
+
+def _qp_data(
+    rows: CbfRows, hx: float, hy: float
+) -> tuple[FloatArray, FloatArray | None, FloatArray | None, FloatArray | None, FloatArray | None]:
+    """(c, G, lower, x_lower, x_upper) of piqp's problem; the box as variable bounds."""
+    c = np.array([-2.0 * hx, -2.0 * hy])
+    xl = xu = None
+    box = rows.box
+    if box is not None:
+        xl = np.array([-box, -box])
+        xu = np.array([box, box])
+    if not rows.lower:
+        return c, None, None, xl, xu
+    return c, np.array([rows.gx, rows.gy]).T, np.array(rows.lower), xl, xu  # G Fortran-ordered
+
+
+def _solve_qp(rows: CbfRows, hx: float, hy: float) -> tuple[Any, Any]:
+    """piqp on min ||u - u_hat||^2 s.t. the CBF rows, the box as bounds (a new solver)."""
+    c, G, hl, xl, xu = _qp_data(rows, hx, hy)
+    s = _new_solver()
+    s.setup(_P2, c, None, None, G, hl, None, xl, xu)
+    return s, s.solve()
+
+
+class QPWorkspace:
+    """Reusable piqp solver for one robot's safety filter (pass as `safe_input(solver=...)`
+    or `solve(..., workspace)`).
+
+    Keeps one `piqp.DenseSolver` and, when the next QP has the same number of CBF rows and
+    the same box bound, refreshes its data with `update()` instead of allocating and
+    setting up a new solver (piqp re-initialises its iterates on every solve, so answers do
+    not depend on the previous problem). Holds no other state. Not thread-safe: one per
+    robot (or per thread).
+    """
+
+    __slots__ = ("_key", "_solver")
+
+    def __init__(self) -> None:
+        self._solver: Any = None
+        self._key: tuple[int, float | None] | None = None
+
+    def solve(self, rows: CbfRows, hx: float, hy: float) -> tuple[Any, Any]:
+        """piqp on the rows of `rows` and u_hat = (hx, hy) [m/s]: (solver, status)."""
+        key = (len(rows.lower), rows.box)
+        s = self._solver
+        if s is not None and key == self._key and rows.lower:
+            # same shape and same box: only the cost and the rows change
+            s.update(
+                c=np.array([-2.0 * hx, -2.0 * hy]),
+                G=np.array([rows.gx, rows.gy]).T,
+                h_l=np.array(rows.lower),
+            )
+        else:
+            c, G, hl, xl, xu = _qp_data(rows, hx, hy)
+            s = _new_solver()
+            s.setup(_P2, c, None, None, G, hl, None, xl, xu)
+            self._solver, self._key = s, key
+        return s, s.solve()
+
+
+def _solve_relaxed(rows: CbfRows, hx: float, hy: float) -> tuple[Any, Any]:
+    """min ||u - u_hat||^2 + rho ||s||^2 + lin sum(s), G u + s >= lower, s >= 0, box hard.
+
+    Always feasible in exact arithmetic (any u in the box, with large enough s)."""
+    m = len(rows.lower)
+    n = 2 + m
+    idx = np.arange(2, n)
+    P = np.zeros((n, n), order="F")
+    P[0, 0] = P[1, 1] = 2.0
+    P[idx, idx] = 2.0 * RELAX_RHO
+    c = np.full(n, RELAX_LIN)
+    c[0], c[1] = -2.0 * hx, -2.0 * hy
+    G = np.zeros((m, n), order="F")
+    G[:, 0] = rows.gx
+    G[:, 1] = rows.gy
+    G[np.arange(m), idx] = 1.0
+    b = _INF if rows.box is None else rows.box
+    xl = np.zeros(n)
+    xl[0] = xl[1] = -b
+    xu = np.full(n, _INF)
+    xu[0] = xu[1] = b
+    s = _new_solver()
+    s.setup(P, c, None, None, G, np.array(rows.lower, dtype=np.float64), None, xl, xu)
+    return s, s.solve()
+
+
+# --- answers ------------------------------------------------------------------------------
+
+
+def _polish(
+    rows: CbfRows, ux: float, uy: float, hx: float, hy: float
+) -> tuple[float, float] | None:
+    """Exact 2-D active-set step from an interior-point answer (ux, uy).
+
+    The optimum of min ||u - u_hat||^2 over the polygon is u_hat projected onto the boundary
+    line of one active row, or the intersection of two. Rows near-active at the solver's
+    answer contain the true active set, so the feasible candidate closest to u_hat among
+    them is the exact optimum (no feasible point is closer to u_hat than the optimum).
+    None if no candidate is feasible.
+    """
+    gx, gy, lo = rows.all_gx, rows.all_gy, rows.all_lower
+    # near-active: the solver's answer is within POLISH_WINDOW [m/s] of the row's line
+    # (geometric, so rows of any scale are treated alike; interior-point answers can be a
+    # few 1e-6 off even with tight tolerances)
+    w2 = POLISH_WINDOW * POLISH_WINDOW
+    near = []
+    for i, (ax, ay, b) in enumerate(zip(gx, gy, lo, strict=True)):
+        res = b - (ax * ux + ay * uy)
+        if res >= 0.0 or res * res < w2 * (ax * ax + ay * ay):
+            near.append(i)
+    cands: list[tuple[float, float]] = []
+    for i in near:
+        ax, ay, b = gx[i], gy[i], lo[i]
+        nn = ax * ax + ay * ay
+        if nn > 0.0:
+            t = (b - (ax * hx + ay * hy)) / nn
+            cands.append((hx + t * ax, hy + t * ay))
+    for k, i in enumerate(near):
+        for j in near[k + 1 :]:
+            det = gx[i] * gy[j] - gy[i] * gx[j]
+            if abs(det) > 1e-12:
+                cands.append(
+                    ((lo[i] * gy[j] - gy[i] * lo[j]) / det, (gx[i] * lo[j] - lo[i] * gx[j]) / det)
+                )
+    best: tuple[float, float] | None = None
+    best_d = _INF
+    for cx, cy in cands:
+        d = (cx - hx) ** 2 + (cy - hy) ** 2
+        if d >= best_d:
+            continue
+        if max_violation(gx, gy, lo, cx, cy) > 1e-12 * (1.0 + abs(cx) + abs(cy)):
+            continue
+        best, best_d = (cx, cy), d
+    return best
+
+
+def _optimum(
+    rows: CbfRows, hx: float, hy: float, workspace: QPWorkspace | None
+) -> tuple[tuple[float, float] | None, int]:
+    """QP (12) by piqp and the polish: (u or None if unusable, piqp iterations)."""
+    if workspace is None:
+        s, st = _solve_qp(rows, hx, hy)
+    else:
+        s, st = workspace.solve(rows, hx, hy)
+    res = s.result  # one pybind11 copy of the result
+    iters = int(res.info.iter)
+    if st == piqp.PIQP_INVALID_SETTINGS:
+        raise CbfError("piqp rejected its settings (PIQP_INVALID_SETTINGS)")
+    u: tuple[float, float] | None = None
+    if st == piqp.PIQP_SOLVED:
+        x = res.x
+        sx, sy = float(x[0]), float(x[1])
+        u = _polish(rows, sx, sy, hx, hy)
+        if u is None and rows.residual((sx, sy)) <= ACCEPT_TOL:
+            u = (sx, sy)
+    return u, iters
+
+
+def _fallback(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, float], str, float, int]:
+    """Infeasible (or the solver failed): relax the CBF rows, never use u_hat. Returns
+    (u, status "relaxed" or "stopped", slack, piqp iterations)."""
+    s, st = _solve_relaxed(rows, hx, hy)
+    iters = int(s.result.info.iter)
+    if st != piqp.PIQP_SOLVED:
+        return (0.0, 0.0), "stopped", 0.0, iters  # slack 0.0: nothing was relaxed
+    x = s.result.x
+    ux, uy = float(x[0]), float(x[1])
+    box = rows.box
+    if box is not None:  # the box is hard: clip solver round-off
+        ux = min(max(ux, -box), box)
+        uy = min(max(uy, -box), box)
+    slack = max(0.0, max_violation(rows.gx, rows.gy, rows.lower, ux, uy))
+    return (ux, uy), "relaxed", slack, iters
+
+
+def solve_from(
+    rows: CbfRows, hx: float, hy: float, workspace: QPWorkspace | None, t0: float
+) -> SafeInput:
+    """`solve` for a checked u_hat = (hx, hy) [m/s]; solve_time_s counts from t0
+    (time.perf_counter) so that `safe_input` can include building the rows."""
+    status = "optimal"
+    slack = 0.0
+    iters = 0
+    u: tuple[float, float] | None
+    if max_violation(rows.all_gx, rows.all_gy, rows.all_lower, hx, hy) <= FEAS_TOL:
+        u = (hx, hy)  # u_hat feasible: it is the optimum, exactly
+    else:
+        u, iters = _optimum(rows, hx, hy, workspace)
+        if u is None:
+            u, status, slack, more = _fallback(rows, hx, hy)
+            iters += more
+    unom = np.array([hx, hy])
+    unom.setflags(write=False)
+    if u == (hx, hy):
+        uarr = unom  # read-only, so u and u_nominal can share one array (the fast path)
+    else:
+        uarr = np.array(u)
+        uarr.setflags(write=False)
+    return SafeInput.of(uarr, status, slack, time.perf_counter() - t0, unom, iters, rows)
+
+
+def nominal(u_nominal: ArrayLike) -> tuple[float, float]:
+    """(hx, hy) from a finite (2,) nominal input [m/s], ValueError otherwise."""
+    hx, hy = xy(u_nominal, "u_nominal")
+    if not (math.isfinite(hx) and math.isfinite(hy)):
+        raise ValueError(f"u_nominal must be finite, got {[hx, hy]}")
+    return hx, hy
+
+
+def solve(rows: CbfRows, u_nominal: ArrayLike, workspace: QPWorkspace | None = None) -> SafeInput:
+    """QP (12) on `rows`: u = argmin ||u - u_nominal||^2 s.t. every row (see `safe_input`
+    for the fast path, the polish and the relaxed / stopped fallbacks).
+
+    rows: from `build_rows`. u_nominal: (2,) [m/s] world frame. workspace: an optional
+    `QPWorkspace` reused across calls (same answers, less set-up). solve_time_s is the time
+    of this call. Raises ValueError for a malformed u_nominal, CbfError if piqp rejects its
+    settings."""
+    t0 = time.perf_counter()
+    hx, hy = nominal(u_nominal)
+    return solve_from(rows, hx, hy, workspace, t0)
