@@ -11,6 +11,7 @@ Controlled point: the paper's p_i is the look-ahead point l metres ahead of the 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,10 +22,10 @@ from fleet.geometry import as_vector as _vec
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "DeadlockRule",
     "deadlock_nudge",
     "nominal_input",
     "point_velocity_from_unicycle",
-    "saturate_unicycle",
     "unicycle_from_point_velocity",
     "update_still_timer",
 ]
@@ -77,26 +78,6 @@ def point_velocity_from_unicycle(v: float, omega: float, phi: float, l: float) -
     return np.array([v * c - ll * omega * s, v * s + ll * omega * c])
 
 
-def saturate_unicycle(
-    v: float, omega: float, v_max: float, omega_max: float
-) -> tuple[float, float]:
-    """Clip each command to its limit: |v| <= v_max [m/s], |omega| <= omega_max [rad/s].
-
-    Clipping per component changes the direction of the point velocity; the QP box
-    (u_box) is meant to keep it rare (see docs/CBF_API.md)."""
-    vm = _positive(v_max, "v_max")
-    om = _positive(omega_max, "omega_max")
-    return (min(max(float(v), -vm), vm), min(max(float(omega), -om), om))
-
-
-# --- group ellipse (section III-C) --------------------------------------------------------
-
-
-
-# --- dynamic average consensus (paper ref. [14]) -----------------------------------------
-
-
-
 # --- deadlock resolution ------------------------------------------------------------------
 
 
@@ -104,6 +85,76 @@ def update_still_timer(still_s: float, speed: float, dt: float, speed_threshold:
     """Time [s] the robot has been nearly still: still_s + dt if speed [m/s] is below
     speed_threshold [m/s], else 0. The caller keeps the returned value for the next tick."""
     return float(still_s) + float(dt) if float(speed) < float(speed_threshold) else 0.0
+
+
+def _finite(x: float, name: str, minimum: float = -math.inf) -> float:
+    v = float(x)
+    if not (minimum <= v < math.inf):
+        bound = "" if minimum == -math.inf else f" >= {minimum:g}"
+        raise ValueError(f"{name} must be a finite number{bound}, got {x!r}")
+    return v
+
+
+@dataclass(frozen=True, slots=True)
+class DeadlockRule:
+    """Deadlock resolution (docs/CBF_API.md), validated once.
+
+    CBF-QPs can stall where the nominal input is exactly opposed by constraints (e.g. two
+    groups crossing symmetrically). If the robot has been nearly still (speed <
+    speed_threshold [m/s]) for longer than time_threshold [s] while its goal is farther
+    than goal_tolerance [m], `nudge` adds gain * speed_limit [m/s] perpendicular to the goal
+    direction, always to the right (every robot turning the same way breaks the symmetry
+    without negotiation), then re-saturates to ||u|| <= speed_limit [m/s].
+
+    Raises ValueError naming the field and the value: thresholds and tolerance finite and
+    >= 0, speed_limit finite and > 0, gain finite.
+    """
+
+    speed_threshold: float
+    time_threshold: float
+    goal_tolerance: float
+    speed_limit: float
+    gain: float = 0.5
+
+    def __post_init__(self) -> None:
+        checked = {
+            "speed_threshold": _finite(self.speed_threshold, "speed_threshold", 0.0),
+            "time_threshold": _finite(self.time_threshold, "time_threshold", 0.0),
+            "goal_tolerance": _finite(self.goal_tolerance, "goal_tolerance", 0.0),
+            "speed_limit": _positive(self.speed_limit, "speed_limit"),
+            "gain": _finite(self.gain, "gain"),
+        }
+        for name, v in checked.items():
+            object.__setattr__(self, name, v)  # frozen: store the checked floats
+
+    def nudge(
+        self, u_nominal: ArrayLike, point: ArrayLike, goal: ArrayLike, *, speed: float,
+        still_s: float,
+    ) -> FloatArray:
+        """u_nominal plus the nudge when stuck, else a copy of u_nominal.
+
+        u_nominal: (2,) [m/s]; point, goal: (2,) [m] world frame; speed: current speed
+        [m/s]; still_s: time [s] nearly still (kept by the caller, `update_still_timer`).
+        Returns (2,) [m/s]. The safety filter still runs after this, so the nudge can never
+        break a constraint."""
+        u = _vec(u_nominal, 2, "u_nominal")
+        p = _vec(point, 2, "point")
+        g = _vec(goal, 2, "goal")
+        vmax = self.speed_limit
+        d = g - p
+        dist = math.hypot(d[0], d[1])
+        if not (
+            float(speed) < self.speed_threshold
+            and float(still_s) > self.time_threshold
+            and dist > self.goal_tolerance
+        ):
+            return u
+        right = np.array([d[1], -d[0]]) / dist  # goal direction rotated by -90 degrees
+        u = u + self.gain * vmax * right
+        n = math.hypot(u[0], u[1])
+        if n > vmax:
+            u *= vmax / n
+        return u
 
 
 def deadlock_nudge(
@@ -119,34 +170,10 @@ def deadlock_nudge(
     speed_limit: float,
     gain: float = 0.5,
 ) -> FloatArray:
-    """Deadlock-resolution term added to the nominal input.
+    """`DeadlockRule(speed_threshold, time_threshold, goal_tolerance, speed_limit,
+    gain).nudge(u_nominal, point, goal, speed=speed, still_s=still_s)`: the keyword form
+    kept for callers that have not moved to a `DeadlockRule` built once.
 
-    CBF-QPs can stall where the nominal input is exactly opposed by constraints (e.g. two
-    groups crossing symmetrically). If the robot has been nearly still (speed < speed_threshold
-    [m/s]) for longer than time_threshold [s] (still_s, kept by the caller, see
-    `update_still_timer`) while its goal is farther than goal_tolerance [m], add
-    gain * speed_limit [m/s] perpendicular to the goal direction, always to the right (every
-    robot turning the same way breaks the symmetry without negotiation), then re-saturate to
-    ||u|| <= speed_limit. Otherwise u_nominal is returned unchanged (as a copy).
-
-    u_nominal: (2,) [m/s]; point, goal: (2,) [m] world frame. Returns (2,) [m/s].
-    The safety filter still runs after this, so the nudge can never break a constraint.
-    """
-    u = _vec(u_nominal, 2, "u_nominal")
-    p = _vec(point, 2, "point")
-    g = _vec(goal, 2, "goal")
-    vmax = _positive(speed_limit, "speed_limit")
-    d = g - p
-    dist = math.hypot(d[0], d[1])
-    if not (
-        float(speed) < float(speed_threshold)
-        and float(still_s) > float(time_threshold)
-        and dist > float(goal_tolerance)
-    ):
-        return u
-    right = np.array([d[1], -d[0]]) / dist  # goal direction rotated by -90 degrees
-    u = u + float(gain) * vmax * right
-    n = math.hypot(u[0], u[1])
-    if n > vmax:
-        u *= vmax / n
-    return u
+    u_nominal: (2,) [m/s]; point, goal: (2,) [m] world frame. Returns (2,) [m/s]."""
+    rule = DeadlockRule(speed_threshold, time_threshold, goal_tolerance, speed_limit, gain)
+    return rule.nudge(u_nominal, point, goal, speed=speed, still_s=still_s)

@@ -29,6 +29,12 @@ PARAMETER_EXCEPTIONS: dict[str, str] = {
     # the public, documented signature of the filter (README, docs/CBF_API.md): keyword
     # arguments that mirror the paper's symbols; everything inside takes a CbfParams object
     "agents.cbf.safe_input": "public API kept as it is (issue 10)",
+    # the rows of safe_input's QP for the same keyword arguments (bench, tests, docs); a thin
+    # wrapper over CbfParams + CbfScene -> build_rows, which take objects
+    "agents.cbf.build_constraints": "safe_input's keyword signature, for its rows",
+    # transitional keyword form: agents/robot.py still calls it per tick; the rule itself is
+    # agents.control.DeadlockRule (validated once) with nudge(u, p, goal, speed=, still_s=)
+    "agents.control.deadlock_nudge": "keyword form until the Robot holds a DeadlockRule",
 }
 
 

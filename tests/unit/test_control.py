@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 from agents.consensus import apply_reference_increment, consensus_step, metropolis_weights
 from agents.control import (
+    DeadlockRule,
     deadlock_nudge,
     nominal_input,
     point_velocity_from_unicycle,
-    saturate_unicycle,
     unicycle_from_point_velocity,
     update_still_timer,
 )
@@ -77,11 +77,6 @@ def test_map_13_known_answer() -> None:
     v, w = unicycle_from_point_velocity(np.array([0.06, 0.0]), math.pi / 2, 0.06)
     assert v == pytest.approx(0.0, abs=1e-15)
     assert w == pytest.approx(-1.0)
-
-
-def test_saturate_unicycle() -> None:
-    assert saturate_unicycle(0.5, -4.0, 0.22, 2.84) == (0.22, -2.84)
-    assert saturate_unicycle(-0.1, 1.0, 0.22, 2.84) == (-0.1, 1.0)
 
 
 def test_ellipse_state_known_answer() -> None:
@@ -235,3 +230,46 @@ def test_deadlock_nudge_turns_right_only_when_stuck() -> None:
 def test_update_still_timer() -> None:
     assert update_still_timer(1.0, 0.001, 0.05, 0.01) == pytest.approx(1.05)
     assert update_still_timer(1.0, 0.05, 0.05, 0.01) == 0.0
+
+
+def test_deadlock_rule_is_the_keyword_form() -> None:
+    rule = DeadlockRule(speed_threshold=0.01, time_threshold=2.0, goal_tolerance=0.05,
+                        speed_limit=0.1)
+    for u0, goal, speed, still in (
+        (np.zeros(2), (1.0, 0.0), 0.0, 3.0),
+        (np.array([0.1, 0.0]), (0.0, 1.0), 0.0, 3.0),
+        (np.array([0.03, -0.02]), (0.4, -0.7), 0.005, 2.5),
+        (np.array([0.03, -0.02]), (0.4, -0.7), 0.05, 2.5),
+    ):
+        a = rule.nudge(u0, np.zeros(2), np.array(goal), speed=speed, still_s=still)
+        b = _nudge_kw(u0, goal, speed, still)
+        assert a.tobytes() == b.tobytes()  # bit for bit
+
+
+def _nudge_kw(u0: np.ndarray, goal: tuple[float, float], speed: float, still: float
+              ) -> np.ndarray:
+    return deadlock_nudge(u0, np.zeros(2), np.array(goal), speed=speed, still_s=still,
+                          speed_threshold=0.01, time_threshold=2.0, goal_tolerance=0.05,
+                          speed_limit=0.1)
+
+
+def test_deadlock_rule_does_not_mutate_and_copies() -> None:
+    rule = DeadlockRule(0.01, 2.0, 0.05, 0.1)
+    u0 = np.array([0.02, 0.0])
+    out = rule.nudge(u0, np.zeros(2), np.array([1.0, 0.0]), speed=0.05, still_s=0.0)
+    np.testing.assert_array_equal(out, u0)
+    out[0] = 9.0
+    assert u0[0] == 0.02
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("speed_threshold", -0.1), ("time_threshold", math.nan), ("goal_tolerance", math.inf),
+     ("speed_limit", 0.0), ("gain", math.nan)],
+)
+def test_deadlock_rule_validation_names_field_and_value(field: str, value: float) -> None:
+    kw = {"speed_threshold": 0.01, "time_threshold": 2.0, "goal_tolerance": 0.05,
+          "speed_limit": 0.1, "gain": 0.5, field: value}
+    with pytest.raises(ValueError, match=field) as err:
+        DeadlockRule(**kw)
+    assert repr(value) in str(err.value)
