@@ -13,8 +13,12 @@ from hypothesis import strategies as st
 
 from agents import cbf
 from agents.cbf import (
+    CbfError,
+    CbfParams,
+    CbfScene,
     QPWorkspace,
     build_constraints,
+    build_rows,
     class_k,
     h_box,
     h_circle,
@@ -24,6 +28,7 @@ from agents.cbf import (
     h_formation_lower,
     h_formation_upper,
     safe_input,
+    solve,
 )
 from agents.cbf import qp as cbf_qp
 
@@ -411,3 +416,162 @@ def test_workspace_gives_the_same_answer(
         b = safe_input(p, u_hat, **kw)
         assert a.status == b.status
         np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+
+
+# --- the objects: CbfParams, CbfScene, CbfRows, solve -------------------------------------
+
+
+def _params(**over: Any) -> CbfParams:
+    kw: dict[str, Any] = {"epsilon": 0.05, "gamma": {"formation": 1000.0, "obstacle": 1000.0,
+                                                     "group": 0.1}}
+    kw.update(over)
+    return CbfParams(**kw)
+
+
+def test_params_resolve_families() -> None:
+    p = _params(power={"obstacle": 1}, u_box=0.15, field=(-2, 2, -1, 1), field_margin=0.1)
+    assert p.gamma == (1000.0, 1000.0, 0.1, 1000.0)  # field gain defaults to obstacle's
+    assert p.power == (3.0, 1.0, 3.0, 3.0)
+    assert (p.u_box, p.field, p.field_margin) == (0.15, (-2.0, 2.0, -1.0, 1.0), 0.1)
+    q = _params(gamma=(1.0, 2.0, 3.0, 4.0), power=(1, 2, 3, 4))
+    assert q.gamma == (1.0, 2.0, 3.0, 4.0) and q.power == (1.0, 2.0, 3.0, 4.0)
+    assert _params(gamma=(1.0, 2.0, 3.0)).gamma == (1.0, 2.0, 3.0, 2.0)
+    assert _params(gamma=(1.0, 2.0, 3.0, None)).gamma == (1.0, 2.0, 3.0, 2.0)
+    with pytest.raises(AttributeError):
+        p.epsilon = 1.0
+
+
+@pytest.mark.parametrize(
+    ("over", "words"),
+    [
+        ({"epsilon": 0.0}, ["epsilon", "0.0"]),
+        ({"epsilon": math.nan}, ["epsilon", "nan"]),
+        ({"gamma": {"formation": 1.0, "obstacle": -2.0, "group": 1.0}}, ["'obstacle'", "-2.0"]),
+        ({"gamma": {"formation": 1.0, "obstacle": 1.0}}, ["gamma", "group"]),
+        ({"gamma": {"formation": 1.0, "obstacle": 1.0, "group": 1.0, "grp": 1.0}}, ["grp"]),
+        ({"gamma": (1.0, 1.0, math.inf)}, ["'group'", "inf"]),
+        ({"gamma": (1.0, 1.0)}, ["gamma", "(1.0, 1.0)"]),
+        ({"power": -1}, ["power", "-1"]),
+        ({"power": {"group": 0.0}}, ["'group'", "0.0"]),
+        ({"power": {"groups": 2}}, ["groups"]),
+        ({"u_box": -0.1}, ["u_box", "-0.1"]),
+        ({"field_margin": math.nan}, ["field_margin", "nan"]),
+        ({"field": (0.0, 1.0, 0.0)}, ["field", "(0.0, 1.0, 0.0)"]),
+        ({"field": (0.0, 1.0, 0.0, 1.0), "field_margin": 0.5}, ["field", "0.5", "empty"]),
+    ],
+)
+def test_params_errors_name_the_field_and_the_value(over: dict[str, Any], words: list[str]
+                                                    ) -> None:
+    with pytest.raises(ValueError) as err:
+        _params(**over)
+    for w in words:
+        assert w in str(err.value), (w, str(err.value))
+
+
+def test_params_replace_validates_again() -> None:
+    p = _params()
+    assert p._replace(epsilon=0.1).epsilon == 0.1
+    with pytest.raises(ValueError, match="epsilon"):
+        p._replace(epsilon=-0.1)
+
+
+def test_rows_labels_box_residual_and_active() -> None:
+    params = _params(u_box=0.15, field=(-2.64, 2.64, -1.49, 1.49))
+    scene = CbfScene(
+        np.zeros(2),
+        neighbours=[(np.array([1.0, 0.0]), 1.0)],
+        obstacles=[(np.array([0.35, 0.0]), 0.3)],
+        ellipses=[(np.array([-0.5, 0.9]), 0.6, 0.4, 0.3)],
+        obstacle_ellipses=[(np.array([1.0, -1.0]), 0.3, 0.2, 0.1)],
+    )
+    rows = build_rows(params, scene)
+    assert rows.counts == (1, 2, 1, 4) and rows.box == 0.15
+    assert rows.labels == [
+        ("formation_upper", 0), ("formation_lower", 0), ("obstacle", 0), ("obstacle", 1),
+        ("group", 0), *[("field", k) for k in range(4)], *[("box", k) for k in range(4)],
+    ]
+    assert len(rows.lower) == 9 and len(rows.all_lower) == 13
+    G, lower, labels = rows.matrices()
+    assert G.shape == (13, 2) and labels == rows.labels
+    # obstacle 0 (known answer): h = 0.35^2 - 0.3^2, row -0.7 u_x >= -1000 h^3
+    h = 0.35**2 - 0.09
+    assert rows.h_by_family()["obstacle"][0] == pytest.approx(h)
+    assert (G[2, 0], G[2, 1]) == (-0.7, 0.0)
+    assert lower[2] == pytest.approx(-1000.0 * h**3)
+    u = np.array([-lower[2] / 0.7, 0.0])  # on obstacle 0's boundary line
+    assert rows.residual(u) == pytest.approx(np.max(lower - G @ u), abs=1e-15)
+    assert ("obstacle", 0) in rows.active(u)
+    assert rows.residual(np.array([0.2, 0.0])) > 0.0  # outside the box and the obstacle row
+    # same rows as the keyword form
+    G2, lower2, labels2 = build_constraints(
+        np.zeros(2), neighbours=scene.neighbours, epsilon=0.05, obstacles=scene.obstacles,
+        ellipses=scene.ellipses, obstacle_ellipses=scene.obstacle_ellipses, u_box=0.15,
+        field=(-2.64, 2.64, -1.49, 1.49), **GAINS,
+    )
+    assert G2.tobytes() == G.tobytes() and lower2.tobytes() == lower.tobytes()
+    assert labels2 == labels
+
+
+def test_rows_without_entries_or_box() -> None:
+    rows = build_rows(_params(), CbfScene(np.zeros(2)))
+    assert rows.labels == [] and rows.box is None
+    assert rows.residual(np.zeros(2)) == -math.inf
+    r = solve(rows, np.array([0.3, -0.2]))
+    assert r.status == "optimal" and r.u.tolist() == [0.3, -0.2] and r.iterations == 0
+
+
+def test_scene_errors_name_the_entry() -> None:
+    with pytest.raises(ValueError, match=r"obstacle_ellipses\[0\] centre"):
+        build_rows(_params(), CbfScene(np.zeros(2),
+                                       obstacle_ellipses=[(np.zeros(3), 0.3, 0.2, 0.0)]))
+    with pytest.raises(ValueError, match=r"ellipses\[0\] semi-axes"):
+        build_rows(_params(), CbfScene(np.zeros(2), ellipses=[(np.ones(2), -0.3, 0.2, 0.0)]))
+    with pytest.raises(ValueError, match=r"ellipse_rates\[0\] centre_velocity"):
+        build_rows(_params(), CbfScene(np.zeros(2), ellipses=[(np.ones(2), 0.3, 0.2, 0.0)],
+                                       ellipse_rates=[(np.zeros(3), 0.0)]))
+    with pytest.raises(ValueError, match=r"obstacles\[1\] centre"):
+        build_rows(_params(), CbfScene(np.zeros(2),
+                                       obstacles=[(np.ones(2), 0.1), ("ab", 0.1)]))
+    with pytest.raises(ValueError, match="non-finite"):
+        build_rows(_params(), CbfScene(np.zeros(2), neighbours=[(np.array([np.inf, 0]), 1)]))
+
+
+def test_class_k_is_the_row_formula_bit_for_bit() -> None:
+    for h in (-0.7, -1e-3, 0.0, 2e-4, 0.3, 1.7):
+        assert class_k(h, 1000.0, 3) == 1000.0 * h * h * h
+        assert class_k(h, 7.0, 1) == 7.0 * h
+        assert class_k(h, 7.0, 2.5) == 7.0 * math.copysign(abs(h) ** 2.5, h)
+
+
+def test_solver_rejecting_settings_raises_cbf_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    new_solver = cbf_qp._new_solver
+
+    def bad_settings() -> Any:
+        s = new_solver()
+        s.settings.eps_abs = -1.0  # piqp answers PIQP_INVALID_SETTINGS
+        return s
+
+    monkeypatch.setattr(cbf_qp, "_new_solver", bad_settings)
+    rows = build_rows(_params(), CbfScene(np.zeros(2), obstacles=[(np.array([0.35, 0.0]), 0.3)]))
+    with pytest.raises(CbfError, match="PIQP_INVALID_SETTINGS"):
+        solve(rows, np.array([0.1, 0.0]))
+    assert not issubclass(CbfError, ValueError)  # not bad input: the solver's own failure
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problems())
+def test_solve_on_built_rows_is_safe_input_bit_for_bit(
+    prob: tuple[np.ndarray, np.ndarray, dict[str, Any]],
+) -> None:
+    p, u_hat, kw = prob
+    params = CbfParams(
+        kw["epsilon"], (kw["gamma_formation"], kw["gamma_obstacle"], kw["gamma_group"]),
+        u_box=kw["u_box"], field=kw["field"],
+    )
+    scene = CbfScene(p, kw["neighbours"], kw["obstacles"], kw["ellipses"], kw["ellipse_rates"])
+    ws = QPWorkspace()
+    a = solve(build_rows(params, scene), u_hat, ws)
+    b = safe_input(p, u_hat, **kw)
+    assert (a.status, a.iterations, a.active) == (b.status, b.iterations, b.active)
+    assert a.u.tobytes() == b.u.tobytes() and a.slack == b.slack
+    assert a.cbf_rows == b.cbf_rows
