@@ -168,10 +168,16 @@ def safe_input(
     """
     t0 = time.perf_counter()
     hx, hy = nominal(u_nominal)
-    params = CbfParams(
-        epsilon, (gamma_formation, gamma_obstacle, gamma_group, gamma_field), power, u_box,
-        field, field_margin,
-    )  # fmt: skip
+    if solver is None:
+        params = CbfParams(
+            epsilon, (gamma_formation, gamma_obstacle, gamma_group, gamma_field), power,
+            u_box, field, field_margin,
+        )  # fmt: skip
+    else:  # validated once while the robot passes the same parameters
+        params = solver.params((
+            epsilon, gamma_formation, gamma_obstacle, gamma_group, gamma_field, power, u_box,
+            field, field_margin,
+        ))  # fmt: skip
     # tuple.__new__: the same CbfScene without NamedTuple's Python-level __new__ (per tick)
     scene = tuple.__new__(
         CbfScene, (point, neighbours, obstacles, ellipses, ellipse_rates, obstacle_ellipses)

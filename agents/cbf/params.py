@@ -31,62 +31,64 @@ def _positive(v: Any, name: str) -> float:
     return f
 
 
-def _all_gains(gf: Any, go: Any, gg: Any) -> bool:
-    """True if the three are floats, finite and > 0 (the fast path of `_gains`)."""
-    return (type(gf) is float and type(go) is float and type(gg) is float
-            and 0.0 < gf < _INF and 0.0 < go < _INF and 0.0 < gg < _INF)
+def _quad(vals: Sequence[Any], what: str) -> Quad:
+    """Four per-family values (FAMILIES order) as floats, each finite and > 0, else a
+    ValueError naming the family, e.g. "gamma['group'] must be a finite number > 0, got 0"
+    (the name is formatted on error only: this runs on every safe_input call)."""
+    try:
+        a, b, c, d = float(vals[0]), float(vals[1]), float(vals[2]), float(vals[3])
+        if 0.0 < a < _INF and 0.0 < b < _INF and 0.0 < c < _INF and 0.0 < d < _INF:
+            return a, b, c, d
+    except (TypeError, ValueError):
+        pass
+    for f, v in zip(FAMILIES, vals, strict=True):
+        _positive(v, what.format(f))
+    raise ValueError(f"{what.format('?')}: no finite positive values in {vals!r}")
+
+
+def _unknown_families(m: Mapping[str, Any], what: str) -> None:
+    for k in m:
+        if k not in FAMILIES:
+            raise ValueError(f"unknown {what} families {sorted(set(m) - set(FAMILIES))}; "
+                             f"use {FAMILIES}")
 
 
 def _gains(gamma: Mapping[str, float] | Sequence[float | None]) -> Quad:
     """(formation, obstacle, group, field) gains from a family mapping or a 3- or 4-sequence
-    in FAMILIES order; the field gain defaults to the obstacle gain."""
-    if type(gamma) is tuple and len(gamma) == 4:  # the per-call path of safe_input
-        gf, go, gg, gfd = gamma
-        if type(gf) is float and type(go) is float and type(gg) is float and 0.0 < gf < _INF \
-                and 0.0 < go < _INF and 0.0 < gg < _INF:
-            if gfd is None:
-                return gf, go, gg, go
-            if type(gfd) is float and 0.0 < gfd < _INF:
-                return gf, go, gg, gfd
-    if isinstance(gamma, Mapping):
-        unknown = set(gamma) - set(FAMILIES)
-        if unknown:
-            raise ValueError(f"unknown gamma families {sorted(unknown)}; use {FAMILIES}")
+    in FAMILIES order; a missing (or None) field gain is the obstacle gain."""
+    vals: list[Any]
+    if type(gamma) is not tuple and isinstance(gamma, Mapping):  # (ABC check: slow)
+        _unknown_families(gamma, "gamma")
         missing = [f for f in FAMILIES[:3] if f not in gamma]
         if missing:
             raise ValueError(f"gamma has no gain for {missing}")
-        vals: list[Any] = [gamma[f] for f in FAMILIES[:3]]
-        if gamma.get("field") is not None:
-            vals.append(gamma["field"])
+        vals = [gamma["formation"], gamma["obstacle"], gamma["group"], gamma.get("field")]
     else:
         vals = list(gamma)
-        if len(vals) == 4 and vals[3] is None:
-            vals.pop()
-        if len(vals) not in (3, 4):
+        if len(vals) == 3:
+            vals.append(None)
+        if len(vals) != 4:
             raise ValueError(f"gamma must have 3 or 4 gains {FAMILIES}, got {gamma!r}")
-    out = [_positive(v, f"gamma[{f!r}]") for f, v in zip(FAMILIES, vals, strict=False)]
-    if len(out) == 3:
-        out.append(out[1])
-    return out[0], out[1], out[2], out[3]
+    if vals[3] is None:
+        vals[3] = vals[1]
+    return _quad(vals, "gamma[{!r}]")
 
 
 def _powers(power: float | Mapping[str, float] | Sequence[float]) -> Quad:
     """(formation, obstacle, group, field) powers from a number, a family mapping (missing
-    families default to 3) or a 4-sequence in FAMILIES order."""
+    families: 3) or a 4-sequence in FAMILIES order."""
     if type(power) is int or type(power) is float:  # the common case first
         v = _positive(power, "power")
         return v, v, v, v
     if isinstance(power, Mapping):
-        unknown = set(power) - set(FAMILIES)
-        if unknown:
-            raise ValueError(f"unknown power families {sorted(unknown)}; use {FAMILIES}")
-        vals = [power.get(f, 3.0) for f in FAMILIES]
-    elif isinstance(power, Sequence) and not isinstance(power, str) and len(power) == 4:
-        vals = list(power)
-    else:
-        vals = [_positive(power, "power")] * 4
-    out = [_positive(v, f"power for family {f!r}") for f, v in zip(FAMILIES, vals, strict=True)]
-    return out[0], out[1], out[2], out[3]
+        _unknown_families(power, "power")
+        g = power.get
+        return _quad((g("formation", 3.0), g("obstacle", 3.0), g("group", 3.0),
+                      g("field", 3.0)), "power for family {!r}")
+    if isinstance(power, Sequence) and not isinstance(power, str) and len(power) == 4:
+        return _quad(power, "power for family {!r}")
+    v = _positive(power, "power")
+    return v, v, v, v
 
 
 def _field(field: Sequence[float], margin: float) -> Quad:
@@ -136,20 +138,9 @@ class CbfParams(_Fields):
         field: Sequence[float] | None = None,
         field_margin: float = 0.0,
     ) -> CbfParams:
-        eps = epsilon if type(epsilon) is float and 0.0 < epsilon < _INF else _positive(
-            epsilon, "epsilon"
-        )  # fmt: skip
-        gains: Quad
-        g: Any = gamma
-        if type(g) is tuple and len(g) == 4 and g[3] is None and _all_gains(g[0], g[1], g[2]):
-            gains = (g[0], g[1], g[2], g[1])  # safe_input's common case
-        else:
-            gains = _gains(gamma)
-        if type(power) is int and power > 0:  # the common case (safe_input's default 3)
-            pw = float(power)
-            powers: Quad = (pw, pw, pw, pw)
-        else:
-            powers = _powers(power)
+        eps = _positive(epsilon, "epsilon")
+        gains = _gains(gamma)
+        powers = _powers(power)
         box: float | None = None
         if u_box is not None:
             box = float(u_box)

@@ -11,14 +11,15 @@ import time
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from functools import cached_property
+from operator import is_
 from typing import Any
 
 import numpy as np
 import piqp
 from numpy.typing import ArrayLike, NDArray
 
-from agents.cbf.barriers import xy
-from agents.cbf.rows import CbfRows, Label, max_violation
+from agents.cbf.params import CbfParams
+from agents.cbf.rows import CbfRows, Label, max_violation, xy
 
 FloatArray = NDArray[np.float64]
 
@@ -156,15 +157,43 @@ class QPWorkspace:
     Keeps one `piqp.DenseSolver` and, when the next QP has the same number of CBF rows and
     the same box bound, refreshes its data with `update()` instead of allocating and
     setting up a new solver (piqp re-initialises its iterates on every solve, so answers do
-    not depend on the previous problem). Holds no other state. Not thread-safe: one per
-    robot (or per thread).
+    not depend on the previous problem). For `safe_input` it also keeps the last validated
+    `CbfParams` with the arguments they came from (`params`), so a robot passing the same
+    parameters every tick has them validated once. Holds no other state. Not thread-safe:
+    one per robot (or per thread).
     """
 
-    __slots__ = ("_key", "_solver")
+    __slots__ = ("_key", "_params", "_power", "_raw", "_solver")
 
     def __init__(self) -> None:
         self._solver: Any = None
         self._key: tuple[int, float | None] | None = None
+        self._raw: tuple[Any, ...] | None = None
+        self._power: dict[str, Any] | None = None
+        self._params: CbfParams | None = None
+
+    def params(self, raw: tuple[Any, ...]) -> CbfParams:
+        """CbfParams for safe_input's parameter arguments raw = (epsilon, gamma_formation,
+        gamma_obstacle, gamma_group, gamma_field, power, u_box, field, field_margin).
+
+        The kept ones when every argument is the very object of the last call (numbers and
+        tuples cannot change; a dict power is also compared with a copy of its items), else
+        new ones, validated (ValueError as CbfParams) and kept when they can be compared
+        so (power a number or a dict, field None or a tuple)."""
+        kept, params = self._raw, self._params
+        if kept is not None and params is not None and all(map(is_, kept, raw)) and (
+            self._power is None or raw[5] == self._power
+        ):
+            return params
+        epsilon, gf, go, gg, gfd, power, u_box, field, margin = raw
+        params = CbfParams(epsilon, (gf, go, gg, gfd), power, u_box, field, margin)
+        cacheable = (type(power) in (int, float) or type(power) is dict) and (
+            field is None or type(field) is tuple
+        )
+        self._raw = raw if cacheable else None
+        self._power = dict(power) if cacheable and type(power) is dict else None
+        self._params = params
+        return params
 
     def solve(self, rows: CbfRows, hx: float, hy: float) -> tuple[Any, Any]:
         """piqp on the rows of `rows` and u_hat = (hx, hy) [m/s]: (solver, status)."""

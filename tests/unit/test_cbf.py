@@ -575,3 +575,27 @@ def test_solve_on_built_rows_is_safe_input_bit_for_bit(
     assert (a.status, a.iterations, a.active) == (b.status, b.iterations, b.active)
     assert a.u.tobytes() == b.u.tobytes() and a.slack == b.slack
     assert a.cbf_rows == b.cbf_rows
+
+
+def test_workspace_keeps_validated_params_only_while_arguments_are_the_same() -> None:
+    ws = QPWorkspace()
+    power = {"formation": 3.0, "obstacle": 1.0}
+    field = (-2.64, 2.64, -1.49, 1.49)
+    raw = (0.05, 1000.0, 1000.0, 0.1, None, power, 0.15, field, 0.1)
+    first = ws.params(raw)
+    assert first == CbfParams(0.05, (1000.0, 1000.0, 0.1), power, 0.15, field, 0.1)
+    assert ws.params(raw) is first  # validated once
+    power["obstacle"] = 3.0  # the caller changed its dict in place: validated again
+    second = ws.params(raw)
+    assert second is not first and second.power == (3.0, 3.0, 3.0, 3.0)
+    listed = (0.05, 1000.0, 1000.0, 0.1, None, 3, 0.15, list(field), 0.1)
+    a = ws.params(listed)
+    assert ws.params(listed) is not a  # a list can change in place: never kept
+    with pytest.raises(ValueError, match="epsilon"):
+        ws.params((-1.0, *raw[1:]))
+    # results with the workspace's kept params equal fresh ones, bit for bit
+    kw = _kw(obstacles=[(np.array([0.35, 0.0]), 0.3)], power=power, field=field, u_box=0.15)
+    for _ in range(3):
+        r1 = safe_input(np.zeros(2), np.array([0.1, 0.02]), solver=ws, **kw)
+        r2 = safe_input(np.zeros(2), np.array([0.1, 0.02]), **kw)
+        assert r1.u.tobytes() == r2.u.tobytes() and r1.cbf_rows == r2.cbf_rows
