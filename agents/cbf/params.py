@@ -56,6 +56,14 @@ def _unknown_families(m: Mapping[str, Any], what: str) -> None:
 def _gains(gamma: Mapping[str, float] | Sequence[float | None]) -> Quad:
     """(formation, obstacle, group, field) gains from a family mapping or a 3- or 4-sequence
     in FAMILIES order; a missing (or None) field gain is the obstacle gain."""
+    if type(gamma) is tuple and len(gamma) == 4:  # safe_input's form, checked first
+        gf, go, gg, gfd = gamma
+        if gfd is None:
+            gfd = go
+        if type(gf) is float and type(go) is float and type(gg) is float \
+                and type(gfd) is float and 0.0 < gf < _INF and 0.0 < go < _INF \
+                and 0.0 < gg < _INF and 0.0 < gfd < _INF:
+            return gf, go, gg, gfd
     vals: list[Any]
     if type(gamma) is not tuple and isinstance(gamma, Mapping):  # (ABC check: slow)
         _unknown_families(gamma, "gamma")
