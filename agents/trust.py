@@ -13,7 +13,7 @@ Policy (why: docs/FAILURES.md):
   moved at most that far.
 - any source older than max_age_s: the robot holds (the filter is asked for u = 0, so
   it stands still unless standing still is unsafe: agents/robot.py). u = 0 is feasible
-  inside the safe set (agents/cbf.py), and it keeps every edge whose data is stale at either
+  inside the safe set (agents/cbf/), and it keeps every edge whose data is stale at either
   end rigid: both ends of a stale edge hold, or the end that holds is seen fresh by the other,
   whose CBF then works on exact data.
 - it resumes on the first tick at which every source is trusted again.

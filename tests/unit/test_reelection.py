@@ -1,5 +1,5 @@
-"""Unit tests of orchestration.supervision: leader re-election, dissemination path after a death,
-the restart policy and the kill/freeze schedule."""
+"""Unit tests of leader.election and orchestration.supervisor: leader re-election, the
+dissemination path after a death, the restart policy and the kill/freeze schedule."""
 
 from __future__ import annotations
 
