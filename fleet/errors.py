@@ -51,10 +51,30 @@ class RecordingError(FleetError):
     exit_code = 7
 
 
-# Exit codes of `orchestrator.py run` (see README): distinct per outcome.
+class WallClockBudgetError(FleetError):
+    """A run was stopped because it took longer in wall-clock time than its budget (which
+    scales with the simulated duration and the number of processes: README, "Exit codes").
+    Its report holds the figures of the ground truth received up to the abort."""
+
+    exit_code = 8
+
+
+class RecordingIncompleteError(RecordingError):
+    """A recording could be read but does not hold the whole run: not finalised (no
+    summary/footer, e.g. a killed recorder), messages dropped by the recorder, or a covered
+    span of simulated time that stops short of the run's end."""
+
+    exit_code = 9
+
+
+# Exit codes of `orchestrator.py run` (see README): distinct per outcome; 6 and 7 are the
+# solver's and the recording's errors above. `inspect` and `report` also exit 9 on a
+# recording that is readable but incomplete.
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 EXIT_SAFETY_VIOLATION = 3
 EXIT_GOAL_NOT_REACHED = 4
 EXIT_PROCESS_FAILED = 5
+EXIT_WALL_CLOCK_BUDGET = WallClockBudgetError.exit_code
+EXIT_RECORDING_INCOMPLETE = RecordingIncompleteError.exit_code
 EXIT_INTERRUPTED = 130
