@@ -25,7 +25,9 @@ from analysis.report_model import (
     Memory,
     ProcessEntry,
     Qp,
+    RecordingStatus,
     Report,
+    RoleMemory,
     Safety,
     Stats,
     Survival,
@@ -49,15 +51,59 @@ def _stats(samples: list[float], digits: int = 3) -> Stats:
     )
 
 
-def _memory(metrics: dict[str, ProcessMetrics]) -> Memory:
-    """Peak resident memory [MiB] per process and the robot processes' median and max."""
-    per = {n: round(m.counters["max_rss_kb"] / 1024, 1)
+@dataclass(frozen=True)
+class OutsideMemory:
+    """One process's memory as the orchestrator read it from /proc (orchestration.memory):
+    role ("robot" for leaders too), peak VmHWM and the largest PSS and USS seen [KiB]."""
+
+    role: str
+    vmhwm_kib: int
+    pss_kib: int | None
+    uss_kib: int | None
+
+
+def _mib(kib: float) -> float:
+    return round(kib / 1024, 1)
+
+
+def _median_max(values: list[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    return round(float(np.median(values)), 1), max(values)
+
+
+def _by_role(outside: Mapping[str, OutsideMemory]) -> dict[str, RoleMemory]:
+    roles: dict[str, list[OutsideMemory]] = defaultdict(list)
+    for m in outside.values():
+        roles[m.role].append(m)
+    out = {}
+    for role, ms in sorted(roles.items()):
+        hwm = _median_max([_mib(m.vmhwm_kib) for m in ms])
+        pss = _median_max([_mib(m.pss_kib) for m in ms if m.pss_kib is not None])
+        uss = _median_max([_mib(m.uss_kib) for m in ms if m.uss_kib is not None])
+        out[role] = RoleMemory(processes=len(ms), peak_vmhwm_median_mib=hwm[0],
+                               peak_vmhwm_max_mib=hwm[1], pss_median_mib=pss[0],
+                               pss_max_mib=pss[1], uss_median_mib=uss[0], uss_max_mib=uss[1])
+    return out
+
+
+def _memory(metrics: dict[str, ProcessMetrics], outside: Mapping[str, OutsideMemory],
+            period_s: float | None) -> Memory:
+    """Peak resident memory [MiB] per process as each reported it, the robot processes'
+    median and max of that, and the figures the orchestrator read from outside."""
+    per = {n: _mib(m.counters["max_rss_kb"])
            for n, m in sorted(metrics.items()) if "max_rss_kb" in m.counters}
     robots = [v for n, v in per.items() if n.startswith("robot-")]
+    names = sorted(outside)
     return Memory(
         max_rss_mib=per,
         robot_median_mib=round(float(np.median(robots)), 1) if robots else None,
         robot_max_mib=max(robots) if robots else None,
+        peak_vmhwm_mib={n: _mib(outside[n].vmhwm_kib) for n in names},
+        pss_mib={n: _mib(p) for n in names if (p := outside[n].pss_kib) is not None},
+        uss_mib={n: _mib(u) for n in names if (u := outside[n].uss_kib) is not None},
+        by_role=_by_role(outside),
+        sample_period_s=period_s if outside else None,
     )
 
 
@@ -247,8 +293,9 @@ class RunInfo:
 class Observations:
     """What the orchestrator (or a recording) saw: the safety monitor fed with ground truth,
     the final and the latest truth, the monitor's latest sample, every process's final
-    metrics, the orchestrator's own traffic and the faults injected at run time with the
-    simulated time [s] each arrived."""
+    metrics, the orchestrator's own traffic, the faults injected at run time with the
+    simulated time [s] each arrived, the processes' memory read from outside (by name, with
+    the VmHWM sampling period [s]) and the recording's status (None: not recorded)."""
 
     monitor: SafetyMonitor
     metrics: Mapping[str, ProcessMetrics]
@@ -257,28 +304,35 @@ class Observations:
     last_sample: SafetySample | None
     orchestrator_traffic: list[TrafficCount] | None = None
     injected: Sequence[tuple[AnyFault, float]] = ()
+    outside_memory: Mapping[str, OutsideMemory] = field(default_factory=dict)
+    memory_period_s: float | None = None
+    recording: RecordingStatus | None = None
 
 
 @dataclass(frozen=True)
 class WallTimes:
-    """Wall-clock durations [s]: the whole run, launch to the first ground truth, and
-    Control(start) to the final ground truth (None when unknown)."""
+    """Wall-clock durations [s]: the whole run, launch to the first ground truth,
+    Control(start) to the final ground truth, and the budget the run had from
+    Control(start) (None when unknown)."""
 
     wall_time_s: float
     startup_s: float | None = None
     run_wall_s: float | None = None
+    budget_s: float | None = None
 
 
 @dataclass(frozen=True)
 class Outcome:
     """How the run ended: its processes, the failure (if any) and the processes behind it,
-    whether it was interrupted, and the surviving side of failures (None when rebuilt)."""
+    whether it was interrupted or ran out of its wall-clock budget, and the surviving side
+    of failures (None when rebuilt)."""
 
     processes: list[ProcessEntry] = field(default_factory=list)
     failure: str | None = None
     failed: list[FailedProcess] = field(default_factory=list)
     interrupted: bool = False
     survival: Survival | None = None
+    budget_exceeded: bool = False
 
 
 def _round_or_none(x: float | None, digits: int) -> float | None:
@@ -286,17 +340,21 @@ def _round_or_none(x: float | None, digits: int) -> float | None:
 
 
 def _goal(seen: Observations, sim_t: float) -> Goal:
-    """The plant's goal figures, else the final truth's flag and the monitor's last error."""
+    """The plant's goal figures, else the final truth's flag and the monitor's last error.
+
+    A plant stopped before its end (a wall-clock abort, an interrupt) reports no final
+    error: the error of the last ground truth received stands in for it."""
     plant = seen.metrics.get("plant")
     extra = (plant.extra.get("goal") if plant is not None else None) or {}
     reached = bool(seen.final.goal_reached) if seen.final is not None else False
     last = seen.last_sample
+    final_err = extra.get("final_max_error_m")
+    if final_err is None and last is not None and last.goal_error.size:
+        final_err = float(np.max(last.goal_error))
     return Goal(
         reached=reached,
         time_s=extra.get("time_s", round(sim_t, 6) if reached else None),
-        final_max_error_m=extra.get(
-            "final_max_error_m", float(np.max(last.goal_error)) if last is not None else None
-        ),
+        final_max_error_m=final_err,
     )
 
 
@@ -347,7 +405,7 @@ def build_report(scenario: Scenario, run: RunInfo, seen: Observations, wall: Wal
         startup_s=_round_or_none(wall.startup_s, 3),
         run_wall_s=_round_or_none(wall.run_wall_s, 3),
         realtime_factor=round(sim_t / wall.run_wall_s, 2) if wall.run_wall_s else None,
-        memory=_memory(metrics),
+        memory=_memory(metrics, seen.outside_memory, seen.memory_period_s),
         interrupted=outcome.interrupted,
         failure=outcome.failure,
         failed_processes=list(outcome.failed),
@@ -363,4 +421,7 @@ def build_report(scenario: Scenario, run: RunInfo, seen: Observations, wall: Wal
                if k not in ("goal", "faults")},
         metrics_from=sorted(metrics),
         faults=_faults(scenario, seen, sim_t, outcome.survival),
+        wall_budget_s=_round_or_none(wall.budget_s, 1),
+        wall_budget_exceeded=outcome.budget_exceeded,
+        recording=seen.recording,
     )

@@ -32,12 +32,39 @@ class Stats(_Section):
     n: int
 
 
+class RoleMemory(_Section):
+    """Memory of the processes of one role measured from outside [MiB]: the median and the
+    largest over those processes (None without a sample)."""
+
+    processes: int
+    peak_vmhwm_median_mib: float | None
+    peak_vmhwm_max_mib: float | None
+    pss_median_mib: float | None
+    pss_max_mib: float | None
+    uss_median_mib: float | None
+    uss_max_mib: float | None
+
+
 class Memory(_Section):
-    """Peak resident memory [MiB] per process, and the robot processes' median and max."""
+    """Memory per process [MiB].
+
+    max_rss_mib, robot_median_mib, robot_max_mib: each process's own VmHWM as it reported it
+    in its final metrics, i.e. before its exit work (robot_*: over the robot processes).
+    Measured from outside by the orchestrator (orchestration.memory), per process name:
+    peak_vmhwm_mib the last VmHWM read while it ran (its peak RSS, exit work included but for
+    the last sampling interval), pss_mib and uss_mib the largest PSS (shared pages divided
+    among their users) and USS (private pages) seen; by_role summarises them per role
+    ("robot" holds the leaders too; "orchestrator" is the router process itself);
+    sample_period_s the main loop's VmHWM period [s wall]. Empty / None in a rebuilt report."""
 
     max_rss_mib: dict[str, float]
     robot_median_mib: float | None
     robot_max_mib: float | None
+    peak_vmhwm_mib: dict[str, float] = Field(default_factory=dict)
+    pss_mib: dict[str, float] = Field(default_factory=dict)
+    uss_mib: dict[str, float] = Field(default_factory=dict)
+    by_role: dict[str, RoleMemory] = Field(default_factory=dict)
+    sample_period_s: float | None = None
 
 
 class ProcessEntry(_Section):
@@ -215,6 +242,31 @@ class Faults(_Section):
         return out
 
 
+class RecordingStatus(_Section):
+    """What the run's recording holds (analysis.recording): `complete` when it is finalised,
+    the recorder dropped nothing and its covered span of simulated time [s] (the stamps of
+    the fleet messages in it) reaches the run's end `run_sim_time_s` within one ground-truth
+    period; `problems` says why not. messages: the messages it holds; dropped: what the
+    recorder could not queue (None when unknown, as in a file cut short)."""
+
+    file: str
+    complete: bool
+    finalised: bool
+    covered_from_s: float | None
+    covered_to_s: float | None
+    run_sim_time_s: float | None
+    messages: int
+    dropped: int | None
+    problems: list[str]
+
+
+class ExitStatus(_Section):
+    """The exit code of `orchestrator.py run` and what it means (README, "Exit codes")."""
+
+    code: int
+    meaning: str
+
+
 class Report(_Section):
     """report.json of a run. Wall-clock fields (wall_time_s, startup_s, run_wall_s,
     realtime_factor, memory, processes) differ between two runs of the same scenario; the
@@ -249,6 +301,13 @@ class Report(_Section):
     plant: dict[str, Any]
     metrics_from: list[str]
     faults: Faults
+    # the wall-clock budget [s] of the run (None when rebuilt) and whether it ran out
+    wall_budget_s: float | None = None
+    wall_budget_exceeded: bool = False
+    # None: nothing recorded (--no-record)
+    recording: RecordingStatus | None = None
+    # None in a rebuilt report (the rebuild's own exit code is its command's)
+    exit: ExitStatus | None = None
 
 
 class RebuiltReport(Report):

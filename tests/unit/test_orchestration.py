@@ -26,6 +26,8 @@ REPORT_KEYS = [
     "sim_time_s", "wall_time_s", "startup_s", "run_wall_s", "realtime_factor", "memory",
     "interrupted", "failure", "failed_processes", "processes", "goal", "safety", "qp",
     "control_latency_ms", "communication", "plant", "metrics_from", "faults",
+    # issue 12: the wall-clock budget, the recording's completeness and the exit code
+    "wall_budget_s", "wall_budget_exceeded", "recording", "exit",
 ]
 
 
