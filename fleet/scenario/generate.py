@@ -1,5 +1,6 @@
 """Generated scenario family: c groups of n robots laid on a grid, pairs of groups swapping
-places so that their paths cross (see docs/SCENARIO.md, "Generated scenarios").
+places (or every group moving to the opposite corner of the grid) so that their paths cross
+(see docs/SCENARIO.md, "Generated scenarios").
 
 `generate_grid_scenario` returns TOML-shaped data (plain dicts/lists, valid for
 `fleet.scenario.scenario_from_data`); `write_scenario_toml` writes such data as a TOML file.
@@ -11,7 +12,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -22,6 +23,9 @@ _MARGIN = 0.15  # ellipse margin around every robot [m]
 _GAP = 1.5  # clear space between neighbouring groups' ellipses [m]: room to pass
 # The scenario default robot.lookahead_m [m]: starts are wheel centres, l behind the point.
 _LOOKAHEAD = 0.06
+# How goals are assigned: "pairs" = neighbours in a row swap places; "corners" = every group
+# goes to the cell mirrored through the grid centre (all paths cross in the middle).
+Swap = Literal["pairs", "corners"]
 
 
 def formation(n: int) -> tuple[list[tuple[float, float]], list[tuple[int, int]]]:
@@ -68,16 +72,22 @@ def generate_grid_scenario(
     duration_s: float | None = None,
     group_avoidance: str = "moving",
     jitter_m: float = 0.05,
+    swap: Swap = "pairs",
 ) -> dict[str, Any]:
     """TOML-shaped data for c groups of n robots on a grid of cells (as square as possible).
 
-    Groups in the same row are paired (columns 0-1, 2-3, ...) and swap places, so each pair
-    crosses head on; a group without a partner turns by 180 degrees in place. Goal centres get
+    swap = "pairs": groups in the same row are paired (columns 0-1, 2-3, ...) and swap places,
+    so each pair crosses head on. swap = "corners": the group in cell (r, c) goes to cell
+    (rows-1-r, cols-1-c), so on a full grid every path passes the grid centre (on 2 x 2 the
+    two diagonals cross). A group without a partner (or mirrored onto itself) turns by 180
+    degrees in place. Goal centres get
     a seeded jitter of up to `jitter_m` [m] so that no crossing is exactly symmetric. Every
     robot starts with heading 0, its wheel centre l = 0.06 m behind its look-ahead point.
     """
     if c_groups < 1 or n_per_group < 1:
         raise ValueError("c_groups and n_per_group must be >= 1")
+    if swap not in ("pairs", "corners"):
+        raise ValueError(f"swap = {swap!r}: must be 'pairs' or 'corners'")
     rng = np.random.default_rng(seed)
     offsets, edges = formation(n_per_group)
     ext = np.abs(np.array(offsets)).max(axis=0) + _MARGIN
@@ -95,19 +105,17 @@ def generate_grid_scenario(
 
     groups: list[dict[str, Any]] = []
     for k in range(c_groups):
-        r, c = divmod(k, cols)
-        partner = k + 1 if c % 2 == 0 else k - 1
-        same_row = partner < c_groups and partner // cols == r
-        goal = cell_centre(partner) if same_row else cell_centre(k)
+        partner = _partner(k, c_groups, rows, cols, swap)
+        goal = cell_centre(partner) if partner is not None else cell_centre(k)
         jx, jy = (float(v) for v in rng.uniform(-jitter_m, jitter_m, size=2))
         groups.append(_group(k, cell_centre(k), (goal[0] + jx, goal[1] + jy),
-                             0.0 if same_row else 180.0, offsets, edges))
+                             0.0 if partner is not None else 180.0, offsets, edges))
     # The longest trip is one pitch at <= 0.1 m/s; allow for detours.
     duration = duration_s if duration_s is not None else max(60.0, 4.0 * pitch / 0.1)
     return {
         "name": name or f"grid_{c_groups}x{n_per_group}",
         "description": f"{c_groups} groups of {n_per_group} robots on a {rows}x{cols} grid, "
-        "pairs swapping places",
+        + ("pairs swapping places" if swap == "pairs" else "groups swapping corners"),
         "seed": seed,
         "duration_s": duration,
         "goal_tolerance_m": 0.05,
@@ -120,6 +128,16 @@ def generate_grid_scenario(
         "controller": {"group_avoidance": group_avoidance},
         "groups": groups,
     }
+
+
+def _partner(k: int, c_groups: int, rows: int, cols: int, swap: Swap) -> int | None:
+    """The cell index group k drives to, None when it has no partner (it turns in place)."""
+    r, c = divmod(k, cols)
+    if swap == "corners":
+        mirror = (rows - 1 - r) * cols + (cols - 1 - c)
+        return mirror if mirror != k and mirror < c_groups else None
+    partner = k + 1 if c % 2 == 0 else k - 1
+    return partner if partner < c_groups and partner // cols == r else None
 
 
 def _group(k: int, centre: tuple[float, float], goal: tuple[float, float], rotation: float,
