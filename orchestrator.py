@@ -1,4 +1,4 @@
-"""formation-fleet's command line: check, run, compare, sweep, inspect, report, inject.
+"""formation-fleet's command line: check, run, compare, sweep, suite, inspect, report, inject.
 
 Argument parsing lives only in `cli`; each subcommand builds a config object and calls the
 `main(config) -> int` of the module that implements it.
@@ -15,6 +15,23 @@ from collections.abc import Sequence
 from fleet.errors import EXIT_BAD_INPUT, FleetError
 
 _LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+
+
+def _add_suite(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    su = sub.add_parser("suite", help="run every scenario of a folder x seed x group-"
+                        "avoidance rule; write suite.json, suite.md and trajectory panels")
+    su.add_argument("directory", nargs="?", default="scenarios/suite", metavar="DIR",
+                    help="folder of scenario TOMLs (default scenarios/suite)")
+    su.add_argument("--seeds", type=int, default=1, metavar="N",
+                    help="seeds 1..N per scenario and rule (camera noise; default 1)")
+    su.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="PATH=VALUE", help="override a field in every run")
+    su.add_argument("--rules", default="moving,paper",
+                    help="comma-separated group-avoidance rules (default moving,paper)")
+    su.add_argument("--out", default=None, help="output folder (default runs/suite-<time>)")
+    su.add_argument("--jobs", type=int, default=1, metavar="J",
+                    help="fleets run at once (default 1; more only with spare cores)")
+    su.add_argument("--no-figures", action="store_true", help="no trajectory panels")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -57,6 +74,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="at most N restarts per robot (default 3)")
     r.add_argument("--no-figures", action="store_true",
                    help="no PNG figures (report.md is still written)")
+    r.add_argument("--wall-budget", type=float, default=None, metavar="SECONDS",
+                   help="stop the run (exit 8) after this much wall-clock time from its "
+                   "start (default: scaled with duration and fleet size, README)")
     r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="add a fault (repeatable), e.g. link_outage:edge=r1-r2,at=15,for=5 "
                    "(docs/FAULTS.md)")
@@ -85,6 +105,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="simulated seconds per run (traffic per control step is what counts)")
     sw.add_argument("--out", default=None, help="output folder (default runs/sweep-<time>)")
 
+    _add_suite(sub)
+
     ins = sub.add_parser("inspect", help="summarise a recording (run.mcap)")
     ins.add_argument("file")
 
@@ -107,7 +129,7 @@ def _run_config(args: argparse.Namespace) -> object:
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
         restart=args.restart, max_restarts=args.max_restarts,
         figures=not args.no_figures, extra_faults=tuple(args.faults),
-        recorder_args=tuple(args.recorder_args),
+        recorder_args=tuple(args.recorder_args), wall_budget_s=args.wall_budget,
     )
 
 
@@ -147,6 +169,14 @@ def cli(argv: Sequence[str] | None = None) -> int:
 
             return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
                                           duration_s=args.duration, out_dir=args.out))
+        if args.command == "suite":
+            from orchestration.suite import SuiteConfig, parse_rules
+            from orchestration.suite import main as suite_main
+
+            return suite_main(SuiteConfig(
+                directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
+                rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
+                figures=not args.no_figures))
         if args.command == "inspect":
             from analysis.inspect import InspectConfig
             from analysis.inspect import main as inspect_main

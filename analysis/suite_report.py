@@ -1,0 +1,302 @@
+"""The scenario suite's numbers, text and figure (`orchestrator.py suite`, docs in README).
+
+Everything here reads what a finished run left behind: its report.json (as a `Report`) and
+its ground truth (wheel-centre poses from the run's recording). From the ground truth come
+the figures report.json does not hold: deadlock episodes (a group still while not at its
+goal), each group's arrival time and the field-boundary margin. `summarise_run` makes one
+run's entry of suite.json, `aggregate` one (scenario, rule) row, `markdown` suite.md and
+`plot_grid` the trajectory panels (one per scenario).
+
+Units: seconds of simulated time, metres, m/s; look-ahead points (the paper's p_i) are the
+controlled points, as everywhere in the project.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from analysis.report_model import Report
+from fleet.geometry import lookahead_points
+from fleet.scenario import Scenario
+
+FloatArray = NDArray[np.float64]
+
+FAMILIES = ("formation", "obstacle", "group", "boundary")
+
+
+@dataclass(frozen=True)
+class StallRule:
+    """A group is *still* at time t when its members' look-ahead points moved on average
+    less than speed_m_s * window_s over the last window_s [s] (a window, so camera-noise
+    jitter of the commands does not count as motion); a deadlock episode is a stretch of
+    at least min_duration_s [s] in which the group is still and not at its goal (some member
+    farther than the scenario's goal tolerance from its goal)."""
+
+    speed_m_s: float = 0.005
+    window_s: float = 1.0
+    min_duration_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name in ("speed_m_s", "window_s", "min_duration_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ValueError(f"StallRule.{name} = {v!r}: must be a finite number > 0")
+
+
+def truth_from_recording(path: str | Path) -> tuple[FloatArray, FloatArray]:
+    """Ground truth of a run from its run.mcap: t (T,) [s] (strictly increasing, one row per
+    Truth message, i.e. per camera image) and wheel-centre poses (T, N, 3) [m, m, rad] in
+    scenario order. Raises fleet.errors.RecordingError when the file cannot be read."""
+    from fleet.wire.keys import Category
+    from fleet.wire.messages import Truth
+    from recorder.mcap_io import read_recording
+
+    rec = read_recording(path)
+    ts: list[float] = []
+    poses: list[FloatArray] = []
+    for _topic, msg in rec.iter_messages(category=Category.TRUTH):
+        if isinstance(msg, Truth) and (not ts or msg.stamp > ts[-1]):
+            ts.append(float(msg.stamp))
+            poses.append(np.asarray(msg.poses, dtype=float))
+    if not ts:
+        return np.zeros(0), np.zeros((0, 0, 3))
+    return np.asarray(ts), np.stack(poses)
+
+
+def _group_index(sc: Scenario) -> list[tuple[str, list[int], FloatArray]]:
+    """(group id, member columns, member goals (n, 2) [m]) per group, scenario order."""
+    col = {rid: i for i, rid in enumerate(sc.robot_ids())}
+    out = []
+    for g in sc.groups:
+        goals = np.array([r.goal if r.goal is not None else (math.nan, math.nan)
+                          for r in g.robots], dtype=float)
+        out.append((g.id, [col[r.id] for r in g.robots], goals))
+    return out
+
+
+def _episodes(t: FloatArray, stuck: NDArray[np.bool_], rule: StallRule) -> list[tuple[int, int]]:
+    """(first, last) sample index of each run of True in stuck (T,) lasting >= the rule."""
+    out = []
+    k, n = 0, len(stuck)
+    while k < n:
+        if not stuck[k]:
+            k += 1
+            continue
+        j = k
+        while j + 1 < n and stuck[j + 1]:
+            j += 1
+        if t[j] - t[k] >= rule.min_duration_s:
+            out.append((k, j))
+        k = j + 1
+    return out
+
+
+def group_motion(sc: Scenario, t: FloatArray, poses: FloatArray,
+                 rule: StallRule | None = None) -> dict[str, dict[str, Any]]:
+    """Per group: arrival time [s] (first sample with every member within the goal tolerance;
+    None if never) and deadlock episodes, each {start_s, end_s, duration_s, ended, centre}
+    with ended = "resolved" (the group moved again before the end) or "stuck at end", and
+    centre the group's look-ahead centroid [m] when it stopped. t (T,), poses (T, N, 3)."""
+    rule = rule or StallRule()
+    out: dict[str, dict[str, Any]] = {}
+    if t.size == 0:
+        return {gid: {"arrival_s": None, "deadlocks": []} for gid, _, _ in _group_index(sc)}
+    pts = lookahead_points(poses, sc.robot.lookahead_m)  # (T, N, 2)
+    # index of the sample window_s earlier (clamped to the first sample)
+    back = np.searchsorted(t, t - rule.window_s + 1e-9)
+    span = np.maximum(t - t[back], 1e-9)
+    for gid, idx, goals in _group_index(sc):
+        p = pts[:, idx, :]
+        err = np.linalg.norm(p - goals[None, :, :], axis=2).max(axis=1)  # (T,)
+        at_goal = err <= sc.goal_tolerance_m
+        moved = np.linalg.norm(p - p[back], axis=2).mean(axis=1)  # (T,) [m]
+        full = (t - t[0]) >= rule.window_s  # a whole window behind: speed is defined
+        still = full & (moved / span < rule.speed_m_s)
+        episodes = []
+        for k, j in _episodes(t, still & ~at_goal, rule):
+            start = float(t[back[k]])  # the group has been still since the window began
+            c = p[back[k]].mean(axis=0)
+            episodes.append({
+                "start_s": round(start, 3), "end_s": round(float(t[j]), 3),
+                "duration_s": round(float(t[j]) - start, 3),
+                "ended": "stuck at end" if j == len(t) - 1 else "resolved",
+                "centre": [round(float(c[0]), 3), round(float(c[1]), 3)],
+            })
+        hit = np.flatnonzero(at_goal)
+        out[gid] = {"arrival_s": round(float(t[hit[0]]), 3) if hit.size else None,
+                    "deadlocks": episodes}
+    return out
+
+
+def boundary_margin(sc: Scenario, poses: FloatArray) -> float | None:
+    """Smallest distance [m] of any look-ahead point to the field edge over the run
+    (negative = outside); None without samples or without a boundary CBF."""
+    if poses.size == 0 or not sc.field.boundary_cbf:
+        return None
+    p = lookahead_points(poses, sc.robot.lookahead_m)
+    (x0, x1), (y0, y1) = sc.field.x, sc.field.y
+    m = np.minimum.reduce([p[..., 0] - x0, x1 - p[..., 0], p[..., 1] - y0, y1 - p[..., 1]])
+    return round(float(m.min()), 6)
+
+
+def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]],
+                  boundary_m: float | None) -> dict[str, Any]:
+    """One run's entry in suite.json. success = every goal reached, no ground-truth
+    violation and no process failure. band_error_m = max |d - a| over edges and time minus
+    the smallest epsilon (> 0: the band was broken on ground truth)."""
+    s, q = report.safety, report.qp
+    eps = min(g.epsilon for g in sc.groups)
+    err = s.formation_max_abs_error_m
+    fam_viol = {f: sum(1 for v in s.violations if v.family == f) for f in FAMILIES}
+    deadlocks = [dict(e, group=gid) for gid, m in motion.items() for e in m["deadlocks"]]
+    return {
+        "success": bool(report.goal.reached and not s.violations and report.failure is None),
+        "goal_reached": report.goal.reached,
+        "time_to_goal_s": report.goal.time_s,
+        "sim_time_s": report.sim_time_s,
+        "arrival_s": {gid: m["arrival_s"] for gid, m in motion.items()},
+        "min_h": {"formation": s.min_h_formation, "obstacle": s.min_h_obstacle,
+                  "group": s.min_h_group, "boundary": boundary_m},
+        "violations": fam_viol,
+        "max_abs_edge_error_m": err,
+        "band_error_m": round(err - eps, 6) if err is not None else None,
+        "qp": {"solves": q.solves, "relaxed": q.relaxed, "stopped": q.stopped,
+               "deadlock_nudges": q.deadlock_nudges, "max_slack": q.max_slack},
+        "deadlocks": deadlocks,
+        "failure": report.failure,
+    }
+
+
+def _min(vals: list[Any]) -> float | None:
+    xs = [v for v in vals if v is not None]
+    return min(xs) if xs else None
+
+
+def _max(vals: list[Any]) -> float | None:
+    xs = [v for v in vals if v is not None]
+    return max(xs) if xs else None
+
+
+def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The (scenario, rule) row of suite.json over its seeds' entries (summarise_run plus
+    exit_code; a run without report.json is {"error": ...}): success count, median time to
+    goal of the successful seeds, worst min h per family, worst band error, QP sums and the
+    deadlock episodes by how they ended."""
+    ok = [r for r in runs if "error" not in r]
+    times = sorted(r["time_to_goal_s"] for r in ok if r["success"])
+    dl = [e for r in ok for e in r["deadlocks"]]
+    return {
+        "runs": len(runs),
+        "successes": sum(1 for r in ok if r["success"]),
+        "goal_reached": sum(1 for r in ok if r["goal_reached"]),
+        "time_to_goal_s": float(np.median(times)) if times else None,
+        "min_h": {f: _min([r["min_h"][f] for r in ok]) for f in FAMILIES},
+        "violations": {f: sum(r["violations"][f] for r in ok) for f in FAMILIES},
+        "band_error_m": _max([r["band_error_m"] for r in ok]),
+        "band_broken_runs": sum(1 for r in ok if (r["band_error_m"] or 0.0) > 0.0),
+        "relaxed": sum(r["qp"]["relaxed"] for r in ok),
+        "stopped": sum(r["qp"]["stopped"] for r in ok),
+        "deadlocks": len(dl),
+        "deadlocks_resolved": sum(1 for e in dl if e["ended"] == "resolved"),
+        "deadlocks_stuck": sum(1 for e in dl if e["ended"] != "resolved"),
+        "errors": [r["error"] for r in runs if "error" in r],
+    }
+
+
+def _f(v: Any, spec: str = ".3g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return format(v, spec)
+    return str(v)
+
+
+def _verdict(row: dict[str, Any]) -> str:
+    """One word or phrase for a (scenario, rule) row: what went wrong first."""
+    if row["errors"]:
+        return "run error"
+    bad = []
+    for fam in ("obstacle", "group", "boundary"):
+        if row["violations"][fam]:
+            bad.append(f"{fam} violated")
+    if row["band_broken_runs"]:
+        bad.append("band broken")
+    if row["goal_reached"] < row["runs"]:
+        bad.append("stall" if row["deadlocks_stuck"] else "no goal")
+    return ", ".join(bad) if bad else "ok"
+
+
+def table(result: dict[str, Any]) -> list[str]:
+    """The markdown table of suite.md, one line per (scenario, rule)."""
+    lines = [
+        "| scenario | rule | success | time to goal [s] | min h formation | min h obstacle "
+        "| min h group | min boundary [m] | band error [m] | relaxed | stopped | deadlocks "
+        "(resolved / stuck) | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in result["rows"]:
+        h = r["min_h"]
+        lines.append(
+            f"| {r['scenario']} | {r['rule']} | {r['successes']}/{r['runs']} | "
+            f"{_f(r['time_to_goal_s'], '.1f')} | {_f(h['formation'])} | {_f(h['obstacle'])} | "
+            f"{_f(h['group'])} | {_f(h['boundary'])} | {_f(r['band_error_m'], '+.3f')} | "
+            f"{r['relaxed']} | {r['stopped']} | {r['deadlocks']} ({r['deadlocks_resolved']} / "
+            f"{r['deadlocks_stuck']}) | {_verdict(r)} |")
+    return lines
+
+
+def _deadlock_lines(result: dict[str, Any]) -> list[str]:
+    lines = []
+    for e in result["runs"]:
+        for d in e.get("deadlocks", []):
+            lines.append(f"- {e['scenario']} / {e['rule']} / seed {e['seed']}: group "
+                         f"{d['group']} still from {d['start_s']:.1f} s to {d['end_s']:.1f} s "
+                         f"at ({d['centre'][0]:.2f}, {d['centre'][1]:.2f}) m: {d['ended']}")
+    return lines or ["- none"]
+
+
+def markdown(result: dict[str, Any], figures: list[str]) -> str:
+    """suite.md: readable on its own (what each scenario tests, the table, the verdict)."""
+    rows = result["rows"]
+    total = sum(r["runs"] for r in rows)
+    ok = sum(r["successes"] for r in rows)
+    lines = [
+        "# Scenario suite", "",
+        f"{len(result['scenarios'])} scenarios from `{result['directory']}` x rules "
+        f"{', '.join(result['rules'])} x seeds {result['seeds']} (camera noise), lockstep; "
+        f"overrides: {', '.join(result['overrides']) or 'none'}; wall time "
+        f"{result['wall_time_s'] / 60:.1f} min.", "",
+        f"**Verdict: {ok} of {total} runs succeed** (success = every group at its goal, no "
+        "violation of any safety family on ground truth, no process failure).", "",
+    ]
+    for rule in result["rules"]:
+        mine = [r for r in rows if r["rule"] == rule]
+        fails = [f"{r['scenario']} ({_verdict(r)})" for r in mine if _verdict(r) != "ok"]
+        lines.append(f"- `{rule}`: {sum(r['successes'] for r in mine)}/"
+                     f"{sum(r['runs'] for r in mine)} succeed; not ok: "
+                     f"{'; '.join(fails) or 'none'}.")
+    lines += ["", "## Results", "", *table(result), "",
+              "Columns: success = successful seeds / seeds; time to goal = median over the "
+              "successful seeds [s]; min h = the worst ground-truth value over all seeds "
+              "(formation [m²], obstacle [m²] for circles, group [-], boundary = smallest "
+              "distance of a look-ahead point to the field edge [m]; < 0 is a violation); band "
+              "error = worst max |d - a| - epsilon [m] (> 0: the band was broken); relaxed / "
+              "stopped = QPs summed over robots and seeds; deadlocks = episodes of a group "
+              "still (< 5 mm/s over 1 s) for >= 5 s away from its goal, found on ground "
+              "truth, resolved (it moved again) or stuck at the end of the run.", "",
+              "## Scenarios", ""]
+    for s in result["scenarios"]:
+        lines.append(f"- **{s['name']}** ({s['groups']} group(s), {s['robots']} robots, "
+                     f"{s['obstacles']} obstacle(s), {s['duration_s']:.0f} s): {s['tests']}")
+    lines += ["", "## Deadlock episodes", "", *_deadlock_lines(result), ""]
+    if figures:
+        lines += ["## Trajectories", ""]
+        lines += [f"![{f}]({f})" for f in figures]
+        lines.append("")
+    return "\n".join(lines)

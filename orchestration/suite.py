@@ -1,0 +1,265 @@
+"""`orchestrator.py suite [DIR]`: every scenario of a folder x seed x group-avoidance rule.
+
+Each run is a normal lockstep `orchestrator.py run` (orchestration.runner.main) into
+OUT/<scenario>/<rule>/seed<K>/ with `--set seed=K controller.group_avoidance=<rule>` after
+the user's own `--set`s; the seed changes the camera noise (and fault draws). The run is
+recorded (run.mcap, scene at 1 Hz) because the suite reads ground truth back from it to find
+deadlock episodes and arrival times (analysis.suite_report). Afterwards OUT/suite.json holds
+every run and one row per (scenario, rule), OUT/suite.md the table and verdict, and
+OUT/suite_<rule>.png the trajectory panels.
+
+Lockstep keeps each run deterministic whatever else the machine does, so `--jobs J` runs J
+fleets at once (separate processes and routers) only to use spare cores; on 2 cores keep 1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import sys
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from analysis.report_model import Report
+from analysis.suite_report import (
+    aggregate,
+    boundary_margin,
+    group_motion,
+    summarise_run,
+    truth_from_recording,
+)
+from fleet.errors import ConfigError, FleetError
+from fleet.scenario import Scenario, load_scenario
+from orchestration.runner import RunConfig
+from orchestration.runner import main as run_main
+
+RULES = ("moving", "paper")
+
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    """directory: the scenario folder (every *.toml in it, sorted); seeds: seeds 1..seeds
+    per scenario and rule; overrides: `PATH=VALUE` for every run (seed and
+    controller.group_avoidance are set by the suite); rules: group-avoidance rules; out_dir:
+    default runs/suite-<time>; jobs: fleets run at once; figures: draw suite_<rule>.png."""
+
+    directory: str = "scenarios/suite"
+    seeds: int = 1
+    overrides: tuple[str, ...] = ()
+    rules: tuple[str, ...] = RULES
+    out_dir: str | None = None
+    jobs: int = 1
+    figures: bool = True
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run of the matrix."""
+
+    name: str
+    path: str
+    rule: str
+    seed: int
+    out: Path
+
+
+def parse_rules(text: str) -> tuple[str, ...]:
+    """'moving,paper' -> ('moving', 'paper'); ConfigError naming a bad item."""
+    rules = tuple(r.strip() for r in text.split(",") if r.strip())
+    bad = [r for r in rules if r not in RULES]
+    if bad or not rules:
+        raise ConfigError(f"--rules = {text!r}: each item must be one of {', '.join(RULES)}")
+    return rules
+
+
+def _check(cfg: SuiteConfig) -> None:
+    if cfg.seeds < 1:
+        raise ConfigError(f"--seeds = {cfg.seeds}: must be >= 1")
+    if cfg.jobs < 1:
+        raise ConfigError(f"--jobs = {cfg.jobs}: must be >= 1")
+    for o in cfg.overrides:
+        key = o.split("=", 1)[0].strip()
+        if key in ("seed", "controller.group_avoidance"):
+            raise ConfigError(f"--set {o}: {key} is set by the suite (--seeds, --rules)")
+
+
+def load_suite(cfg: SuiteConfig) -> list[tuple[str, Scenario]]:
+    """(path, resolved scenario) of every *.toml in the folder, sorted by file name; each is
+    validated with the user's overrides before anything runs."""
+    folder = Path(cfg.directory)
+    if not folder.is_dir():
+        raise ConfigError(f"suite directory {folder}: not a directory")
+    paths = sorted(folder.glob("*.toml"))
+    if not paths:
+        raise ConfigError(f"suite directory {folder}: no *.toml scenario in it")
+    return [(str(p), load_scenario(str(p), cfg.overrides)) for p in paths]
+
+
+def what_it_tests(path: str) -> str:
+    """The scenario file's leading comment paragraph (up to the first empty comment line or
+    the first non-comment line) as one line: the suite's scenarios say there what they
+    test."""
+    lines: list[str] = []
+    for line in Path(path).read_text(encoding="utf-8").splitlines():
+        text = line.lstrip("#").strip()
+        if not line.startswith("#") or (not text and lines):
+            break
+        lines.append(text)
+    return " ".join(x for x in lines if x)
+
+
+def run_one(job: Job, overrides: tuple[str, ...]) -> int:
+    """Run one job (its stdout summary into OUT/summary.txt); returns the run's exit code."""
+    job.out.mkdir(parents=True, exist_ok=True)
+    cfg = RunConfig(scenario=job.path, overrides=(*overrides, f"seed={job.seed}",
+                                                  f"controller.group_avoidance={job.rule}"),
+                    out_dir=str(job.out), record=True, progress=False, figures=False,
+                    recorder_args=("--scene-hz=1",), startup_timeout_s=60.0)
+    with open(job.out / "summary.txt", "w", encoding="utf-8") as f, \
+            contextlib.redirect_stdout(f):
+        try:
+            return run_main(cfg)
+        except FleetError as exc:
+            print(f"error: {exc}")
+            return exc.exit_code
+
+
+def _entry(job: Job, sc: Scenario, code: int) -> dict[str, Any]:
+    """suite.json's entry of a finished job, from its report.json and recording."""
+    base = {"scenario": job.name, "rule": job.rule, "seed": job.seed, "exit_code": code,
+            "dir": str(job.out)}
+    rp = job.out / "report.json"
+    if not rp.exists():
+        return {**base, "error": f"no report.json (exit code {code})"}
+    report = Report.model_validate(json.loads(rp.read_text()))
+    try:
+        t, poses = truth_from_recording(job.out / "run.mcap")
+    except FleetError as exc:
+        return {**base, "error": f"ground truth not readable: {exc}"}
+    # the scenario as this run saw it (the rule and seed do not change the geometry)
+    motion = group_motion(sc, t, poses)
+    return {**base, **summarise_run(sc, report, motion, boundary_margin(sc, poses))}
+
+
+def _progress(k: int, total: int, e: dict[str, Any], t0: float) -> None:
+    if "error" in e:
+        what = e["error"]
+    else:
+        what = "success" if e["success"] else ", ".join(
+            x for x in (
+                "goal not reached" if not e["goal_reached"] else "",
+                "violation" if any(e["violations"].values()) else "",
+                f"{len(e['deadlocks'])} deadlock(s)" if e["deadlocks"] else "",
+            ) if x) or "failed"
+        what += f" (sim {e['sim_time_s']:.1f} s)"
+    el = time.monotonic() - t0
+    eta = el / k * (total - k)
+    print(f"suite [{k}/{total}] {e['scenario']} {e['rule']} seed {e['seed']}: {what}; "
+          f"elapsed {el / 60:.1f} min, left ~{eta / 60:.1f} min", file=sys.stderr, flush=True)
+
+
+def run_matrix(cfg: SuiteConfig, out: Path,
+               suite: list[tuple[str, Scenario]]) -> list[dict[str, Any]]:
+    """Run every scenario x rule x seed (jobs at once); entries in matrix order."""
+    jobs = [Job(sc.name, path, rule, seed, out / sc.name / rule / f"seed{seed}")
+            for path, sc in suite for rule in cfg.rules for seed in range(1, cfg.seeds + 1)]
+    scen = {sc.name: sc for _, sc in suite}
+    entries: dict[int, dict[str, Any]] = {}
+    t0 = time.monotonic()
+    if cfg.jobs == 1:
+        for i, job in enumerate(jobs):
+            entries[i] = _entry(job, scen[job.name], run_one(job, cfg.overrides))
+            _progress(i + 1, len(jobs), entries[i], t0)
+        return [entries[i] for i in range(len(jobs))]
+    # separate processes: the runner installs signal handlers, which only a main thread may
+    with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=get_context("spawn")) as pool:
+        futs: dict[Future[int], int] = {pool.submit(run_one, job, cfg.overrides): i
+                                        for i, job in enumerate(jobs)}
+        from concurrent.futures import as_completed
+
+        for done, fut in enumerate(as_completed(futs), start=1):
+            i = futs[fut]
+            try:
+                code = fut.result()
+            except Exception as exc:  # a crashed worker: the entry says so, the rest go on
+                entries[i] = {"scenario": jobs[i].name, "rule": jobs[i].rule,
+                              "seed": jobs[i].seed, "exit_code": None,
+                              "dir": str(jobs[i].out), "error": f"worker failed: {exc!r}"}
+            else:
+                entries[i] = _entry(jobs[i], scen[jobs[i].name], code)
+            _progress(done, len(jobs), entries[i], t0)
+    return [entries[i] for i in range(len(jobs))]
+
+
+def build_result(cfg: SuiteConfig, suite: list[tuple[str, Scenario]],
+                 entries: list[dict[str, Any]], wall_s: float) -> dict[str, Any]:
+    """The suite.json dictionary."""
+    rows = []
+    for _path, sc in suite:
+        for rule in cfg.rules:
+            mine = [e for e in entries if e["scenario"] == sc.name and e["rule"] == rule]
+            rows.append({"scenario": sc.name, "rule": rule, **aggregate(mine)})
+    return {
+        "directory": cfg.directory,
+        "seeds": list(range(1, cfg.seeds + 1)),
+        "rules": list(cfg.rules),
+        "overrides": list(cfg.overrides),
+        "mode": "lockstep",
+        "wall_time_s": round(wall_s, 1),
+        "scenarios": [{"name": sc.name, "file": path, "description": sc.description,
+                       "tests": what_it_tests(path), "groups": len(sc.groups),
+                       "robots": len(sc.robot_ids()), "obstacles": len(sc.obstacles),
+                       "duration_s": sc.duration_s} for path, sc in suite],
+        "rows": rows,
+        "runs": entries,
+    }
+
+
+def write_outputs(out: Path, result: dict[str, Any], figures: bool = True) -> list[Path]:
+    """suite.json, suite.md and (figures) suite_<rule>.png in out; returns the files."""
+    from analysis.suite_report import markdown
+
+    written = [out / "suite.json"]
+    written[0].write_text(json.dumps(result, indent=2))
+    pngs: list[str] = []
+    if figures:
+        try:
+            from analysis.suite_figure import plot_grid
+
+            for rule in result["rules"]:
+                p = plot_grid(result, rule, out / f"suite_{rule}.png")
+                if p is not None:
+                    written.append(p)
+                    pngs.append(p.name)
+        except Exception as exc:  # the numbers are written; a drawing failure is a warning
+            print(f"warning: suite figures not drawn: {exc!r}", file=sys.stderr)
+    md = out / "suite.md"
+    md.write_text(markdown(result, pngs), encoding="utf-8")
+    written.append(md)
+    return written
+
+
+def main(cfg: SuiteConfig) -> int:
+    """Run the suite; returns 0 when every run left a report (whatever its outcome: the
+    suite measures), 5 when some run left none."""
+    _check(cfg)
+    suite = load_suite(cfg)
+    out = Path(cfg.out_dir or f"runs/suite-{time.strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    total = len(suite) * len(cfg.rules) * cfg.seeds
+    print(f"suite: {len(suite)} scenario(s) x {len(cfg.rules)} rule(s) x {cfg.seeds} seed(s)"
+          f" = {total} lockstep run(s), {cfg.jobs} at a time, into {out}", file=sys.stderr,
+          flush=True)
+    t0 = time.monotonic()
+    entries = run_matrix(cfg, out, suite)
+    result = build_result(replace(cfg, out_dir=str(out)), suite, entries,
+                          time.monotonic() - t0)
+    written = write_outputs(out, result, cfg.figures)
+    ok = sum(r["successes"] for r in result["rows"])
+    print(f"suite: {ok}/{total} run(s) succeeded; written: "
+          + ", ".join(str(p) for p in written))
+    return 5 if any("error" in e for e in entries) else 0
