@@ -80,8 +80,10 @@ def _group_index(sc: Scenario) -> list[tuple[str, list[int], FloatArray]]:
     return out
 
 
-def _episodes(t: FloatArray, stuck: NDArray[np.bool_], rule: StallRule) -> list[tuple[int, int]]:
-    """(first, last) sample index of each run of True in stuck (T,) lasting >= the rule."""
+def _episodes(t: FloatArray, since: FloatArray, stuck: NDArray[np.bool_],
+              rule: StallRule) -> list[tuple[int, int]]:
+    """(first, last) sample index of each run of True in stuck (T,) lasting >= the rule's
+    minimum from since[first] [s] (the start of the still window that made it True)."""
     out = []
     k, n = 0, len(stuck)
     while k < n:
@@ -91,7 +93,7 @@ def _episodes(t: FloatArray, stuck: NDArray[np.bool_], rule: StallRule) -> list[
         j = k
         while j + 1 < n and stuck[j + 1]:
             j += 1
-        if t[j] - t[k] >= rule.min_duration_s:
+        if t[j] - since[k] >= rule.min_duration_s:
             out.append((k, j))
         k = j + 1
     return out
@@ -119,7 +121,7 @@ def group_motion(sc: Scenario, t: FloatArray, poses: FloatArray,
         full = (t - t[0]) >= rule.window_s  # a whole window behind: speed is defined
         still = full & (moved / span < rule.speed_m_s)
         episodes = []
-        for k, j in _episodes(t, still & ~at_goal, rule):
+        for k, j in _episodes(t, t[back], still & ~at_goal, rule):
             start = float(t[back[k]])  # the group has been still since the window began
             c = p[back[k]].mean(axis=0)
             episodes.append({
