@@ -63,8 +63,19 @@ _EDGE_CATS = (Category.STATE.value, Category.CONSENSUS.value)
 _GROUP_CATS = (Category.STATE.value, Category.CONSENSUS.value, Category.DISSEMINATION.value)
 
 
-class _FaultBase(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+class ConfigModel(BaseModel):
+    """The base of every model of a run's configuration (the faults here, every part of a
+    scenario in fleet.scenario.schema): the one place of two rules. An unknown key is an
+    error (no silent default for a typo), and every float field, wherever it sits (a scalar,
+    an element of a pose, a list or an optional), must be a finite number: TOML and JSON spell
+    inf and nan, and no quantity of a run (a time, a rate, a gain, a position) has a meaning
+    for them (pydantic error type `finite_number`)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class _FaultBase(ConfigModel):
+    model_config = ConfigDict(frozen=True)  # merged with ConfigModel's rules
 
     at_s: _SFloat = Field(default=0.0, ge=0)
 

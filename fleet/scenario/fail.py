@@ -5,11 +5,24 @@ ScenarioError with a `Fail`."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from typing import Any
 
 from pydantic import BaseModel
 
 from fleet.errors import ScenarioError
+
+
+def format_loc(loc: Sequence[Any]) -> str:
+    """A field path as the user writes it: `groups[0].goal.centre[1]` (list indices as
+    [i]); `(top level)` for an empty path."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
 
 
 def format_value(value: Any) -> str:

@@ -10,7 +10,7 @@ import json
 import tomllib
 import types
 import typing
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -18,21 +18,12 @@ from pydantic import BaseModel, ValidationError
 
 from fleet.errors import ScenarioError
 from fleet.faults import FAULT_KINDS, AnyFault, parse_spec
-from fleet.scenario.fail import format_value
+from fleet.scenario.fail import format_loc, format_value
+from fleet.scenario.finite import finite_error
 from fleet.scenario.resolve import resolve
 from fleet.scenario.schema import Scenario
 
 # ------------------------------------------------------------------------ pydantic errors
-
-
-def _fmt_loc(loc: Sequence[Any]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out or "(top level)"
 
 
 _PYDANTIC_RULES: dict[str, str] = {
@@ -57,8 +48,10 @@ _PYDANTIC_RULES: dict[str, str] = {
 }
 
 
-def _from_validation_error(source: str, exc: ValidationError) -> ScenarioError:
-    """One clear message from pydantic's first error (and a count of the others)."""
+def _from_validation_error(source: str, exc: ValidationError, data: Any = None
+                           ) -> ScenarioError:
+    """One clear message from pydantic's first error (and a count of the others). `data`:
+    what was validated, to show the list around a non-finite element (finite_error)."""
     errors = exc.errors()
     # Union members (e.g. edges list | "complete") each report; prefer the most specific.
     first = errors[0]
@@ -67,6 +60,9 @@ def _from_validation_error(source: str, exc: ValidationError) -> ScenarioError:
         for p in first["loc"]
         if not (isinstance(p, str) and p.startswith(("list[", "literal[", "tuple[")))
     ]
+    more = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
+    if first["type"] == "finite_number":
+        return finite_error(source, Scenario, loc, first.get("input"), data, more)
     template = _PYDANTIC_RULES.get(first["type"])
     ctx = first.get("ctx") or {}
     ctx = {k: (f"{v:g}" if isinstance(v, float) else v) for k, v in ctx.items()}
@@ -79,8 +75,7 @@ def _from_validation_error(source: str, exc: ValidationError) -> ScenarioError:
         loc = [*loc, "kind"]
         first = {**first, "input": ctx.get("tag")}
         rule = f"must be one of {list(FAULT_KINDS)}"
-    path = _fmt_loc(loc)
-    more = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
+    path = format_loc(loc)
     if first["type"] == "missing":
         return ScenarioError(f"{source}: {path}: {rule}{more}")
     return ScenarioError(f"{source}: {path} = {format_value(first.get('input'))}: {rule}{more}")
@@ -222,7 +217,7 @@ def scenario_from_data(data: dict[str, Any], source: str = "<scenario>") -> Scen
     try:
         scn = Scenario.model_validate(data)
     except ValidationError as exc:
-        raise _from_validation_error(source, exc) from None
+        raise _from_validation_error(source, exc, data) from None
     return resolve(scn, source)
 
 
@@ -248,7 +243,7 @@ def scenario_from_resolved_json(text: str | bytes, source: str = "<resolved scen
     try:
         scn = Scenario.model_validate_json(text)
     except ValidationError as exc:
-        raise _from_validation_error(source, exc) from None
+        raise _from_validation_error(source, exc, _json_or_none(text)) from None
     for k, g in enumerate(scn.groups):
         missing = [
             name for name, v in (("edges", None if g.edges == "complete" else g.edges),
@@ -262,6 +257,14 @@ def scenario_from_resolved_json(text: str | bytes, source: str = "<resolved scen
                 "not a resolved scenario (write it with the orchestrator)"
             )
     return scn
+
+
+def _json_or_none(text: str | bytes) -> Any:
+    """The parsed JSON (Python's reader spells NaN and Infinity too), None if it is not."""
+    try:
+        return json.loads(text)
+    except ValueError:
+        return None
 
 
 def validate_fault(scn: Scenario, payload: Mapping[str, Any], source: str = "injected fault"

@@ -26,12 +26,13 @@ import math
 from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator
+from pydantic import Field, Strict, field_validator
 
-from fleet.faults import Fault  # a union discriminated on `kind`
+from fleet.faults import ConfigModel, Fault  # Fault: a union discriminated on `kind`
 from fleet.geometry import ellipse_h, lookahead_point
 
 # Strict numbers: an int is a fine float, but a bool or a string is an error, never coerced.
+# Every float is finite: the rule lives in the models' base (fleet.faults.ConfigModel).
 SFloat = Annotated[float, Strict()]
 SInt = Annotated[int, Strict()]
 SBool = Annotated[bool, Strict()]
@@ -47,8 +48,8 @@ Pos = Annotated[float, Strict(), Field(gt=0)]
 LEADER_CENTROID_MIN_M = 1e-3
 
 
-class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Model(ConfigModel):
+    """Every part of a scenario: unknown keys are errors, floats are finite (ConfigModel)."""
 
 
 class ClassK(_Model):
@@ -239,9 +240,9 @@ class Scenario(_Model):
     robot: RobotModel = RobotModel()
     controller: Controller = Controller()
     gains: Gains = Gains()
-    obstacles: list[Obstacle] = []
+    obstacles: list[Obstacle] = Field(default_factory=list)
     groups: list[Group] = Field(min_length=1)
-    faults: list[Fault] = []
+    faults: list[Fault] = Field(default_factory=list)
 
     def robot_ids(self) -> list[str]:
         """All robot ids in scenario order (groups in order, robots in order)."""
