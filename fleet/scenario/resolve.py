@@ -25,6 +25,7 @@ from fleet.geometry import (
 from fleet.scenario.fail import Fail
 from fleet.scenario.fault_checks import check_faults
 from fleet.scenario.margin import ellipse_from_margin
+from fleet.scenario.placement import check_placement
 from fleet.scenario.schema import (
     LEADER_CENTROID_MIN_M,
     Controller,
@@ -54,7 +55,7 @@ def resolve(scn: Scenario, source: str = "<scenario>") -> Scenario:
         _check_obstacle(obs, f"obstacles[{k}]", fail)
     groups = [_resolve_group(scn, g, k, fail) for k, g in enumerate(scn.groups)]
     out = scn.model_copy(update={"groups": groups})
-    _check_placement(out, fail)
+    check_placement(out, fail)
     check_faults(out, fail)
     return out
 
@@ -70,8 +71,8 @@ def _check_globals(scn: Scenario, fail: Fail) -> None:
     r = scn.rates
     for fast, slow in (("plant_hz", "camera_hz"), ("camera_hz", "control_hz")):
         fv, sv = getattr(r, fast), getattr(r, slow)
-        ratio = fv / sv
-        if ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
+        ratio = fv / sv  # inf when huge over tiny: not a multiple (and round(inf) raises)
+        if not math.isfinite(ratio) or ratio < 1 - 1e-9 or abs(ratio - round(ratio)) > 1e-9:
             raise fail(
                 f"rates.{fast}",
                 f"must be an integer multiple of rates.{slow} = {sv!r} (got ratio {ratio:g})",
@@ -419,49 +420,3 @@ def _resolve_group(scn: Scenario, g: Group, k: int, fail: Fail) -> Group:
             "ellipse": ellipse,
         }
     )
-
-
-def _check_placement(scn: Scenario, fail: Fail) -> None:
-    """Start and goal look-ahead points: inside the field, outside obstacles; starts outside
-    other groups' start ellipses."""
-    f = scn.field
-    x0, x1 = f.x[0] + f.margin_m, f.x[1] - f.margin_m
-    y0, y1 = f.y[0] + f.margin_m, f.y[1] - f.margin_m
-    ellipses = []
-    for g in scn.groups:
-        pts = np.array([scn.lookahead_point(r.start) for r in g.robots])
-        c = pts.mean(axis=0)
-        ellipses.append((g.id, float(c[0]), float(c[1]), g.ellipse))
-    for k, g in enumerate(scn.groups):
-        for i, rob in enumerate(g.robots):
-            rp = f"groups[{k}].robots[{i}]"
-            p = scn.lookahead_point(rob.start)
-            for what, q, where in (("start", p, "start"), ("goal", rob.goal, "goal")):
-                if q is None:
-                    continue
-                if not (x0 <= q[0] <= x1 and y0 <= q[1] <= y1):
-                    raise fail(
-                        f"{rp}.{where}",
-                        f"{what} look-ahead point ({q[0]:.4g}, {q[1]:.4g}) "
-                        f"is outside the field x [{x0:.4g}, {x1:.4g}], y [{y0:.4g}, "
-                        f"{y1:.4g}] (field.margin_m = {f.margin_m!r} included)",
-                        list(rob.start if where == "start" else q),
-                    )
-                for s, obs in enumerate(scn.obstacles):
-                    if obs.h(q) < 0:
-                        raise fail(
-                            f"{rp}.{where}",
-                            f"{what} look-ahead point ({q[0]:.4g}, "
-                            f"{q[1]:.4g}) is inside obstacles[{s}] (h < 0)",
-                            list(rob.start if where == "start" else q),
-                        )
-            for gid, cx, cy, el in ellipses:
-                if gid == g.id or el.a is None or el.b is None or el.theta0 is None:
-                    continue
-                if ellipse_h(p[0] - cx, p[1] - cy, el.a, el.b, el.theta0) < 0:
-                    raise fail(
-                        f"{rp}.start",
-                        f"start look-ahead point ({p[0]:.4g}, {p[1]:.4g}) is "
-                        f"inside group {gid!r}'s start ellipse (h_avf < 0)",
-                        list(rob.start),
-                    )
