@@ -97,9 +97,9 @@ def plot_grid(result: dict[str, Any], rule: str, path: Path) -> Path | None:
         except FleetError:
             t, poses = np.zeros(0), np.zeros((0, 0, 3))
         _panel(ax, sc, t, poses, entry)
-    fig.suptitle(f"Scenario suite, rule '{rule}', seed {first}: look-ahead tracks (ground "
+    fig.suptitle(f"Scenario suite, rule '{rule}', seed {first}\nlook-ahead tracks (ground "
                  "truth), start / final formations (thin / thick), goals (x), deadlocks (red)",
-                 fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+                 fontsize=9)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / (3.4 * nrows)))
     fig.savefig(path, dpi=90)
     return path
