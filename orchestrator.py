@@ -34,19 +34,7 @@ def _add_suite(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     su.add_argument("--no-figures", action="store_true", help="no trajectory panels")
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="orchestrator.py",
-        description="Run formations of robots with a CBF safety certificate over Zenoh.",
-    )
-    p.add_argument("--log-level", choices=_LOG_LEVELS, default="WARNING", type=str.upper,
-                   help="the orchestrator's own diagnostics on stderr (default WARNING)")
-    sub = p.add_subparsers(dest="command", required=True)
-
-    c = sub.add_parser("check", help="validate a scenario file and summarise it")
-    c.add_argument("scenario")
-    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
-
+def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r = sub.add_parser("run", help="run a scenario with one OS process per robot")
     r.add_argument("scenario")
     r.add_argument("--mode", choices=["lockstep", "realtime"], default="lockstep",
@@ -80,6 +68,22 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="add a fault (repeatable), e.g. link_outage:edge=r1-r2,at=15,for=5 "
                    "(docs/FAULTS.md)")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="orchestrator.py",
+        description="Run formations of robots with a CBF safety certificate over Zenoh.",
+    )
+    p.add_argument("--log-level", choices=_LOG_LEVELS, default="WARNING", type=str.upper,
+                   help="the orchestrator's own diagnostics on stderr (default WARNING)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("check", help="validate a scenario file and summarise it")
+    c.add_argument("scenario")
+    c.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
+
+    _add_run(sub)
 
     ij = sub.add_parser("inject", help="apply a fault to a running fleet (docs/FAULTS.md)")
     ij.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",

@@ -7,21 +7,27 @@ runner does), every process's final ProcessMetrics (communication, QP, goal) and
 messages (the orchestrator's own publications). From these `DIR/report.json` is rebuilt with
 the runner's `build_report`, plus the figures and `DIR/report.md`. Wall-clock figures that a
 recording cannot know (start-up, process exit codes) are null; `rebuilt_from` names the file.
+A recording that is incomplete (analysis.recording: not finalised, messages dropped, or short
+of the plant's own final time when its metrics were recorded) still gives its report, with
+`recording.complete` false; the command then says so on stderr and exits 9
+(fleet.errors.RecordingIncompleteError).
 """
 
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from analysis.figures import Trajectory
+from analysis.recording import describe, recording_status
 from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
 from analysis.report_md import write_outputs
 from analysis.report_model import RebuiltReport
 from analysis.safety import SafetyMonitor, SafetySample
-from fleet.errors import ConfigError, RecordingError
+from fleet.errors import ConfigError, RecordingError, RecordingIncompleteError
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
@@ -72,7 +78,9 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     # the recording does not know the orchestrator's options; the plant reports its mode
     mode = str(plant.extra["mode"]) if plant is not None and "mode" in plant.extra else "unknown"
     seen = Observations(monitor=monitor, metrics=metrics, final=final, last_truth=last,
-                        last_sample=last_sample, orchestrator_traffic=own)
+                        last_sample=last_sample, orchestrator_traffic=own,
+                        recording=recording_status(rec, _plant_end(plant),
+                                                   1.0 / sc.rates.camera_hz))
     built = build_report(sc, RunInfo(run_id=rec.run or "?", mode=mode, rate_factor=None),
                          seen, WallTimes(wall_time_s=rec.wall_duration_s),
                          Outcome(interrupted=not rec.finalised))
@@ -81,9 +89,16 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     return report, sc, monitor.time_series(), traj
 
 
+def _plant_end(plant: ProcessMetrics | None) -> float | None:
+    """The plant's own final simulated time [s] from its recorded metrics, if any."""
+    t = plant.extra.get("sim_time_s") if plant is not None else None
+    return float(t) if isinstance(t, int | float) else None
+
+
 def main(cfg: RebuildConfig) -> int:
-    """Rebuild; writes DIR/report.json (+ report.md, figures). Returns 0, or the error's
-    exit code (the CLI prints `error: ...`)."""
+    """Rebuild; writes DIR/report.json (+ report.md, figures). Returns 0, 9 when the
+    recording is incomplete (the report is written all the same), or the error's exit code
+    (the CLI prints `error: ...`)."""
     src = Path(cfg.file)
     out = Path(cfg.out_dir)
     if out.resolve() == src.resolve().parent and (out / "report.json").exists():
@@ -101,4 +116,8 @@ def main(cfg: RebuildConfig) -> int:
           f"{s.min_h_group}, violations {len(s.violations)}; "
           f"{report.communication.total.messages} messages")
     print(f"written: {out / 'report.json'}" + "".join(f", {p.name}" for p in written))
+    if report.recording is not None and not report.recording.complete:
+        print(f"warning: {describe(report.recording)}; the report covers only what it holds",
+              file=sys.stderr)
+        return RecordingIncompleteError.exit_code
     return 0

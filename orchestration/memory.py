@@ -11,15 +11,17 @@ Private_Hugetlb, what exiting the process would free) of every child while it ru
 Reading status costs about 25 us per process, smaps_rollup about 0.5 ms (the kernel walks the
 page tables), so the main loop reads VmHWM every `hwm_period_s` and the rollup every
 `rollup_period_s`; during shutdown, while the children do their exit work, the stop loop
-samples every call. A zombie (exited, not yet reaped) has no memory lines: its last sample
-while alive stands. Linux only; elsewhere no figures are reported.
-"""
+reads VmHWM on every pass and the rollup every 0.2 s. A zombie (exited, not yet reaped) has
+no memory lines: its last sample while alive stands. Linux only; elsewhere no figures are
+reported."""
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+
+from analysis.report import OutsideMemory
 
 # the /proc fields read, all in kB (= KiB)
 _STATUS_FIELDS = ("VmHWM", "VmRSS")
@@ -90,10 +92,23 @@ class MemorySampler:
         self._next_rollup = -float("inf")
         self.seen: dict[str, ProcessMemory] = {}
 
-    def sample(self, procs: Iterable[tuple[str, str, int]], force: bool = False) -> None:
-        """Read the processes (name, role, pid) if a period is due (or `force`)."""
+    def shutting_down(self, rollup_period_s: float = 0.2) -> None:
+        """From now on read the rollup every `rollup_period_s` [s]: the exit work raises PSS
+        and USS too, within a fraction of a second."""
+        self.rollup_period_s = min(self.rollup_period_s, rollup_period_s)
+        self._next_rollup = min(self._next_rollup, self._clock() + self.rollup_period_s)
+
+    def peaks(self) -> dict[str, OutsideMemory]:
+        """What was seen, by process name, for the report."""
+        return {n: OutsideMemory(role=m.role, vmhwm_kib=m.vmhwm_kib, pss_kib=m.pss_kib,
+                                 uss_kib=m.uss_kib) for n, m in sorted(self.seen.items())}
+
+    def sample(self, procs: Iterable[tuple[str, str, int]], force: bool = False,
+               force_hwm: bool = False) -> None:
+        """Read the processes (name, role, pid) if a period is due. force: read everything
+        now; force_hwm: read VmHWM now (cheap), the rollup only when due (shutdown)."""
         now = self._clock()
-        hwm = force or now >= self._next_hwm
+        hwm = force or force_hwm or now >= self._next_hwm
         rollup = force or now >= self._next_rollup
         if not hwm and not rollup:
             return

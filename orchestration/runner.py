@@ -8,13 +8,16 @@ gathers every process's metrics into `DIR/report.json`.
 `Run` wires the collaborators: `Children` (the OS processes, orchestration.children),
 `Observer` (the orchestrator's Zenoh node and what it saw, orchestration.observer),
 `Supervisor` (deaths, restarts, kill/freeze faults, leaders, orchestration.supervisor) and
-`Progress` (the status line).
+`Progress` (the status line). Memory of the children is read from outside
+(orchestration.memory) and the recording is checked after the run (analysis.recording).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 import secrets
 import signal
 import sys
@@ -26,15 +29,18 @@ from types import FrameType
 from typing import Literal
 
 from analysis.figures import Trajectory
+from analysis.recording import check_recording, describe
 from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
 from analysis.report_md import write_outputs
-from analysis.report_model import FailedProcess, Report
+from analysis.report_model import ExitStatus, FailedProcess, RecordingStatus, Report
 from fleet.errors import (
     EXIT_GOAL_NOT_REACHED,
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_PROCESS_FAILED,
+    EXIT_RECORDING_INCOMPLETE,
     EXIT_SAFETY_VIOLATION,
+    EXIT_WALL_CLOCK_BUDGET,
     ConfigError,
     ProcessFailureError,
 )
@@ -42,6 +48,7 @@ from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
 from orchestration.children import Children
+from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
 from orchestration.supervisor import RestartMode, RestartPolicy, Supervisor
@@ -77,6 +84,8 @@ class RunConfig:
     max_restarts: int = 3
     # passed on to the recorder process (`--recorder-arg`), checked before launch
     recorder_args: tuple[str, ...] = ()
+    # wall-clock budget from Control(start) [s]; None: wall_budget_s's formula (README)
+    wall_budget_s: float | None = None
 
 
 def default_out_dir(scenario: Scenario) -> Path:
@@ -102,11 +111,26 @@ class Run:
         self.observer = Observer(scenario, self.keys, self._on_token)
         self.supervisor = Supervisor(scenario, RestartPolicy(cfg.restart, cfg.max_restarts),
                                      self.children, self.observer.sim_now)
+        self.memory = MemorySampler()
         self.t_launch = time.monotonic()
         self.t_start: float | None = None  # Control(start) sent [monotonic s]
+        self.budget_s = (cfg.wall_budget_s if cfg.wall_budget_s is not None
+                         else wall_budget_s(cfg.mode, cfg.rate_factor, scenario.duration_s,
+                                            len(scenario.robot_ids()) + 3 + int(cfg.record)))
+        self.budget_exceeded = False
+        self.recording: RecordingStatus | None = None
 
     def _on_token(self, name: str, gone: bool, wall: float, sim: float) -> None:
         self.supervisor.on_token(name, gone, wall, sim)
+
+    def sample_memory(self, force: bool = False, force_hwm: bool = False) -> None:
+        """Read the memory of the children running now, and the orchestrator's own, if due
+        (orchestration.memory). Leaders count as role "robot"."""
+        procs = [(ch.name, "robot" if ch.role in ("robot", "leader") else ch.role, ch.proc.pid)
+                 for ch in self.children
+                 if ch.proc is not None and ch.proc.returncode is None]
+        self.memory.sample([*procs, ("orchestrator", "orchestrator", os.getpid())],
+                           force=force, force_hwm=force_hwm)
 
     def open(self) -> ZenohEndpoints:
         """The orchestrator's session; returns the endpoints the children connect to."""
@@ -150,6 +174,7 @@ class Run:
                     f"processes not up after {self.cfg.startup_timeout_s} s: {sorted(missing)}"
                     f" (logs in {self.out / 'logs'})"
                 )
+            self.sample_memory()
             self.observer.wait(0.1)
 
     def supervise(self, progress: Progress) -> tuple[str | None, list[FailedProcess]]:
@@ -160,7 +185,6 @@ class Run:
         t_up = self.t_start = time.monotonic()
         self.supervisor.begin()
         obs.control("start")
-        wall_budget = _wall_budget(self.cfg, self.sc)
         failure: str | None = None
         failed: list[FailedProcess] = []
         while obs.final() is None and not self.interrupted.is_set():
@@ -172,16 +196,24 @@ class Run:
                 failure = "; ".join(f"{d.name} died: {d.why}" for d in dead)
                 print(f"\nerror: {failure}", file=sys.stderr)
                 break
-            if time.monotonic() - t_up > wall_budget:
-                failure = f"wall-clock budget of {wall_budget:.0f} s exceeded"
+            if time.monotonic() - t_up > self.budget_s:
+                failure = self._budget_failure()
                 print(f"\nerror: {failure}", file=sys.stderr)
                 break
+            self.sample_memory()
             obs.drain_truth()
             progress.show(obs.last_truth(), obs.last_sample)
             obs.wait(0.1)
         progress.show(obs.last_truth(), obs.last_sample, force=True)
         progress.done()
         return failure, failed
+
+    def _budget_failure(self) -> str:
+        self.budget_exceeded = True
+        return (f"wall-clock budget of {self.budget_s:.0f} s exceeded at simulated "
+                f"t = {self.observer.sim_now():.2f} s of {self.sc.duration_s:g} s; the run "
+                "was stopped and its report holds the figures of the ground truth received "
+                "so far (raise the budget with --wall-budget)")
 
     def stop(self, grace_s: float = 5.0) -> None:
         """Control(stop), collect metrics, then make sure no child is left running."""
@@ -192,6 +224,7 @@ class Run:
         except Exception:  # no session (it never opened): the children are reaped below
             log.debug("Control(stop) not sent", exc_info=True)
         deadline = time.monotonic() + grace_s
+        self.memory.shutting_down()
         acked: set[str] = set()
         while time.monotonic() < deadline:
             fresh = sorted(set(obs.metrics()) - acked)
@@ -203,6 +236,9 @@ class Run:
                 acked.update(fresh)
             if not self.children.any_running():
                 break
+            # the exit work (metrics, closing the session) raises a process's VmHWM: read it
+            # until the process is gone, its last reading then stands
+            self.sample_memory(force_hwm=True)
             time.sleep(0.02)  # supervision of OS processes: poll(), no event to wait on
         self.children.reap()
         # metrics published just before exit may still be in flight through the router
@@ -212,6 +248,13 @@ class Run:
             if want <= set(obs.metrics()):
                 break
             obs.wait(0.05)
+
+    def check_recording(self) -> None:
+        """Read the run's recording (after the recorder has exited) into `recording`."""
+        if not self.cfg.record:
+            return
+        self.recording = check_recording(self.out / "run.mcap", self.observer.sim_now(),
+                                         1.0 / self.sc.rates.camera_hz)
 
     def interrupt(self) -> None:
         self.interrupted.set()
@@ -227,24 +270,33 @@ class Run:
         metrics = obs.metrics()
         seen = Observations(monitor=obs.monitor, metrics=metrics, final=final, last_truth=last,
                             last_sample=obs.last_sample, orchestrator_traffic=obs.own_traffic,
-                            injected=list(obs.injected))
+                            injected=list(obs.injected), outside_memory=self.memory.peaks(),
+                            memory_period_s=self.memory.hwm_period_s, recording=self.recording)
         wall = WallTimes(
             wall_time_s=wall_time_s,
             startup_s=(first - self.t_launch) if first is not None else None,
             run_wall_s=(t_final - self.t_start)
             if t_final is not None and self.t_start is not None else None,
+            budget_s=self.budget_s,
         )
         outcome = Outcome(processes=self.children.entries(), failure=failure, failed=failed,
                           interrupted=self.interrupted.is_set(),
-                          survival=self.supervisor.survival(metrics))
-        return build_report(self.sc, RunInfo(self.run_id, self.cfg.mode, self.cfg.rate_factor),
-                            seen, wall, outcome)
+                          survival=self.supervisor.survival(metrics),
+                          budget_exceeded=self.budget_exceeded)
+        report = build_report(self.sc, RunInfo(self.run_id, self.cfg.mode,
+                                               self.cfg.rate_factor), seen, wall, outcome)
+        report.exit = exit_status(report)
+        return report
 
 
 def _load(cfg: RunConfig) -> Scenario:
     """The scenario, with the options checked before anything is launched."""
-    if cfg.rate_factor <= 0:
-        raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be > 0")
+    if not cfg.rate_factor > 0 or not math.isfinite(cfg.rate_factor):
+        raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be a finite number > 0")
+    if cfg.wall_budget_s is not None and not (cfg.wall_budget_s > 0
+                                              and math.isfinite(cfg.wall_budget_s)):
+        raise ConfigError(f"--wall-budget = {cfg.wall_budget_s}: must be a finite number "
+                          "of seconds > 0")
     scenario = load_scenario(cfg.scenario, cfg.overrides, cfg.extra_faults)
     if cfg.recorder_args:
         if not cfg.record:
@@ -257,7 +309,8 @@ def _load(cfg: RunConfig) -> Scenario:
 
 def main(cfg: RunConfig) -> int:
     """Run a scenario; returns the exit code documented in README (0 ok, 2 bad input,
-    3 safety violation, 4 goal not reached, 5 a process failed, 130 interrupted)."""
+    3 safety violation, 4 goal not reached, 5 a process failed, 8 wall-clock budget
+    exceeded, 9 recording incomplete, 130 interrupted)."""
     scenario = _load(cfg)
     out = Path(cfg.out_dir) if cfg.out_dir else default_out_dir(scenario)
     out.mkdir(parents=True, exist_ok=True)
@@ -296,6 +349,7 @@ def main(cfg: RunConfig) -> int:
         run.observer.drain_truth()
         for s, h in old.items():
             signal.signal(s, h)
+    run.check_recording()
     report = run.report(time.monotonic() - t0, failure, failed)
     data = report.model_dump()
     (out / "report.json").write_text(json.dumps(data, indent=2))
@@ -303,7 +357,7 @@ def main(cfg: RunConfig) -> int:
     write_outputs(out, scenario, data, run.observer.monitor.time_series() if cfg.figures
                   else None, trajectory.arrays(), figures=cfg.figures)
     _warn_fault_clock(run.observer)
-    code = _exit_code(report)
+    code = report.exit.code if report.exit is not None else exit_status(report).code
     _print_summary(report, out, code)
     return code
 
@@ -316,23 +370,43 @@ def _warn_fault_clock(obs: Observer) -> None:
               "late or not at all", file=sys.stderr)
 
 
-def _wall_budget(cfg: RunConfig, sc: Scenario) -> float:
-    if cfg.mode == "realtime":
-        return sc.duration_s / cfg.rate_factor * 1.5 + 30.0
-    # lockstep runs as fast as the processes allow; on a loaded 2-core box allow 2x real time
-    return sc.duration_s * 2.0 + 60.0
+# wall-clock seconds allowed per simulated second and per fleet process in lockstep: every
+# process does its share of each control tick on the same cores (a 16-robot fleet, 20
+# processes, measured at 0.44x real time on a busy 2-core host: 0.11 s per process)
+LOCKSTEP_S_PER_PROCESS = 0.5
 
 
-def _exit_code(report: Report) -> int:
+def wall_budget_s(mode: Mode, rate_factor: float, duration_s: float, processes: int) -> float:
+    """How long a run may take from Control(start) to its end [s of wall-clock time].
+
+    duration_s: the scenario's simulated duration [s]; processes: the fleet's OS processes
+    (robots + plant + camera (+ recorder)). lockstep: 60 + duration_s * max(2, 0.5 *
+    processes), as fast as the processes allow, so the time grows with the fleet; realtime:
+    1.5 * duration_s / rate_factor + 30 + 0.5 * processes (the plant follows the wall clock;
+    the per-process term covers starting and stopping them)."""
+    if mode == "realtime":
+        return duration_s / rate_factor * 1.5 + 30.0 + 0.5 * processes
+    return 60.0 + duration_s * max(2.0, LOCKSTEP_S_PER_PROCESS * processes)
+
+
+def exit_status(report: Report) -> ExitStatus:
+    """The exit code of a run and its meaning: the first that applies of interrupted (130),
+    a process failed (5), wall-clock budget exceeded (8), recording incomplete (9), safety
+    violation (3), goal not reached (4), ok (0)."""
+    rec = report.recording
     if report.interrupted:
-        return EXIT_INTERRUPTED
-    if report.failure:
-        return EXIT_PROCESS_FAILED
+        return ExitStatus(code=EXIT_INTERRUPTED, meaning="interrupted")
+    if report.failure and not report.wall_budget_exceeded:
+        return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
+    if report.wall_budget_exceeded:
+        return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")
+    if rec is not None and not rec.complete:
+        return ExitStatus(code=EXIT_RECORDING_INCOMPLETE, meaning="recording incomplete")
     if report.safety.violations:
-        return EXIT_SAFETY_VIOLATION
+        return ExitStatus(code=EXIT_SAFETY_VIOLATION, meaning="safety violation")
     if not report.goal.reached:
-        return EXIT_GOAL_NOT_REACHED
-    return EXIT_OK
+        return ExitStatus(code=EXIT_GOAL_NOT_REACHED, meaning="goal not reached")
+    return ExitStatus(code=EXIT_OK, meaning="goal reached, no safety violation")
 
 
 def _print_summary(r: Report, out: Path, code: int) -> None:
@@ -348,4 +422,14 @@ def _print_summary(r: Report, out: Path, code: int) -> None:
           f"median {q.solve_time_us.median} us")
     c = r.communication.total
     print(f"  communication: {c.messages} messages, {c.bytes} bytes")
-    print(f"  report: {out / 'report.json'} (exit code {code})")
+    m = r.memory.by_role.get("robot")
+    if m is not None:
+        print(f"  memory per robot process (from outside): peak VmHWM max "
+              f"{m.peak_vmhwm_max_mib} MiB, PSS max {m.pss_max_mib} MiB, USS max "
+              f"{m.uss_max_mib} MiB")
+    if r.recording is not None:
+        print(f"  {describe(r.recording)}")
+        if not r.recording.complete:
+            print(f"warning: {describe(r.recording)}", file=sys.stderr)
+    meaning = f": {r.exit.meaning}" if r.exit is not None else ""
+    print(f"  report: {out / 'report.json'} (exit code {code}{meaning})")

@@ -8,7 +8,7 @@ from pathlib import Path
 import jsonschema
 import pytest
 
-from fleet.errors import RecordingError
+from fleet.errors import RecordingError, RecordingIncompleteError
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Command, Control, Message, Pose, Telemetry, Truth
@@ -253,8 +253,11 @@ def test_inspect_summary(
 
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
-    assert main(InspectConfig(file=str(cut))) == 0
-    assert "finalised:  NO" in capsys.readouterr().out
+    # a cut-off file is summarised, and the exit code says it is incomplete (issue 12)
+    assert main(InspectConfig(file=str(cut))) == RecordingIncompleteError.exit_code == 9
+    captured = capsys.readouterr()
+    assert "finalised:  NO" in captured.out
+    assert "complete:   INCOMPLETE" in captured.out and "incomplete" in captured.err
 
     assert main(InspectConfig(file=str(tmp_path / "missing.mcap"))) == RecordingError.exit_code
     assert "cannot open recording" in capsys.readouterr().err
