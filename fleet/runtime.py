@@ -199,8 +199,10 @@ def run_cli(
 class ProcessRuntime:
     """Session, node, mailbox, signals and control topic of one process (context manager).
 
-    `stopping` becomes true on Control(stop), SIGINT or SIGTERM; `mailbox` is notified then,
-    so a worker blocked in a wait returns promptly."""
+    `stopping` becomes true on Control(stop), SIGINT, SIGTERM or when the orchestrator's
+    liveliness token goes (it was killed, or its router went away: an orphan must not run
+    on, and its stop still writes its metrics and, for the recorder, a finalised file);
+    `mailbox` is notified then, so a worker blocked in a wait returns promptly."""
 
     def __init__(self, config: ProcessConfig, role: str, name: str | None = None) -> None:
         self.config = config
@@ -211,6 +213,7 @@ class ProcessRuntime:
         self._stop = threading.Event()
         self._start = threading.Event()
         self._acked = threading.Event()  # the orchestrator has our final metrics
+        self._orphaned = threading.Event()  # the orchestrator's token went
         self.start_payload: dict[str, Any] = {}
         self.control_messages: list[Control] = []
         self.faults: FaultInjector | None = None
@@ -235,6 +238,11 @@ class ProcessRuntime:
         self._metrics_pub = self.node.publisher(
             self.keys.metrics(self.name), Category.METRICS, "orchestrator"
         )
+        # history: a token that went before this subscription is simply never seen (the
+        # orchestrator starts every child after declaring its own)
+        self.node.watch_liveliness(
+            self.keys.orchestrator_alive(), self._on_orchestrator, history=True
+        )
         return self
 
     def __exit__(
@@ -251,6 +259,22 @@ class ProcessRuntime:
         self._stop.set()
         self._start.set()
         self.mailbox.notify()
+
+    def _on_orchestrator(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        if not self._orphaned.is_set():
+            log.warning("%s: the orchestrator's liveliness token went: stopping", self.name)
+        self._orphaned.set()
+        self._acked.set()  # nobody is left to acknowledge the final metrics
+        self._stop.set()
+        self._start.set()
+        self.mailbox.notify()
+
+    @property
+    def orphaned(self) -> bool:
+        """True once the orchestrator's liveliness token has gone."""
+        return self._orphaned.is_set()
 
     def _on_control(self, msg: Control) -> None:
         if msg.command == "start":
@@ -338,7 +362,9 @@ class ProcessRuntime:
             samples=samples or {},
             counters={**(counters or {}), "max_rss_kb": _max_rss_kb()},
             extra={**(extra or {}),
-                   **({"faults": self.faults.stats()} if self.faults is not None else {})},
+                   **({"faults": self.faults.stats()} if self.faults is not None else {}),
+                   # messages dropped at decode and failed callbacks: key -> reason -> n
+                   "rejected": self.node.rejected()},
         )
         self._metrics_pub.put(msg)
         # Closing the session right after the put could lose the message in flight; the

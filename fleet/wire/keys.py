@@ -94,6 +94,10 @@ def qos(category: Category) -> QoS:
     return _QOS[category]
 
 
+# The orchestrator's process name (its metrics sender and liveliness token).
+ORCHESTRATOR = "orchestrator"
+
+
 @dataclass(frozen=True)
 class Keys:
     """Key expressions of one run. `run` must be a single key chunk (no '/', '*', '$')."""
@@ -151,6 +155,10 @@ class Keys:
 
     def alive_all(self) -> str:
         return f"{self.root}/alive/*"
+
+    def orchestrator_alive(self) -> str:
+        """The orchestrator's liveliness token: every process stops when it goes."""
+        return self.alive(ORCHESTRATOR)
 
 
 def category_of(keys: Keys, key: str) -> Category | None:
