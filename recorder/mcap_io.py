@@ -13,8 +13,14 @@ Layout of a recording written by `RecordingWriter`:
   metadata "run" {"run": id}; at a normal finish metadata "recording" with the simulated time
   range and counts (so a reader need not scan the file).
 
-`read_recording` reads a finalised file through its summary, and recovers what it can from a
-file that was cut off (no summary/footer, possibly a partial last record) by streaming it.
+The writer closes a chunk when it is full (`chunk_size`) and at least every `flush_s` of
+wall time, and hands it to the OS right away: a recorder killed mid-run (SIGKILL, OOM) leaves
+a file whose every complete chunk is readable, with at most `flush_s` of data lost. Such a
+file has no summary and no footer: mcap's `make_reader(f).iter_messages()` raises on it, a
+`mcap.stream_reader.StreamReader` yields every record up to the cut (then raises), and
+`read_recording` reads a finalised file through its summary and recovers a cut-off one
+(possibly ending in a partial record) by streaming it: `finalised` False, the simulated
+range of what was recovered, `note` saying where it stopped.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,7 +99,9 @@ class RecordingWriter:
     """Writes one run's MCAP file. Not thread-safe: one thread owns it.
 
     `path` is created (parent directories too); `scenario_json` is the resolved scenario
-    text (recorded as metadata and attachment), `run` the run id (classifies keys)."""
+    text (recorded as metadata and attachment), `run` the run id (classifies keys);
+    chunk_size [bytes, uncompressed]; flush_s: the longest a written message waits in the
+    chunk in progress [s, wall] (0: every message ends a chunk)."""
 
     def __init__(
         self,
@@ -102,8 +111,12 @@ class RecordingWriter:
         scenario_json: str | None = None,
         chunk_size: int = 1024 * 1024,
         created_ns: int = 0,
+        flush_s: float = 1.0,
     ) -> None:
+        if not (flush_s >= 0 and math.isfinite(flush_s)):
+            raise RecordingError(f"flush_s = {flush_s}: must be finite and >= 0 [s]")
         self.path = Path(path)
+        self.flush_s = flush_s
         self.keys = Keys(run)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -118,6 +131,9 @@ class RecordingWriter:
         self.counts: dict[str, list[int]] = {}  # category -> [messages, bytes]
         self.sim_range: list[float] = [math.inf, -math.inf]  # [s] of simulated time
         self.finished = False
+        self.written = 0  # messages added (fleet and derived)
+        self._pending = 0  # of them, in the chunk in progress (not in the file yet)
+        self._oldest_ns = 0  # when the oldest of those was added [monotonic ns]
         self._writer.add_metadata("run", {"run": run})
         if scenario_json is not None:
             self._writer.add_metadata("scenario", {"json": scenario_json})
@@ -209,6 +225,28 @@ class RecordingWriter:
         slot = self.counts.setdefault(cat, [0, 0])
         slot[0] += 1
         slot[1] += len(data)
+        self.written += 1
+        if self._pending == 0:
+            self._oldest_ns = time.monotonic_ns()
+        self._pending += 1
+        self.maybe_flush()
+
+    def maybe_flush(self) -> bool:
+        """End the chunk in progress and hand the file's bytes to the OS if its oldest
+        message has waited `flush_s` (call it also when idle: nothing arrives then to
+        trigger it). Returns True if it flushed."""
+        if self._pending == 0 or self.finished:
+            return False
+        if time.monotonic_ns() - self._oldest_ns < self.flush_s * 1e9:
+            return False
+        self.flush()
+        return True
+
+    def flush(self) -> None:
+        """End the chunk in progress and write everything to the OS (not fsync: a killed
+        process loses nothing the kernel has; a lost machine is out of scope)."""
+        self._writer.flush()
+        self._pending = 0
 
     # -- end -------------------------------------------------------------------------------
     def finish(self, extra: dict[str, str] | None = None) -> None:
