@@ -7,8 +7,15 @@ second instead of one per message). The writer thread owns the MCAP writer and w
 message as received, with the visual topics (see `recorder.foxglove`) derived in the same
 batch (or, with `defer_views`, from the kept truth/telemetry payloads when the file is
 finalised: measured slower, because the orchestrator waits for the recorder to finish). The
-file is finalised (summary, footer) on Control(stop), SIGINT or SIGTERM; a peer dying does
-not stop it.
+file is finalised (summary, footer) on Control(stop), SIGINT, SIGTERM or the orchestrator's
+token going; a peer dying does not stop it. Until then chunks go to the file at least every
+second (recorder.mcap_io), so a killed recorder loses at most that.
+
+The recorder runs at idle priority (recorder.priority); its shutdown (drain, summary,
+metrics) runs on a thread that kept the normal priority, with every thread raised back
+where the system allows. With `--progress FILE` it keeps FILE up to date with how far it
+has got (recorder.progress): the orchestrator waits while that advances before it would
+terminate it.
 """
 
 from __future__ import annotations
@@ -16,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import os
 import queue
 import re
 import threading
@@ -37,10 +43,13 @@ from fleet.runtime import (
     config_from_args,
     run_parsed,
 )
+from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove
 from recorder.mcap_io import RecordingWriter, sim_ns
+from recorder.priority import NormalPriorityWorker, lower_priority, raise_priority
+from recorder.progress import ProgressFile, State
 
 RECORDING_NAME = "run.mcap"
 # A Zenoh callback waits at most this long for room in a full queue before dropping [s]:
@@ -73,7 +82,9 @@ class RecorderConfig:
     in batches), "callback" (a Python callback per message into a queue; for comparison) or
     "discard" (subscribe to the whole key space into a one-slot Zenoh ring that is never
     read: every message is routed to this process and dropped in Zenoh's own threads, none
-    is written; it measures what the subscription alone costs a run, bench/bench_recorder)."""
+    is written; it measures what the subscription alone costs a run, bench/bench_recorder);
+    progress: path of the progress file (recorder.progress; None: none); flush_s: the
+    longest a message waits before its chunk goes to the file [s, wall]."""
 
     process: ProcessConfig
     out_dir: str
@@ -86,6 +97,8 @@ class RecorderConfig:
     defer_views: bool = False
     poll_s: float = _POLL_S
     intake: Literal["fifo", "callback", "discard"] = "fifo"
+    progress: str | None = None
+    flush_s: float = 1.0
 
     @property
     def path(self) -> Path:
@@ -119,8 +132,11 @@ class Recorder:
         queue_max: int,
         defer_views: bool = False,
         poll_s: float = _POLL_S,
+        progress: ProgressFile | None = None,
     ) -> None:
         self.writer = writer
+        self.progress = progress
+        self.state: State = "recording"
         self.keys = writer.keys
         self.builder = builder
         self._scene_period = 1.0 / scene_hz if scene_hz > 0 else math.inf
@@ -162,12 +178,15 @@ class Recorder:
         # the handler outlives the subscriber: after undeclare it still yields what was queued
         self._channel = subscriber.handler
 
-    def _drain(self, max_n: int | None = 2000) -> int:
+    def _drain(self, max_n: int | None = 2000, *, yield_on_close: bool = False) -> int:
         """Handle what is queued in the attached channel (at most `max_n`, so that a
-        saturated channel still lets the loop see a close); returns how many."""
+        saturated channel still lets the loop see a close; with `yield_on_close`, none after
+        `close` began: the closing thread takes over); returns how many."""
         n = 0
         ch = self._channel
         while max_n is None or n < max_n:
+            if yield_on_close and self._closing.is_set():
+                break
             try:
                 sample = ch.try_recv()
             except zenoh.ZError:  # empty and closed (subscriber undeclared)
@@ -176,10 +195,22 @@ class Recorder:
                 break
             self.handle(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
             n += 1
+            if n % 256 == 0:
+                self.report()
         if n:
             self.last_rx = time.monotonic()
             self.max_queue = max(self.max_queue, n)
+        self.report()
         return n
+
+    def report(self, state: State | None = None) -> None:
+        """Update the progress file (throttled; at once on a new state)."""
+        if state is not None:
+            self.state = state
+        if self.progress is not None:
+            hi = self.writer.sim_range[1]
+            self.progress.update(self.state, self.writer.written,
+                                 hi if math.isfinite(hi) else None)
 
     # -- writer thread ---------------------------------------------------------------------
     def start(self) -> None:
@@ -192,10 +223,12 @@ class Recorder:
     def _run(self) -> None:
         if self._channel is not None:
             try:
+                # The final drain is the closing thread's (`close`): it may run at a
+                # priority this one cannot get back (recorder.priority).
                 while not self._closing.is_set():
-                    if not self._drain():
+                    if not self._drain(yield_on_close=True):
+                        self.writer.maybe_flush()
                         self._closing.wait(self._poll_s)
-                self._drain(max_n=None)
             except BaseException as exc:  # recorded; the main thread still finalises the file
                 self.error = exc
             return
@@ -204,6 +237,7 @@ class Recorder:
                 try:
                     item = self._queue.get(timeout=_POLL_S)
                 except queue.Empty:
+                    self.writer.maybe_flush()
                     continue
                 if item is _SENTINEL:
                     return
@@ -314,8 +348,7 @@ class Recorder:
                 self._closing.set()
                 if self._thread.is_alive():
                     self._thread.join()
-                else:
-                    self._drain(max_n=None)
+                self._drain(max_n=None)
             elif self._thread.is_alive():
                 # The sentinel queues behind everything received: nothing is lost.
                 self._queue.put(_SENTINEL)
@@ -332,6 +365,7 @@ class Recorder:
             self._derive_deferred()
         finally:
             self.writer.finish(extra)
+        self.report("finalised")
 
     def _derive_deferred(self) -> None:
         """Write the views of the messages kept during the run (defer_views)."""
@@ -357,83 +391,87 @@ class Recorder:
 
 
 def main(config: RecorderConfig) -> int:
-    """Record the run until Control(stop), SIGINT or SIGTERM. Returns 0, or the
-    RecordingError exit code if the writer failed (the file is finalised either way)."""
+    """Record the run until Control(stop), SIGINT, SIGTERM or the orchestrator's token
+    going. Returns 0, or the RecordingError exit code if the writer failed (the file is
+    finalised either way)."""
     pc = config.process
     scenario = pc.load_scenario()
     check_settings(scene_hz=config.scene_hz, linger=config.linger_s, quiet=config.quiet_s,
-                   poll=config.poll_s)
-    priority = lower_priority(config.sched, config.nice)
-    with ProcessRuntime(pc, role="recorder") as rt:
-        writer = RecordingWriter(
-            config.path,
-            run=pc.run,
-            scenario_json=scenario.model_dump_json(),
-            chunk_size=256 * 1024,
-            created_ns=time.time_ns(),
-        )
-        rec = Recorder(
-            writer,
-            foxglove.SceneBuilder(scenario),
-            scene_hz=config.scene_hz,
-            queue_max=config.queue_max,
-            defer_views=config.defer_views,
-            poll_s=config.poll_s,
-        )
-        # Every fleet process publishes its metrics at stop; once all are recorded there is
-        # nothing left to wait for.
-        expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
-        # discard: no writer thread, nothing reaches Python, the file holds no fleet message
-        writing = config.intake != "discard"
-        try:
-            if config.intake == "callback":
-                rec.start()
-                rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
-            else:
-                handler: Any = (zenoh.handlers.FifoChannel(config.queue_max) if writing
-                                else zenoh.handlers.RingChannel(1))  # one slot, never read
-                sub = rt.node.subscribe_channel(rt.keys.everything(), handler)
-                if writing:
-                    rec.attach(sub)
-                    rec.start()
-            rt.ready()
-            while not rt.stopping and (rec.alive or not writing):
-                rt.wait_stop(0.5)
-            if writing:  # discarding, it never sees the metrics it would wait for
-                rec.linger(config.quiet_s, config.linger_s, expected)
-        finally:
-            rec.close({"dropped": str(rec.dropped), "ended_by": "stop" if rt.stopping else "error",
-                       "intake": config.intake})
-        info = {**rec.summary(), "priority": priority}
-        counters = {
-            "recorded_messages": sum(v[0] for v in writer.counts.values()),
-            "recorded_bytes": sum(v[1] for v in writer.counts.values()),
-            "dropped": rec.dropped,
-            "max_queue": rec.max_queue,
-        }
-        rt.publish_metrics(counters=counters, extra=info, stamp=_last_stamp(writer))
+                   poll=config.poll_s, flush=config.flush_s)
+    # Created before the priority is lowered, so it keeps the normal one: the whole session
+    # runs there, this thread only waits (and runs the signal handlers).
+    worker = NormalPriorityWorker()
+    try:
+        priority = lower_priority(config.sched, config.nice)
+        with ProcessRuntime(pc, role="recorder") as rt:
+            writer = RecordingWriter(
+                config.path,
+                run=pc.run,
+                scenario_json=scenario.model_dump_json(),
+                chunk_size=256 * 1024,
+                created_ns=time.time_ns(),
+                flush_s=config.flush_s,
+            )
+            rec = Recorder(
+                writer,
+                foxglove.SceneBuilder(scenario),
+                scene_hz=config.scene_hz,
+                queue_max=config.queue_max,
+                defer_views=config.defer_views,
+                poll_s=config.poll_s,
+                progress=ProgressFile(config.progress) if config.progress else None,
+            )
+            worker.run(lambda: _session(config, scenario, rt, rec, priority))
+    finally:
+        worker.close()
     if rec.error is not None:
         raise RecordingError(f"recorder: writing {config.path} failed: {rec.error!r}")
     return 0
 
 
-def lower_priority(sched: Literal["idle", "nice"], nice: int) -> str:
-    """Lower this process's CPU priority before any thread starts (threads inherit it), so
-    that the recorder's Zenoh and writer threads yield to the fleet. Returns what took effect:
-    "idle", "nice+N" or "unchanged" (best effort: a platform without these only loses the
-    hint). Measured on lockstep paper_s1 (bench/bench_recorder.py): idle costs the fleet less
-    than nice 10."""
-    if sched == "idle":
-        try:
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-            return "idle"
-        except (OSError, AttributeError):
-            pass
-    if nice > 0:
-        with contextlib.suppress(OSError, AttributeError):
-            os.nice(nice)
-            return f"nice+{nice}"
-    return "unchanged"
+def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime, rec: Recorder,
+             priority: str) -> None:
+    """Subscribe, record until stop, finalise the file and publish the final metrics (on the
+    normal-priority worker thread)."""
+    # Every fleet process publishes its metrics at stop; once all are recorded there is
+    # nothing left to wait for.
+    expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
+    # discard: no writer thread, nothing reaches Python, the file holds no fleet message
+    writing = config.intake != "discard"
+    at_stop = "unchanged"
+    try:
+        if config.intake == "callback":
+            rec.start()
+            rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
+        else:
+            handler: Any = (zenoh.handlers.FifoChannel(config.queue_max) if writing
+                            else zenoh.handlers.RingChannel(1))  # one slot, never read
+            sub = rt.node.subscribe_channel(rt.keys.everything(), handler)
+            if writing:
+                rec.attach(sub)
+                rec.start()
+        rt.ready()
+        rec.report()
+        while not rt.stopping and (rec.alive or not writing):
+            rt.wait_stop(0.5)
+        rec.report("stopping")
+        # what is still queued must not wait for CPU time nobody else wants
+        at_stop = raise_priority() if priority != "unchanged" else at_stop
+        if writing:  # discarding, it never sees the metrics it would wait for
+            # orphaned: no metrics will come through a router that is gone
+            rec.linger(config.quiet_s, config.linger_s, None if rt.orphaned else expected)
+    finally:
+        ended = ("orchestrator gone" if rt.orphaned else "stop") if rt.stopping else "error"
+        rec.close({"dropped": str(rec.dropped), "ended_by": ended, "intake": config.intake})
+    writer = rec.writer
+    info = {**rec.summary(), "priority": priority, "priority_at_stop": at_stop}
+    counters = {
+        "recorded_messages": sum(v[0] for v in writer.counts.values()),
+        "recorded_bytes": sum(v[1] for v in writer.counts.values()),
+        "dropped": rec.dropped,
+        "max_queue": rec.max_queue,
+    }
+    rt.publish_metrics(counters=counters, extra=info, stamp=_last_stamp(writer))
 
 
 def _last_stamp(writer: RecordingWriter) -> float:
@@ -461,12 +499,17 @@ def build_recorder_parser() -> CliParser:
                    "callback per message; discard: subscribe but drop everything (measures "
                    "the subscription's own cost; no message is recorded)")
     p.add_argument("--poll", type=float, default=_POLL_S, help="batch drain period [s]")
+    p.add_argument("--flush", type=float, default=1.0,
+                   help="longest a message waits before its chunk goes to the file [s]")
+    p.add_argument("--progress", metavar="FILE", default=None,
+                   help="keep FILE up to date with how far the writing has got (JSON)")
     return p
 
 
 # Set by the orchestrator for every process; `--recorder-arg` may not change them.
 _OWNED_BY_ORCHESTRATOR = ("--run", "--scenario-json", "--out", "--mode", "--rate-factor",
-                          "--lockstep-timeout", "--zenoh-mode", "--connect", "--listen")
+                          "--lockstep-timeout", "--zenoh-mode", "--connect", "--listen",
+                          "--progress")
 
 
 def check_recorder_args(extra: Sequence[str]) -> None:
@@ -496,15 +539,17 @@ def check_recorder_args(extra: Sequence[str]) -> None:
                               "orchestrator sets itself (not one of the recorder's own "
                               "options)")
     check_settings(scene_hz=args.scene_hz, linger=args.linger, quiet=args.quiet,
-                   poll=args.poll, prefix="--recorder-arg: ")
+                   poll=args.poll, flush=args.flush, prefix="--recorder-arg: ")
 
 
 def check_settings(*, prefix: str = "", **values: float) -> None:
-    """Rates and durations that must be >= 0, by option name without dashes (scene_hz
-    [Hz], linger, quiet, poll [s]); raises ConfigError naming the option and the value."""
+    """Rates and durations that must be finite and >= 0, by option name without dashes
+    (scene_hz [Hz], linger, quiet, poll, flush [s]); raises ConfigError naming the option
+    and the value."""
     for name, value in values.items():
-        if value < 0:
-            raise ConfigError(f"{prefix}--{name.replace('_', '-')} = {value}: must be >= 0")
+        if not (value >= 0 and math.isfinite(value)):
+            raise ConfigError(f"{prefix}--{name.replace('_', '-')} = {value}: must be finite "
+                              "and >= 0")
 
 
 def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
@@ -519,6 +564,8 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
         defer_views=args.defer_views,
         intake=args.intake,
         poll_s=args.poll,
+        progress=args.progress,
+        flush_s=args.flush,
     )
 
 
