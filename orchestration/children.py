@@ -3,6 +3,12 @@ and making sure none is left running at the end.
 
 One child per robot plus the plant, the camera and (optionally) the recorder. Each runs in its
 own process group with its output in `DIR/logs/<name>.log`.
+
+At the end (`reap`) the fleet gets SIGTERM, then SIGKILL 3 s later; the recorder, last, is
+first given the time it needs to finish run.mcap: it reports how far it has got in
+`DIR/logs/recorder.progress.json` (recorder.progress) and is waited for as long as that
+advances (bounded by a cap that grows with what is left to write), instead of a fixed time
+after which a recorder that had fallen behind was killed with its file cut short.
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,10 +27,21 @@ from typing import IO
 
 from analysis.report_model import FailedProcess, ProcessEntry
 from fleet.scenario import Scenario
+from recorder.progress import PROGRESS_NAME, RecorderProgress, read_progress
 
 log = logging.getLogger(__name__)
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+# How long after SIGTERM a process may take to exit before it is killed [s].
+TERM_GRACE_S = 3.0
+# The recorder is waited for while its progress advances: given up after this long without
+# any [s] (a normal stop shows progress every 0.25 s, or a finalised file within ~1 s) ...
+RECORDER_STALL_S = 5.0
+# ... or at the latest after RECORDER_WAIT_BASE_S + RECORDER_WAIT_S_PER_ROBOT_S x robots x
+# the simulated seconds it has not written yet [s]: measured, a recorder drains a second
+# of a 16-robot run in well under 0.1 s once it has the CPU.
+RECORDER_WAIT_BASE_S = 30.0
+RECORDER_WAIT_S_PER_ROBOT_S = 0.05
 
 
 @dataclass
@@ -80,6 +98,11 @@ class Children:
     def __init__(self, logs: Path) -> None:
         self.logs = logs
         self._by_name: dict[str, Child] = {}
+        self.progress_path = logs / PROGRESS_NAME
+        self._duration_s = 0.0  # the scenario's simulated duration [s]
+        self._robots = 0
+        # how the recorder's stop went: "finished", "exited", "stalled", "cap", None = none
+        self.recorder_stop: str | None = None
 
     def __iter__(self) -> Iterator[Child]:
         return iter(self._by_name.values())
@@ -96,6 +119,9 @@ class Children:
         process takes (run id, scenario, mode, endpoints); recorder_args: the recorder's own
         options, None for no recorder."""
         self.logs.mkdir(parents=True, exist_ok=True)
+        self.progress_path.unlink(missing_ok=True)  # a previous run's, in the same directory
+        self._duration_s = scenario.duration_s
+        self._robots = len(scenario.robot_ids())
         py = sys.executable
 
         def add(name: str, role: str, argv: list[str]) -> None:
@@ -104,7 +130,8 @@ class Children:
         add("plant", "plant", [py, "-m", "plant_sim", *common])
         add("camera", "camera", [py, "-m", "camera_sim", *common])
         if recorder_args is not None:
-            add("recorder", "recorder", [py, "-m", "recorder", *common, *recorder_args])
+            add("recorder", "recorder", [py, "-m", "recorder", *common, *recorder_args,
+                                         "--progress", str(self.progress_path)])
         for rid in scenario.robot_ids():
             role = "leader" if scenario.group_of(rid).leader == rid else "robot"
             add(f"robot-{rid}", role, [py, "-m", "agents", *common, "--id", rid])
@@ -154,24 +181,67 @@ class Children:
         return any(c.running() for c in self._by_name.values())
 
     def reap(self) -> None:
-        """Terminate every child still running, kill those that do not go within 3 s, and
-        record every exit code."""
-        for c in self._by_name.values():
+        """Terminate every child still running, kill those that do not go within
+        TERM_GRACE_S, and record every exit code. The recorder goes last, once it has
+        finished its file or stopped making progress (`wait_recorder`); SIGTERM also makes
+        it finalise, so it is waited for again after that."""
+        rec = self._by_name.get("recorder")
+        self._terminate([c for c in self._by_name.values() if c is not rec])
+        if rec is None:
+            return
+        self.recorder_stop = self.wait_recorder(rec)
+        if rec.running() and rec.proc is not None:
+            rec.proc.terminate()
+            if self.recorder_stop not in ("finished", "exited"):
+                self.recorder_stop = self.wait_recorder(rec, cap_s=RECORDER_STALL_S)
+        self._terminate([rec])
+
+    def _terminate(self, children: list[Child]) -> None:
+        for c in children:
             if c.proc is not None and c.proc.poll() is None:
                 c.proc.terminate()
-        for c in self._by_name.values():
+        for c in children:
             if c.proc is None:
                 continue
             try:
-                c.proc.wait(timeout=3.0)
+                c.proc.wait(timeout=TERM_GRACE_S)
             except subprocess.TimeoutExpired:
-                log.info("%s did not exit within 3 s of SIGTERM: killing it", c.name)
+                log.info("%s did not exit within %.0f s of SIGTERM: killing it", c.name,
+                         TERM_GRACE_S)
                 c.proc.kill()
-                c.proc.wait(timeout=3.0)
+                c.proc.wait(timeout=TERM_GRACE_S)
             if c.exit_code is None:
                 c.exit_code = c.proc.returncode
             if c.log is not None:
                 c.log.close()
+
+    def wait_recorder(self, ch: Child, *, cap_s: float | None = None,
+                      stall_s: float = RECORDER_STALL_S) -> str:
+        """Wait while the recorder `ch` writes, as its progress file shows. Returns why the
+        wait ended: "finished" (run.mcap finalised), "exited", "stalled" (no progress for
+        `stall_s` [s]) or "cap" (`cap_s` [s] passed; default: RECORDER_WAIT_BASE_S plus
+        RECORDER_WAIT_S_PER_ROBOT_S per robot and simulated second not yet written)."""
+        t0 = time.monotonic()
+        last: RecorderProgress | None = None
+        t_last = t0
+        while ch.running():
+            now = time.monotonic()
+            p = read_progress(self.progress_path)
+            if p is not None and p.state == "finalised":
+                return "finished"
+            if p is not None and p.advanced_since(last):
+                last, t_last = p, now
+            if cap_s is None:
+                left_s = max(0.0, self._duration_s - ((p.stamp_s or 0.0) if p else 0.0))
+                cap_s = RECORDER_WAIT_BASE_S + RECORDER_WAIT_S_PER_ROBOT_S * max(
+                    1, self._robots) * left_s
+            if now - t_last > stall_s or now - t0 > cap_s:
+                why = "stalled" if now - t_last > stall_s else "cap"
+                log.warning("recorder: %s after %.1f s of waiting for it to finish its file "
+                            "(last progress: %s); terminating it", why, now - t0, last)
+                return why
+            time.sleep(0.05)  # an OS process and a file: nothing to wait on but time
+        return "exited"
 
     def exited_cleanly(self) -> set[str]:
         return {c.name for c in self._by_name.values() if c.exit_code == 0}
