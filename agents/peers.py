@@ -23,7 +23,15 @@ from agents.trust import (
     neighbour_source,
     rigid_without,
 )
+from fleet.wire.checks import WireCheck
 from fleet.wire.keys import Category
+
+# A neighbour's link that delivered this many rejected messages within the last
+# REJECT_WINDOW_S of simulated time is stale for the trust policy, whatever good messages
+# it also delivers: the robot holds as for a lost neighbour (docs/FAILURES.md). One bad
+# message now and then is only dropped.
+REJECTS_STALE = 3
+REJECT_WINDOW_S = 2.0
 
 
 def liveliness_robot(sample: Any) -> tuple[str, bool]:
@@ -40,9 +48,12 @@ class PeerWatch:
     Both change in Zenoh threads (under a lock); `version` counts the changes so that a
     wait can restart when one happens."""
 
-    def __init__(self, rt: RuntimePort, params: RobotParams) -> None:
+    def __init__(self, rt: RuntimePort, params: RobotParams,
+                 links: dict[str, list[WireCheck[Any]]] | None = None) -> None:
         self.rt = rt
         self.params = params
+        # neighbour id -> the checks of its links (filled when the ports are declared)
+        self.links = links if links is not None else {}
         self.lockstep = rt.config.mode == "lockstep"
         self.dead: set[str] = set()
         self.unresponsive: set[str] = set()
@@ -57,6 +68,7 @@ class PeerWatch:
             sources += [ellipse_source(g.id) for g in params.others]
         self.ages = DataAges(sources)
         self.margins: dict[str, float] = {}
+        self.rejecting: set[str] = set()  # neighbours stale for their rejects (this tick)
         self._booked: tuple[dict[str, float], bool] | None = None
 
     # -- liveliness -----------------------------------------------------------------------
@@ -160,6 +172,8 @@ class PeerWatch:
         stale = [n for n in prm.neigh_ids if ages.get(neighbour_source(n), 0.0) > lim]
         if not stale or ages.get(POSE, 0.0) > lim:
             return set()
+        if any(n in self.rejecting for n in stale):
+            return set()
         with self._lock:
             if any(n in self.dead or n in self.unresponsive for n in stale):
                 return set()
@@ -169,10 +183,22 @@ class PeerWatch:
             return set(stale)
         return set()
 
+    def _rejecting(self, now: float) -> set[str]:
+        """Neighbours whose links keep delivering rejected messages (REJECTS_STALE within
+        REJECT_WINDOW_S before simulated time `now` [s])."""
+        dt = self.params.dt
+        tick, window = round(now / dt), round(REJECT_WINDOW_S / dt)
+        return {n for n, checks in self.links.items()
+                if sum(c.recent_rejects(tick, window) for c in checks) >= REJECTS_STALE}
+
     def trust(self, now: float) -> TrustDecision:
         """The trust decision of the tick at simulated time `now` [s]; books the previous
         tick (DataAges.record) now that this one happens, and keeps the ellipse margins."""
         ages_now = self.ages.ages(now)
+        self.rejecting = self._rejecting(now)
+        for nid in self.rejecting:
+            src = neighbour_source(nid)
+            ages_now[src] = max(ages_now.get(src, 0.0), self.limits.max_age_s + self.params.dt)
         # a link outage inside a rigid graph: keep the stale neighbour's last point as a
         # tether instead of holding (docs/FAILURES.md, measured on the paper_s1 outage)
         for nid in self.tolerable(ages_now):

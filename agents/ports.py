@@ -18,6 +18,17 @@ from agents.params import RobotParams
 from fleet.geometry import lookahead_point
 from fleet.net import Mailbox, Slot
 from fleet.runtime import ProcessConfig
+from fleet.wire.checks import (
+    Bounds,
+    TickClock,
+    WireCheck,
+    all_pairs_check,
+    consensus_check,
+    dissemination_check,
+    ellipse_check,
+    pose_check,
+    state_check,
+)
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import (
     AllPairsState,
@@ -53,7 +64,8 @@ class NodePort(Protocol):
 
     def subscribe(self, key: str, model: type[M], category: Category, peer: str,
                   on_message: Callable[[M], None], *,
-                  on_drop: Callable[[M], None] | None = None) -> None: ...
+                  on_drop: Callable[[M], None] | None = None,
+                  check: WireCheck[M] | None = None) -> None: ...
 
     def release_due(self, now_s: float) -> int: ...
 
@@ -132,6 +144,13 @@ class RobotPorts:
         self.ell: PublisherPort | None = None
         self.dis: PublisherPort | None = None
         self._leading_subs = False
+        # every received message is checked against these at decode (fleet.wire.checks):
+        # the clock is the tick of the newest accepted camera pose
+        self.bounds = Bounds.from_scenario(params.sc, params.limits.max_age_s)
+        self.clock = TickClock(self.bounds.max_tick)
+        # the checks of each graph neighbour's links (trust: a link that keeps delivering
+        # rejects is stale)
+        self.neighbour_checks: dict[str, list[WireCheck[Any]]] = {}
 
     def declare(self, path: str, is_leader: bool, poses: PoseInbox,
                 watch: Callable[[str], None]) -> list[PublisherPort]:
@@ -145,13 +164,17 @@ class RobotPorts:
             must_match.append(self.state)
             if prm.needs_consensus:
                 must_match.append(self.cons)
+        b, clock = self.bounds, self.clock
         node.subscribe(keys.pose(gid, rid), Pose, Category.POSE, "camera", poses.on_pose,
-                       on_drop=poses.on_pose_lost)
+                       on_drop=poses.on_pose_lost, check=pose_check(b, clock, rid))
         for nid in prm.neigh_ids:
-            self.sub_slot(keys.state(gid, nid), state_slot(nid), Category.STATE, nid)
+            checks = self.neighbour_checks.setdefault(nid, [state_check(b, clock, nid)])
+            self.sub_slot(keys.state(gid, nid), state_slot(nid), Category.STATE, nid,
+                          checks[0])
             if prm.needs_consensus:
+                checks.append(consensus_check(b, clock, nid))
                 self.sub_slot(keys.consensus(gid, nid), cons_slot(nid), Category.CONSENSUS,
-                              nid)
+                              nid, checks[-1])
         if prm.all_pairs:
             self.ap = node.publisher(keys.all_pairs(gid, rid), Category.ALL_PAIRS,
                                      "other-groups")
@@ -160,7 +183,8 @@ class RobotPorts:
             for og in prm.others:
                 for r in og.robots:
                     self.sub_slot(keys.all_pairs(og.id, r.id), ap_slot(r.id),
-                                  Category.ALL_PAIRS, r.id)
+                                  Category.ALL_PAIRS, r.id,
+                                  all_pairs_check(self.bounds, self.clock, og.id, r.id))
                     watch(f"robot-{r.id}")
         elif prm.others:
             must_match += self._declare_group_level(path, is_leader, watch)
@@ -188,7 +212,7 @@ class RobotPorts:
             self.lead_subscriptions()
         elif path == "direct":
             self.sub_slot(keys.dissemination(gid), DIS_SLOT, Category.DISSEMINATION,
-                          f"leader:{gid}")
+                          f"leader:{gid}", dissemination_check(self.bounds, self.clock, gid))
         for og in prm.others:
             for r in og.robots:
                 watch(f"robot-{r.id}")
@@ -201,11 +225,13 @@ class RobotPorts:
         self._leading_subs = True
         for og in self.params.others:
             self.sub_slot(self.rt.keys.ellipse(og.id), ell_slot(og.id), Category.ELLIPSE,
-                          f"leader:{og.id}")
+                          f"leader:{og.id}", ellipse_check(self.bounds, self.clock, og.id))
 
-    def sub_slot(self, key: str, slot: Slot[Any], cat: Category, peer: str) -> None:
-        """Subscribe `key` (messages of slot.model) into mailbox `slot`; a message dropped
-        by a fault settles its (tick, round) so that a lockstep wait does not block on it."""
+    def sub_slot(self, key: str, slot: Slot[Any], cat: Category, peer: str,
+                 check: WireCheck[Any]) -> None:
+        """Subscribe `key` (messages of slot.model, checked by `check`) into mailbox
+        `slot`; a message dropped by a fault settles its (tick, round) so that a lockstep
+        wait does not block on it (a rejected one settles nothing: it never arrived)."""
         mb = self.rt.mailbox
 
         def on_msg(msg: Message) -> None:
@@ -214,7 +240,8 @@ class RobotPorts:
         def on_drop(msg: Message) -> None:
             mb.settle(slot, msg.tick, getattr(msg, "round", 0))
 
-        self.rt.node.subscribe(key, slot.model, cat, peer, on_msg, on_drop=on_drop)
+        self.rt.node.subscribe(key, slot.model, cat, peer, on_msg, on_drop=on_drop,
+                               check=check)
 
     def read(self, slot: Slot[M], tick: int, rnd: int = 10**9) -> M | None:
         """The newest message of `slot` with (tick, round) <= (tick, rnd), or None."""

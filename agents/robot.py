@@ -238,7 +238,7 @@ class Robot:
         self.dt = self.params.dt
         self.ports = RobotPorts(rt, self.params)
         self.poses = PoseInbox(rt, self.params, self.ports)
-        self.peers = PeerWatch(rt, self.params)
+        self.peers = PeerWatch(rt, self.params, self.ports.neighbour_checks)
         self.lead = Leadership(self.params)
         self.cons = ConsensusState()
         self.qp = QPWorkspace()

@@ -26,6 +26,7 @@ from analysis.report_model import (
     ProcessEntry,
     Qp,
     RecordingStatus,
+    Rejected,
     Report,
     RoleMemory,
     Safety,
@@ -303,6 +304,8 @@ class Observations:
     last_truth: Truth | None
     last_sample: SafetySample | None
     orchestrator_traffic: list[TrafficCount] | None = None
+    # the orchestrator's own rejected messages: key -> reason -> count
+    orchestrator_rejected: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
     injected: Sequence[tuple[AnyFault, float]] = ()
     outside_memory: Mapping[str, OutsideMemory] = field(default_factory=dict)
     memory_period_s: float | None = None
@@ -384,6 +387,23 @@ def _faults(scenario: Scenario, seen: Observations, sim_t: float,
     return Faults(**section, survival=survival)
 
 
+def _rejected(seen: Observations) -> Rejected:
+    """Rejected messages of every process (`extra["rejected"]` of its metrics) and of the
+    orchestrator."""
+    per: dict[str, dict[str, dict[str, int]]] = {}
+    sources = [(n, m.extra.get("rejected") or {}) for n, m in seen.metrics.items()]
+    for name, by_key in [*sources, ("orchestrator", seen.orchestrator_rejected)]:
+        if by_key:
+            per[name] = {k: {r: int(n) for r, n in v.items()} for k, v in by_key.items()}
+    reasons: dict[str, int] = defaultdict(int)
+    for by_key in per.values():
+        for by_reason in by_key.values():
+            for r, n in by_reason.items():
+                reasons[r] += n
+    return Rejected(total=sum(reasons.values()), by_reason=dict(sorted(reasons.items())),
+                    by_process=dict(sorted(per.items())))
+
+
 def build_report(scenario: Scenario, run: RunInfo, seen: Observations, wall: WallTimes,
                  outcome: Outcome) -> Report:
     """report.json of a run (its model_dump() is the file)."""
@@ -418,10 +438,11 @@ def build_report(scenario: Scenario, run: RunInfo, seen: Observations, wall: Wal
             metrics, sim_t, scenario=scenario, orchestrator_traffic=seen.orchestrator_traffic
         )),
         plant={k: v for k, v in (plant.extra if plant is not None else {}).items()
-               if k not in ("goal", "faults")},
+               if k not in ("goal", "faults", "rejected")},
         metrics_from=sorted(metrics),
         faults=_faults(scenario, seen, sim_t, outcome.survival),
         wall_budget_s=_round_or_none(wall.budget_s, 1),
         wall_budget_exceeded=outcome.budget_exceeded,
         recording=seen.recording,
+        rejected=_rejected(seen),
     )

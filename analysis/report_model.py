@@ -267,6 +267,16 @@ class ExitStatus(_Section):
     meaning: str
 
 
+class Rejected(_Section):
+    """Received messages dropped at decode (fleet.wire.checks) and subscriber callbacks that
+    raised ("callback_error"), over every process: total, by reason, and by process -> key
+    -> reason (docs/COMMUNICATION.md, "Validation")."""
+
+    total: int
+    by_reason: dict[str, int]
+    by_process: dict[str, dict[str, dict[str, int]]]
+
+
 class Report(_Section):
     """report.json of a run. Wall-clock fields (wall_time_s, startup_s, run_wall_s,
     realtime_factor, memory, processes) differ between two runs of the same scenario; the
@@ -308,6 +318,7 @@ class Report(_Section):
     recording: RecordingStatus | None = None
     # None in a rebuilt report (the rebuild's own exit code is its command's)
     exit: ExitStatus | None = None
+    rejected: Rejected | None = None
 
 
 class RebuiltReport(Report):

@@ -28,6 +28,7 @@ from fleet.errors import ConfigError, FleetError
 from fleet.net import Publisher
 from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
 from fleet.scenario import Scenario
+from fleet.wire.checks import Bounds, TickClock, truth_check
 from fleet.wire.keys import Category
 from fleet.wire.messages import Pose, Truth
 
@@ -78,7 +79,11 @@ class Camera:
         for g in self.sc.groups:
             for r in g.robots:
                 self.pubs.append(node.publisher(keys.pose(g.id, r.id), Category.POSE, r.id))
-        node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
+        # ground truth is checked at decode against the scenario (robots, field, limits)
+        # and the camera's clock, the tick of the last truth it accepted
+        bounds = Bounds.from_scenario(self.sc)
+        node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth,
+                       check=truth_check(bounds, TickClock(bounds.max_tick)))
         node.watch_liveliness(keys.alive("orchestrator"), self._on_orchestrator, history=True)
 
     def _on_orchestrator(self, sample: zenoh.Sample) -> None:

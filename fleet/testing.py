@@ -51,6 +51,8 @@ class Subscription:
     peer: str
     on_message: Callable[[Any], None]
     on_drop: Callable[[Any], None] | None
+    # the context check a real Node would run at decode (kept, not applied by `deliver`)
+    check: Any = None
 
 
 @dataclass(frozen=True)
@@ -123,9 +125,10 @@ class FakeNode:
         on_message: Callable[[Any], None],
         *,
         on_drop: Callable[[Any], None] | None = None,
+        check: Any = None,
     ) -> None:
         self.subscriptions.setdefault(key, []).append(
-            Subscription(key, model, category, peer, on_message, on_drop))
+            Subscription(key, model, category, peer, on_message, on_drop, check))
 
     def release_due(self, now_s: float) -> int:
         self.released.append(now_s)

@@ -25,8 +25,9 @@ from fleet.errors import FleetError
 from fleet.faults import AnyFault, format_spec
 from fleet.net import Node, ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario import Scenario, validate_fault
+from fleet.wire.checks import Bounds, TickClock, control_check, metrics_check, truth_check
 from fleet.wire.keys import Category, Keys
-from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth, decode
+from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +110,8 @@ class Observer:
         # faults injected at run time (orchestrator.py inject) and the sim time they arrived
         self.injected: list[tuple[AnyFault, float]] = []
         self.own_traffic: list[TrafficCount] | None = None
+        # the orchestrator's own rejected messages (key -> reason -> n), set by close()
+        self.rejected: dict[str, dict[str, int]] = {}
         self.fault_clock: FaultClock | None = None
         self._on_token = on_token
         self._node: Node | None = None
@@ -130,12 +133,19 @@ class Observer:
         self._live_sub = session.liveliness().declare_subscriber(
             self.keys.alive_all(), self._on_alive, history=True
         )
-        node.subscribe_raw(f"{self.keys.root}/metrics/*", self._on_metrics)
-        node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth)
+        # every message is checked at decode (fleet.wire.checks): a Truth must list the
+        # scenario's robots, in the field, at the orchestrator's clock (the last truth
+        # accepted); a metrics message name its sender. Metrics are not counted as
+        # traffic (they are the account itself).
+        b = Bounds.from_scenario(self.sc)
+        node.subscribe(f"{self.keys.root}/metrics/*", ProcessMetrics, Category.METRICS,
+                       "*", self._on_metrics, check=metrics_check(b), count=False)
+        node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth,
+                       check=truth_check(b, TickClock(b.max_tick)))
         self._ctl_pub = node.publisher(self.keys.control(), Category.CONTROL, "all")
         self._ack_pub = node.publisher(self.keys.ack(), Category.SHUTDOWN, "all")
         node.subscribe(self.keys.control(), Control, Category.CONTROL, "inject",
-                       self._on_control)
+                       self._on_control, check=control_check())
         node.declare_alive()
         return endpoints
 
@@ -159,8 +169,7 @@ class Observer:
         self._on_token(name, gone, wall, sim)
         st.changed.set()
 
-    def _on_metrics(self, sample: zenoh.Sample) -> None:
-        m = decode(ProcessMetrics, sample.payload.to_bytes(), key=str(sample.key_expr))
+    def _on_metrics(self, m: ProcessMetrics) -> None:
         with self.state.lock:
             self.state.metrics[m.name] = m
         self.state.changed.set()
@@ -261,6 +270,7 @@ class Observer:
             self.fault_clock.close()  # kept: its failure count goes into the summary
         if self._node is not None:
             self.own_traffic = self._node.traffic()
+            self.rejected = self._node.rejected()
             try:
                 self._live_sub.undeclare()
             except Exception:  # closing at exit: nothing left to lose but the message

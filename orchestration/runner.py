@@ -270,6 +270,7 @@ class Run:
         metrics = obs.metrics()
         seen = Observations(monitor=obs.monitor, metrics=metrics, final=final, last_truth=last,
                             last_sample=obs.last_sample, orchestrator_traffic=obs.own_traffic,
+                            orchestrator_rejected=obs.rejected,
                             injected=list(obs.injected), outside_memory=self.memory.peaks(),
                             memory_period_s=self.memory.hwm_period_s, recording=self.recording)
         wall = WallTimes(

@@ -24,6 +24,7 @@ from fleet.geometry import lookahead_points
 from fleet.net import Publisher, Slot
 from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
 from fleet.scenario import Scenario
+from fleet.wire.checks import Bounds, TickClock, command_check
 from fleet.wire.keys import Category
 from fleet.wire.messages import Command, Truth
 from plant_sim.dynamics import DynamicsInputError, saturate, step_unicycle
@@ -161,6 +162,11 @@ class Plant:
         self.cmd_timeout_s = scenario.robot.command_timeout_s
         self.liveness = Liveness(self.ids, rt.mailbox.notify, rt.request_stop)
         self._truth_pub: Publisher | None = None
+        # received commands are checked against the scenario and the plant's own tick
+        # (a command may be as old as the command timeout, never for a later tick)
+        self.bounds = Bounds.from_scenario(scenario, self.cmd_timeout_s)
+        self.clock = TickClock(self.bounds.max_tick)
+        self.clock.set(0)
 
     # -- wiring ----------------------------------------------------------------------------
     def declare(self) -> None:
@@ -181,7 +187,8 @@ class Plant:
             mb.settle(slot, msg.tick)
 
         self.rt.node.subscribe(
-            key, Command, Category.COMMAND, rid, partial(mb.put, slot), on_drop=on_drop
+            key, Command, Category.COMMAND, rid, partial(mb.put, slot), on_drop=on_drop,
+            check=command_check(self.bounds, self.clock, rid),
         )
 
     # -- helpers ---------------------------------------------------------------------------
@@ -333,6 +340,7 @@ class Plant:
             control = step % spc == 0
             if control:
                 tick += 1
+                self.clock.set(tick)  # before the truth that lets robots act on it
                 self.stats.control_ticks += 1
             final, reached = self._end_check(step, control)
             if final or step % self.steps_per_camera == 0:

@@ -8,6 +8,7 @@ Nothing here knows about robots or control; process loops use it to move message
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -16,12 +17,15 @@ from typing import Any, Literal, Protocol, TypeVar
 import zenoh
 from pydantic import BaseModel
 
-from fleet.errors import TransportError
 from fleet.faults import DelayLine
+from fleet.wire.checks import DEFAULT_MAX_BYTES
 from fleet.wire.keys import Category, Keys, qos
-from fleet.wire.messages import Message, TrafficCount, decode, encode
+from fleet.wire.messages import Message, TrafficCount, decode_or_reason, encode
 
 M = TypeVar("M", bound=Message)
+M_contra = TypeVar("M_contra", bound=Message, contravariant=True)
+T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 Direction = Literal["sent", "received", "dropped", "missing"]
 
@@ -50,6 +54,65 @@ class Counters:
             TrafficCount(direction=d, category=c, peer=p, messages=v[0], bytes=v[1])
             for (d, c, p), v in items
         ]
+
+
+class Check(Protocol[M_contra]):
+    """The context check of one subscription (e.g. `fleet.wire.checks.WireCheck`): the
+    payload limit of its key [bytes], and a call that returns None for a good message or
+    the reason it is rejected. `rejected(reason)` books the parse and size rejects too."""
+
+    max_bytes: int
+
+    def __call__(self, msg: M_contra, /) -> str | None: ...
+
+    def rejected(self, reason: str) -> None: ...
+
+
+class Rejects:
+    """Thread-safe count of rejected messages by (key, reason), and of callbacks that
+    raised, by key (`errors`)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._data: dict[tuple[str, str], int] = {}
+
+    def add(self, key: str, reason: str) -> bool:
+        """Count one; True when it is the first of its (key, reason)."""
+        with self._lock:
+            n = self._data.get((key, reason), 0)
+            self._data[(key, reason)] = n + 1
+        return n == 0
+
+    def snapshot(self) -> dict[str, dict[str, int]]:
+        """key -> reason -> count (sorted)."""
+        out: dict[str, dict[str, int]] = {}
+        with self._lock:
+            for (k, r), n in sorted(self._data.items()):
+                out.setdefault(k, {})[r] = n
+        return out
+
+    def total(self) -> int:
+        with self._lock:
+            return sum(self._data.values())
+
+
+def screen(model: type[M], payload: bytes, check: Check[M] | None) -> tuple[M | None, str]:
+    """The one check of a received payload: its size, the model's rules (parse) and the
+    context `check`. (message, "") or (None, reason); never raises. A reject is booked
+    with `check` (`WireCheck.rejected`: the trust policy reads it)."""
+    limit = check.max_bytes if check is not None else DEFAULT_MAX_BYTES
+    if len(payload) > limit:
+        reason = "size"
+    else:
+        msg, reason = decode_or_reason(model, payload)
+        if msg is not None:
+            if check is None:
+                return msg, ""
+            r = check(msg)  # books its own rejects
+            return (msg, "") if r is None else (None, r)
+    if check is not None:
+        check.rejected(reason)
+    return None, reason
 
 
 class FaultFilter(Protocol):
@@ -123,6 +186,7 @@ class Node:
         self.session = session
         self.keys = keys
         self.counters = Counters()
+        self.rejects = Rejects()
         self.fault_filter: FaultFilter = fault_filter or _AdmitAll()
         # messages a delay fault holds back until this process's clock reaches them
         self.delays = DelayLine()
@@ -143,26 +207,40 @@ class Node:
         on_message: Callable[[M], None],
         *,
         on_drop: Callable[[M], None] | None = None,
+        check: Check[M] | None = None,
+        count: bool = True,
     ) -> None:
-        """Subscribe to exactly `key`; decoded messages pass the fault filter, then reach
-        `on_message`. Dropped ones are counted and given to `on_drop` (so a lockstep wait can
-        settle); delayed ones count as not yet arrived (`on_drop` now) and reach `on_message`
-        once `release_due(now_s)` passes their stamp + delay (simulated time)."""
+        """Subscribe to `key`; a message is checked once, at decode: its size (the check's
+        `max_bytes`, DEFAULT_MAX_BYTES without one), the model's own rules (finite numbers,
+        axes > 0: `decode_or_reason`) and the context `check`. A message that fails is
+        dropped and counted under its key and reason (`rejected()`), never raises. Good
+        ones pass the fault filter, then reach `on_message`; dropped ones are counted and
+        given to `on_drop` (so a lockstep wait can settle); delayed ones count as not yet
+        arrived (`on_drop` now) and reach `on_message` once `release_due(now_s)` passes
+        their stamp + delay (simulated time). `count=False`: no traffic counts (rejects
+        are still counted), for keys outside the run's communication account."""
+        limit = check.max_bytes if check is not None else DEFAULT_MAX_BYTES
 
         def _cb(sample: zenoh.Sample) -> None:
+            where = str(sample.key_expr)
+            # the size first, before the payload is copied out of Zenoh's buffer
+            if len(sample.payload) > limit:
+                self._reject(where, "size", check)
+                return
             payload = sample.payload.to_bytes()
-            try:
-                msg = decode(model, payload, key=str(sample.key_expr))
-            except TransportError:
-                self.counters.add("dropped", f"{category}:malformed", peer, len(payload))
+            msg, reason = screen(model, payload, check)
+            if msg is None:
+                self._reject(where, reason, None)
                 return
             verdict = self.fault_filter.admit(category, peer, self.name, msg)
             if verdict is None:
-                self.counters.add("dropped", category, peer, len(payload))
+                if count:
+                    self.counters.add("dropped", category, peer, len(payload))
                 if on_drop is not None:
                     on_drop(msg)
                 return
-            self.counters.add("received", category, peer, len(payload))
+            if count:
+                self.counters.add("received", category, peer, len(payload))
             if verdict > 0.0:
                 if on_drop is not None:
                     on_drop(msg)
@@ -170,20 +248,52 @@ class Node:
             else:
                 on_message(msg)
 
-        sub = self.session.declare_subscriber(key, _cb)
-        self._entities.append(sub)
+        self._entities.append(self.session.declare_subscriber(key, self._guarded(key, _cb)))
+
+    def _reject(self, key: str, reason: str, check: Check[Any] | None) -> None:
+        """Count a rejected message (and book it with `check`, when `screen` has not); the
+        first of each (key, reason) is logged."""
+        if check is not None:
+            check.rejected(reason)
+        if self.rejects.add(key, reason):
+            log.warning("%s: rejected a message on %s (%s); further ones are counted",
+                        self.name, key, reason)
+
+    def _guarded(self, key: str, fn: Callable[[T], None]) -> Callable[[T], None]:
+        """`fn` run through the node's one guard: every subscriber callback of the node
+        (decoding, checks, the process's handler, delayed deliveries) goes through here.
+        An exception is a bug in a handler, not a reason to stop the process: it is
+        counted under (key, "callback_error"), logged with its traceback the first time
+        for its key (debug after), and the process goes on."""
+
+        def run(arg: T) -> None:
+            try:
+                fn(arg)
+            except Exception:
+                if self.rejects.add(key, "callback_error"):
+                    log.exception("%s: callback on %s raised; further errors are counted",
+                                  self.name, key)
+                else:
+                    log.debug("%s: callback on %s raised", self.name, key, exc_info=True)
+
+        return run
+
+    def rejected(self) -> dict[str, dict[str, int]]:
+        """Rejected messages and failed callbacks: key -> reason -> count."""
+        return self.rejects.snapshot()
 
     def release_due(self, now_s: float) -> int:
         """Deliver every delayed message whose release time [s of simulated time] is at or
         before now_s (the caller's clock), in release order. Returns how many."""
         due = self.delays.due(now_s)
         for deliver, msg in due:
-            deliver(msg)
+            self._guarded("delayed", deliver)(msg)
         return len(due)
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
-        """A plain subscriber (recorder, traffic check): no decoding, no counting."""
-        self._entities.append(self.session.declare_subscriber(key, callback))
+        """A plain subscriber (recorder, traffic check): no decoding, no counting; the
+        callback runs through the node's guard."""
+        self._entities.append(self.session.declare_subscriber(key, self._guarded(key, callback)))
 
     def subscribe_channel(self, key: str, handler: Any) -> zenoh.Subscriber[Any]:
         """A plain subscriber whose samples queue in a Zenoh `handler` (e.g.
@@ -197,7 +307,8 @@ class Node:
     ) -> None:
         """Liveliness samples of the tokens matching `key` (PUT when one appears, DELETE when
         it goes); `history` also reports tokens declared before this call."""
-        sub = self.session.liveliness().declare_subscriber(key, callback, history=history)
+        sub = self.session.liveliness().declare_subscriber(
+            key, self._guarded(key, callback), history=history)
         self._entities.append(sub)
 
     def declare_alive(self) -> None:

@@ -16,6 +16,14 @@ from fleet.errors import TransportError
 
 Vec2 = tuple[float, float]
 NonNeg = Annotated[int, Field(ge=0)]
+Positive = Annotated[float, Field(gt=0)]
+
+# Checks that need nothing but the message itself live here, in the models, and run in
+# pydantic's (compiled) parser at decode: every float of every message is finite
+# (`allow_inf_nan=False`: NaN, inf and numbers that overflow to inf, such as 1e309, are a
+# validation error) and an ellipse's semi-axes are > 0. Checks that need the scenario or
+# the receiver's state (ranges, ids, list lengths, ticks, seq) are `fleet.wire.checks`.
+_WIRE = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class Header(TypedDict):
@@ -31,7 +39,7 @@ class Header(TypedDict):
 class Message(BaseModel):
     """Common header. Subclasses add their payload."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _WIRE
 
     seq: NonNeg
     stamp: float
@@ -92,12 +100,12 @@ class EllipseState(BaseModel):
     """zeta of one group: centre [m], semi-axes a >= b > 0 [m], major-axis angle theta [rad]
     (unwrapped, continuous), and its estimated rates (world frame, m/s and rad/s)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = _WIRE
 
     group: str
     centre: Vec2
-    a: float
-    b: float
+    a: Positive
+    b: Positive
     theta: float
     centre_velocity: Vec2 = (0.0, 0.0)
     theta_rate: float = 0.0
@@ -153,7 +161,11 @@ class Telemetry(Message):
     """Per-control-step diagnostics of one robot's safety filter (for recording/figures).
 
     u, u_nominal: [m/s] in the world frame; h: family -> values (believed, not ground truth);
-    slack: max slack of a relaxed solve (0 otherwise)."""
+    slack: max slack of a relaxed solve (0 otherwise). Diagnostics only (the recorder
+    draws them, no process acts on them): the one model whose floats may be non-finite
+    (an h of inf is drawn as no value)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=True)
 
     robot: str
     status: str
@@ -178,7 +190,7 @@ class Control(Message):
 class TrafficCount(BaseModel):
     """Messages and bytes a process moved in one direction, category and peer."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     direction: Literal["sent", "received", "dropped", "missing"]
     category: str
@@ -217,6 +229,29 @@ def decode(model: type[M], payload: bytes, *, key: str = "?") -> M:
         return model.model_validate_json(payload)
     except ValidationError as exc:
         raise TransportError(f"bad {model.__name__} message on {key}: {exc}") from exc
+
+
+def decode_or_reason(model: type[M], payload: bytes) -> tuple[M | None, str]:
+    """Parse wire bytes into `model`, never raising: (message, "") or (None, reason) with
+    reason "json" (not JSON), "non_finite" (NaN or inf in a number), "range" (e.g. an
+    ellipse axis <= 0) or "schema" (anything else: missing or unknown field, wrong type).
+    The reason is worked out only on failure, so the good path costs one parse."""
+    try:
+        return model.model_validate_json(payload), ""
+    except ValidationError as exc:
+        return None, _reason(exc)
+
+
+def _reason(exc: ValidationError) -> str:
+    types = {e["type"] for e in exc.errors(include_url=False, include_context=False,
+                                            include_input=False)}
+    if "json_invalid" in types or "json_type" in types:
+        return "json"
+    if "finite_number" in types:
+        return "non_finite"
+    if types & {"greater_than", "greater_than_equal", "less_than", "less_than_equal"}:
+        return "range"
+    return "schema"
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (

@@ -28,6 +28,7 @@ REPORT_KEYS = [
     "control_latency_ms", "communication", "plant", "metrics_from", "faults",
     # issue 12: the wall-clock budget, the recording's completeness and the exit code
     "wall_budget_s", "wall_budget_exceeded", "recording", "exit",
+    "rejected",  # issue 12: messages dropped at decode, by process, key and reason
 ]
 
 
