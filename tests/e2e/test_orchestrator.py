@@ -3,6 +3,7 @@ realtime mode, start-up."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -173,3 +174,123 @@ def test_a_dying_process_is_named(tmp_path: Path) -> None:
     assert "robot-r3" in r["failure"]
     for proc in r["processes"]:
         assert not _pid_alive(proc["pid"]), proc
+
+
+def _child_pid(out: Path, *words: bytes, timeout_s: float = 10.0) -> int:
+    """The pid of the run's child whose command line holds `words` and the run's folder."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for d in Path("/proc").iterdir():
+            if not d.name.isdigit():
+                continue
+            try:
+                cmd = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if all(w in cmd for w in words) and str(out).encode() in b" ".join(cmd):
+                return int(d.name)
+        time.sleep(0.1)  # the process table has no event to wait on
+    raise AssertionError(f"no child with {words} in {out}")
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, str(ROOT / "orchestrator.py"), *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_wall_clock_abort_has_its_own_code_and_keeps_the_figures(tmp_path: Path) -> None:
+    """A run stopped by its wall-clock budget exits 8 (not 5) with the goal and safety
+    figures of the ground truth so far; its recording is complete up to there, and a copy
+    cut in the middle is reported incomplete by inspect and report (exit 9)."""
+    import json
+
+    out = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "orchestrator.py"), "run", S1, "--out", str(out),
+         "--no-progress", "--no-figures", "--wall-budget", "2"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 8, p.stderr[-2000:]
+    assert "wall-clock budget of 2 s exceeded" in p.stderr and "Traceback" not in p.stderr
+    r = json.loads((out / "report.json").read_text())
+    assert r["exit"] == {"code": 8, "meaning": "wall-clock budget exceeded"}
+    assert r["wall_budget_exceeded"] is True and r["wall_budget_s"] == 2.0
+    assert "wall-clock budget" in r["failure"] and r["interrupted"] is False
+    assert 0.0 < r["sim_time_s"] < 120.0
+    assert r["goal"]["reached"] is False and r["goal"]["final_max_error_m"] > 0.0
+    assert r["safety"]["min_h_obstacle"] is not None
+    # memory from outside: every robot's VmHWM read until it exited, at least what it
+    # reported itself before its exit work
+    mem = r["memory"]
+    robots = [n for n in mem["max_rss_mib"] if n.startswith("robot-")]
+    assert len(robots) == 4
+    for n in robots:
+        assert mem["peak_vmhwm_mib"][n] >= mem["max_rss_mib"][n] - 0.2
+        assert 0 < mem["uss_mib"][n] <= mem["pss_mib"][n] <= mem["peak_vmhwm_mib"][n]
+    assert mem["by_role"]["robot"]["processes"] == 4
+    rec = r["recording"]
+    assert rec["complete"] is True and rec["finalised"] is True, rec
+    assert rec["covered_to_s"] == pytest.approx(r["sim_time_s"], abs=0.05 + 1e-9)
+    assert "recording complete" in p.stdout
+
+    whole = _cli("inspect", str(out / "run.mcap"))
+    assert whole.returncode == 0 and "complete:   yes" in whole.stdout
+    cut = tmp_path / "cut.mcap"
+    data = (out / "run.mcap").read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    ins = _cli("inspect", str(cut))
+    assert ins.returncode == 9, ins.stderr
+    assert "complete:   INCOMPLETE" in ins.stdout and "incomplete" in ins.stderr
+    rep = _cli("report", str(cut), "--out", str(tmp_path / "rebuilt"), "--no-figures")
+    assert rep.returncode == 9, rep.stderr
+    assert "recording INCOMPLETE" in rep.stderr and "Traceback" not in rep.stderr
+    rebuilt = json.loads((tmp_path / "rebuilt" / "report.json").read_text())
+    assert rebuilt["recording"]["complete"] is False
+    assert rebuilt["recording"]["finalised"] is False
+    assert rebuilt["recording"]["covered_to_s"] < r["sim_time_s"]
+
+
+def test_a_recorder_killed_mid_run_gives_an_incomplete_recording(tmp_path: Path) -> None:
+    """SIGKILL of the recorder: the run fails (5, the recorder died) and its report and
+    console say that the recording is incomplete, with how far it goes."""
+    import json
+
+    out = tmp_path / "run"
+    port = free_loopback_port()
+    p = _start(out, port, "--no-figures", "--set", "duration_s=20", "--lockstep-timeout", "5")
+    _wait_sim_time(port, 3.0)
+    os.kill(_child_pid(out, b"recorder"), signal.SIGKILL)
+    _, stderr = p.communicate(timeout=120)
+    assert p.returncode == 5, stderr[-2000:]
+    assert "recorder" in stderr and "SIGKILL" in stderr and "Traceback" not in stderr
+    assert "recording INCOMPLETE" in stderr
+    r = json.loads((out / "report.json").read_text())
+    rec = r["recording"]
+    assert rec["complete"] is False and rec["finalised"] is False, rec
+    assert rec["problems"] and r["exit"]["code"] == 5
+    for proc in r["processes"]:
+        assert not _pid_alive(proc["pid"]), proc
+
+
+def test_a_recording_cut_at_shutdown_changes_the_exit_code(tmp_path: Path) -> None:
+    """The measured failure: a recorder that cannot finish at shutdown (here: stopped with
+    SIGSTOP near the end, so that the stop sequence has to kill it) used to leave a run
+    exiting 0/3/4 with no word. Now the run exits 9 and says why."""
+    import json
+
+    out = tmp_path / "run"
+    port = free_loopback_port()
+    p = _start(out, port, "--no-figures", "--set", "duration_s=8", "--lockstep-timeout", "5")
+    _wait_sim_time(port, 6.0)
+    rec_pid = _child_pid(out, b"recorder")
+    os.kill(rec_pid, signal.SIGSTOP)
+    try:
+        _, stderr = p.communicate(timeout=180)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(rec_pid, signal.SIGCONT)
+    r = json.loads((out / "report.json").read_text())
+    assert r["goal"]["reached"] is False  # 8 s: exit 4 before the recording is judged
+    assert p.returncode == 9, stderr[-2000:]
+    assert r["exit"] == {"code": 9, "meaning": "recording incomplete"}
+    assert r["recording"]["complete"] is False
+    assert "recording INCOMPLETE" in stderr and "Traceback" not in stderr
