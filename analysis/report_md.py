@@ -49,6 +49,14 @@ def _header(report: dict[str, Any]) -> list[str]:
     ]
     if report.get("failure"):
         lines += [f"**Failure:** {report['failure']}", ""]
+    rec = report.get("recording")
+    if isinstance(rec, dict) and not rec.get("complete", True):
+        lines += [f"**Recording incomplete:** {'; '.join(rec.get('problems') or [])} "
+                  f"(covers {_v(rec.get('covered_from_s'), '.2f')} to "
+                  f"{_v(rec.get('covered_to_s'), '.2f')} s).", ""]
+    ex = report.get("exit")
+    if isinstance(ex, dict):
+        lines += [f"Exit code {ex.get('code')}: {ex.get('meaning')}.", ""]
     return lines
 
 
