@@ -241,7 +241,8 @@ class Children:
                             "(last progress: %s); terminating it", why, now - t0, last)
                 return why
             time.sleep(0.05)  # an OS process and a file: nothing to wait on but time
-        return "exited"
+        p = read_progress(self.progress_path)
+        return "finished" if p is not None and p.state == "finalised" else "exited"
 
     def exited_cleanly(self) -> set[str]:
         return {c.name for c in self._by_name.values() if c.exit_code == 0}
