@@ -7,7 +7,7 @@ A process builds one `WireCheck` per subscription and passes it to `Node.subscri
 node calls it once per decoded message (in that subscription's callback thread) and drops
 and counts the message under the returned reason. Nothing here raises on bad input: a bad
 message is a reason string, a good one is None. The hot path is a handful of comparisons
-per message (measured in tests/unit/test_wire_fuzz.py's docstring).
+per message (measured in docs/COMMUNICATION.md, "Validation").
 
 Reasons: "size" (payload over the key's limit), "json" / "non_finite" / "range" / "schema"
 (at parse, `decode_or_reason`), "sender", "robot_id", "group_id" (wrong ids), "position",
@@ -270,11 +270,15 @@ def ellipse_values(b: Bounds, e: EllipseState) -> str | None:
     return None
 
 
-def consensus_values(b: Bounds, m: Consensus) -> str | None:
+def zeta_bound(b: Bounds) -> float:
+    """Largest magnitude of a packed, n_k-scaled ellipse estimate (`leader.role.pack`): the
+    box or the run's length, times the largest group."""
+    return (max(map(abs, b.box)) + b.max_stamp) * max(len(g) for g in b.groups.values())
+
+
+def consensus_values(b: Bounds, m: Consensus, big: float) -> str | None:
     if not b.xy(*m.centroid):
         return "position"
-    # packed, n_k-scaled ellipse estimates: bounded by the box times the largest group
-    big = (max(map(abs, b.box)) + b.max_stamp) * max(len(g) for g in b.groups.values())
     for gid, z in m.zeta.items():
         if gid not in b.groups:
             return "group_id"
@@ -348,8 +352,9 @@ def all_pairs_check(b: Bounds, clock: TickClock, group: str,
 
 
 def consensus_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[Consensus]:
+    big = zeta_bound(b)
     return WireCheck(senders=(f"robot-{robot}",), robot=robot, clock=clock,
-                     values=lambda m: consensus_values(b, m), tick=_peer_tick(b, clock))
+                     values=lambda m: consensus_values(b, m, big), tick=_peer_tick(b, clock))
 
 
 def ellipse_check(b: Bounds, clock: TickClock, group: str) -> WireCheck[Ellipse]:

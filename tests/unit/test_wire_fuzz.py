@@ -6,8 +6,7 @@ Then the same path through a real Node on a loopback Zenoh session (rejects coun
 key and reason; a callback that raises is logged once and the node goes on), and the
 trust policy's reading of a link that keeps delivering rejects (the robot holds).
 
-Cost (paper_s2 bounds, min of 5 x 4000 calls, idle 2-core host): see
-docs/COMMUNICATION.md, "Validation"."""
+What the checks cost per message: docs/COMMUNICATION.md, "Validation"."""
 
 from __future__ import annotations
 
