@@ -10,7 +10,7 @@ import json
 import tomllib
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
@@ -84,8 +84,10 @@ def _from_validation_error(source: str, exc: ValidationError, data: Any = None
 # ------------------------------------------------------------------------------- overrides
 
 
-def _unwrap(tp: Any) -> Any:
-    """Strip Optional/Annotated/Union-with-Literal down to the structural type."""
+def _unwrap(tp: Any, node: Any = None, part: str = "") -> Any:
+    """Strip Optional/Annotated/Union-with-Literal down to the structural type. Of a union of
+    models (a fault), the member `node` (the data there) names by its kind, else the first
+    with the field `part`."""
     while True:
         origin = typing.get_origin(tp)
         if origin is Annotated:
@@ -94,9 +96,20 @@ def _unwrap(tp: Any) -> Any:
         if origin in (Union, types.UnionType):
             args = [a for a in typing.get_args(tp) if a is not type(None)]
             structural = [a for a in args if typing.get_origin(a) is not Literal]
-            tp = structural[0] if structural else args[0]
+            tp = _member(structural, node, part) or (structural[0] if structural else args[0])
             continue
         return tp
+
+
+def _member(options: Sequence[Any], node: Any, part: str) -> Any:
+    models = [m for m in (_unwrap(a) for a in options)
+              if isinstance(m, type) and issubclass(m, BaseModel)]
+    kind = node.get("kind") if isinstance(node, dict) else None
+    for m in models:
+        info = m.model_fields.get("kind")
+        if kind is not None and info is not None and info.default == kind:
+            return m
+    return next((m for m in models if part in m.model_fields), None)
 
 
 def _check_path(parts: list[str], data: Any) -> list[str | int]:
@@ -107,7 +120,7 @@ def _check_path(parts: list[str], data: Any) -> list[str | int]:
     out: list[str | int] = []
     for k, part in enumerate(parts):
         prefix = ".".join(parts[: k + 1])
-        tp = _unwrap(tp)
+        tp = _unwrap(tp, node, part)
         origin = typing.get_origin(tp)
         if isinstance(tp, type) and issubclass(tp, BaseModel):
             extra = tp.model_config.get("extra") == "allow"

@@ -53,11 +53,29 @@ def resolve(scn: Scenario, source: str = "<scenario>") -> Scenario:
     _check_globals(scn, fail)
     for k, obs in enumerate(scn.obstacles):
         _check_obstacle(obs, f"obstacles[{k}]", fail)
-    groups = [_resolve_group(scn, g, k, fail) for k, g in enumerate(scn.groups)]
-    out = scn.model_copy(update={"groups": groups})
-    check_placement(out, fail)
+    # Finite but huge inputs (1e308) can overflow a derivation: no warning on stderr, the
+    # derived value is checked instead (_check_derived_finite) and the rules reject it.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        groups = [_resolve_group(scn, g, k, fail) for k, g in enumerate(scn.groups)]
+        for k, g in enumerate(groups):
+            _check_derived_finite(g, f"groups[{k}]", fail)
+        out = scn.model_copy(update={"groups": groups})
+        check_placement(out, fail)
     check_faults(out, fail)
     return out
+
+
+def _check_derived_finite(g: Group, gp: str, fail: Fail) -> None:
+    """Every derived number of a resolved group is finite; else the error names the fields
+    it is derived from (finite inputs too large for floating point)."""
+    el = g.ellipse
+    derived = [("distances", v) for v in g.distances or []] + [
+        ("ellipse", v) for v in (el.a, el.b, el.theta0) if v is not None
+    ] + [("robots", v) for r in g.robots for v in (*(r.goal or ()), r.theta_form or 0.0)]
+    bad = [name for name, v in derived if not math.isfinite(v)]
+    if bad:
+        raise fail(f"{gp}", f"derived {bad[0]} values are not finite: the start poses, ellipse "
+                   "or goal of this group are too large for floating point", show=False)
 
 
 def _check_globals(scn: Scenario, fail: Fail) -> None:
@@ -279,13 +297,27 @@ def _resolve_ellipse(s: _Shape, uv: FloatArray, theta0: float) -> EllipseSpec:
     bx: float
     if el.a is not None and el.b is not None:
         ax, bx = el.a, el.b
-        from_margin = ellipse_from_margin(uv, el.margin) if el.margin is not None else None
+        from_margin = _margin_axes(s, uv, el.margin) if el.margin is not None else None
         _check_axes(s, uv, (ax, bx), from_margin)
     elif el.margin is not None:
-        ax, bx = ellipse_from_margin(uv, el.margin)
+        ax, bx = _margin_axes(s, uv, el.margin)
     else:
         raise fail(f"{gp}.ellipse", "give a and b, or margin", show=False)
     return el.model_copy(update={"a": float(ax), "b": float(bx), "theta0": float(theta0)})
+
+
+def _margin_axes(s: _Shape, uv: FloatArray, margin: float) -> tuple[float, float]:
+    """ellipse_from_margin's semi-axes [m], or the error naming the margin when floating
+    point cannot hold them (a finite but huge margin overflows the search)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        try:
+            ax, bx = ellipse_from_margin(uv, margin)
+        except ValueError:
+            ax = bx = math.inf
+    if not (math.isfinite(ax) and math.isfinite(bx)):
+        raise s.fail(f"{s.path}.ellipse.margin", "too large: the enclosing ellipse's axes "
+                     "overflow floating point", margin)
+    return ax, bx
 
 
 def _check_axes(s: _Shape, uv: FloatArray, axes: tuple[float, float],
