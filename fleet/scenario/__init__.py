@@ -1,11 +1,14 @@
 """Scenario files: the validated description of a run (groups, graphs, leaders, obstacles,
 goals, rates, noise, faults).
 
-- `schema`: the pydantic models (Scenario and its parts);
+- `schema`: the pydantic models (Scenario and its parts; every float finite, the rule of
+  their base fleet.faults.ConfigModel);
 - `load`: TOML file -> `--set` overrides -> `--fault` specs -> validation, one ScenarioError
-  per bad input; the JSON forms processes receive; run-time fault validation;
+  per bad input (`finite` words the finite-number rule); the JSON forms processes receive;
+  run-time fault validation;
 - `resolve`: the cross-field rules and every derived field, one small function per step
-  (with `fault_checks`, `margin` and `fail`, the error shape);
+  (with `placement` (points and bodies), `fault_checks`, `margin` and `fail`, the error
+  shape);
 - `generate`: generated grid scenarios (TOML-shaped data and a TOML writer)."""
 
 from fleet.scenario.fault_checks import check_faults
