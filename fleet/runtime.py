@@ -27,6 +27,7 @@ import resource
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -327,7 +328,11 @@ class ProcessRuntime:
     ) -> list[Publisher]:
         """Wait (bounded) until `publishers` match their subscribers, then declare liveliness.
         Returns the publishers that never matched (the caller decides if that matters)."""
-        unmatched = wait_matching(publishers, timeout_s) if publishers else []
+        # in slices: a stop (the orchestrator gone during start-up) ends the wait
+        deadline = time.monotonic() + timeout_s
+        unmatched = list(publishers)
+        while unmatched and not self.stopping and (left := deadline - time.monotonic()) > 0:
+            unmatched = wait_matching(unmatched, min(0.1, left))
         self.node.declare_alive()
         return unmatched
 

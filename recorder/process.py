@@ -11,11 +11,13 @@ file is finalised (summary, footer) on Control(stop), SIGINT, SIGTERM or the orc
 token going; a peer dying does not stop it. Until then chunks go to the file at least every
 second (recorder.mcap_io), so a killed recorder loses at most that.
 
-The recorder runs at idle priority (recorder.priority); its shutdown (drain, summary,
-metrics) runs on a thread that kept the normal priority, with every thread raised back
-where the system allows. With `--progress FILE` it keeps FILE up to date with how far it
-has got (recorder.progress): the orchestrator waits while that advances before it would
-terminate it.
+The writer thread, where the recorder's CPU time goes, runs at idle priority
+(recorder.priority); the main thread and Zenoh's keep the normal one, so that a stop or the
+orchestrator's token going is seen at once however busy the host is, and the shutdown (the
+final drain, the summary, the metrics) runs on the main thread, with the writer thread
+raised back where the system allows. With `--progress FILE` it keeps FILE up to date with
+how far it has got (recorder.progress): the orchestrator waits while that advances before
+it would terminate it.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from fleet.wire.keys import Category
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove
 from recorder.mcap_io import RecordingWriter, sim_ns
-from recorder.priority import NormalPriorityWorker, lower_priority, raise_priority
+from recorder.priority import lower_priority, raise_priority
 from recorder.progress import ProgressFile, State
 
 RECORDING_NAME = "run.mcap"
@@ -71,9 +73,10 @@ class RecorderConfig:
     scene_hz: rate of ``/scene`` and ``/plot/edges`` [Hz of simulated time] (0 = off);
     linger_s: after stop/signal, keep recording late messages (e.g. other processes'
     metrics) until `quiet_s` [s, wall] pass without one, at most `linger_s` [s, wall];
-    queue_max: bound of the receive queue [messages]; sched: "idle" (Linux SCHED_IDLE: the
-    recorder only runs on CPU time nobody else wants; it is an observer, and in a lockstep run
-    it catches up while the fleet waits on messages; if it falls a whole queue behind,
+    queue_max: bound of the receive queue [messages]; sched: "idle" (Linux SCHED_IDLE for
+    the writer thread: it only runs on CPU time nobody else wants; it is an observer, and in
+    a lockstep run it catches up while the fleet waits on messages; if it falls a whole queue
+    behind,
     Zenoh's back-pressure slows the fleet instead of losing data) or "nice" (add `nice` to
     the niceness; also the fallback where SCHED_IDLE is unavailable); nice: that increment
     (0 = unchanged);
@@ -133,8 +136,12 @@ class Recorder:
         defer_views: bool = False,
         poll_s: float = _POLL_S,
         progress: ProgressFile | None = None,
+        lower: tuple[Literal["idle", "nice"], int] | None = None,
     ) -> None:
         self.writer = writer
+        # (sched, nice) the writer thread lowers itself to (lower_priority), and the result
+        self._lower = lower
+        self.priority = "unchanged"
         self.progress = progress
         self.state: State = "recording"
         self.keys = writer.keys
@@ -221,10 +228,12 @@ class Recorder:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        if self._lower is not None:  # this thread only: policy and niceness are per thread
+            self.priority = lower_priority(*self._lower)
         if self._channel is not None:
             try:
-                # The final drain is the closing thread's (`close`): it may run at a
-                # priority this one cannot get back (recorder.priority).
+                # The final drain is the closing thread's (`close`): it runs at a priority
+                # this one may not get back (recorder.priority).
                 while not self._closing.is_set():
                     if not self._drain(yield_on_close=True):
                         self.writer.maybe_flush()
@@ -398,41 +407,34 @@ def main(config: RecorderConfig) -> int:
     scenario = pc.load_scenario()
     check_settings(scene_hz=config.scene_hz, linger=config.linger_s, quiet=config.quiet_s,
                    poll=config.poll_s, flush=config.flush_s)
-    # Created before the priority is lowered, so it keeps the normal one: the whole session
-    # runs there, this thread only waits (and runs the signal handlers).
-    worker = NormalPriorityWorker()
-    try:
-        priority = lower_priority(config.sched, config.nice)
-        with ProcessRuntime(pc, role="recorder") as rt:
-            writer = RecordingWriter(
-                config.path,
-                run=pc.run,
-                scenario_json=scenario.model_dump_json(),
-                chunk_size=256 * 1024,
-                created_ns=time.time_ns(),
-                flush_s=config.flush_s,
-            )
-            rec = Recorder(
-                writer,
-                foxglove.SceneBuilder(scenario),
-                scene_hz=config.scene_hz,
-                queue_max=config.queue_max,
-                defer_views=config.defer_views,
-                poll_s=config.poll_s,
-                progress=ProgressFile(config.progress) if config.progress else None,
-            )
-            worker.run(lambda: _session(config, scenario, rt, rec, priority))
-    finally:
-        worker.close()
+    with ProcessRuntime(pc, role="recorder") as rt:
+        writer = RecordingWriter(
+            config.path,
+            run=pc.run,
+            scenario_json=scenario.model_dump_json(),
+            chunk_size=256 * 1024,
+            created_ns=time.time_ns(),
+            flush_s=config.flush_s,
+        )
+        rec = Recorder(
+            writer,
+            foxglove.SceneBuilder(scenario),
+            scene_hz=config.scene_hz,
+            queue_max=config.queue_max,
+            defer_views=config.defer_views,
+            poll_s=config.poll_s,
+            progress=ProgressFile(config.progress) if config.progress else None,
+            lower=(config.sched, config.nice),
+        )
+        _session(config, scenario, rt, rec)
     if rec.error is not None:
         raise RecordingError(f"recorder: writing {config.path} failed: {rec.error!r}")
     return 0
 
 
-def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime, rec: Recorder,
-             priority: str) -> None:
-    """Subscribe, record until stop, finalise the file and publish the final metrics (on the
-    normal-priority worker thread)."""
+def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
+             rec: Recorder) -> None:
+    """Subscribe, record until stop, finalise the file and publish the final metrics."""
     # Every fleet process publishes its metrics at stop; once all are recorded there is
     # nothing left to wait for.
     expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
@@ -456,7 +458,7 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime, rec
             rt.wait_stop(0.5)
         rec.report("stopping")
         # what is still queued must not wait for CPU time nobody else wants
-        at_stop = raise_priority() if priority != "unchanged" else at_stop
+        at_stop = raise_priority() if rec.priority != "unchanged" else at_stop
         if writing:  # discarding, it never sees the metrics it would wait for
             # orphaned: no metrics will come through a router that is gone
             rec.linger(config.quiet_s, config.linger_s, None if rt.orphaned else expected)
@@ -464,7 +466,7 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime, rec
         ended = ("orchestrator gone" if rt.orphaned else "stop") if rt.stopping else "error"
         rec.close({"dropped": str(rec.dropped), "ended_by": ended, "intake": config.intake})
     writer = rec.writer
-    info = {**rec.summary(), "priority": priority, "priority_at_stop": at_stop}
+    info = {**rec.summary(), "priority": rec.priority, "priority_at_stop": at_stop}
     counters = {
         "recorded_messages": sum(v[0] for v in writer.counts.values()),
         "recorded_bytes": sum(v[1] for v in writer.counts.values()),

@@ -163,23 +163,24 @@ def test_progress_file_round_trip_and_order(tmp_path: Path) -> None:
     assert read_progress(path) is None
 
 
-def test_shutdown_thread_keeps_the_normal_priority_and_raise_restores_the_rest() -> None:
-    """In a fresh process (the test process keeps its own): the worker made before
-    lower_priority stays SCHED_OTHER, the lowered main thread is SCHED_IDLE until
-    raise_priority puts every thread back."""
+def test_only_the_lowering_thread_is_idle_and_raise_restores_it() -> None:
+    """In a fresh process (the test process keeps its own): a thread that lowers itself
+    (the writer) is SCHED_IDLE, the main thread stays SCHED_OTHER, and raise_priority puts
+    every thread back (or says it was refused)."""
     code = (
         "import os, threading\n"
-        "from recorder.priority import NormalPriorityWorker, lower_priority, raise_priority\n"
-        "w = NormalPriorityWorker()\n"
-        "assert lower_priority('idle', 0) == 'idle'\n"
-        "worker = w.run(lambda: os.sched_getscheduler(0))\n"
-        "print(worker == os.SCHED_OTHER, os.sched_getscheduler(0) == os.SCHED_IDLE)\n"
-        "print(w.run(raise_priority), os.sched_getscheduler(0) == os.SCHED_OTHER)\n"
-        "w.close()\n"
+        "from recorder.priority import lower_priority, raise_priority\n"
+        "go, done, got = threading.Event(), threading.Event(), []\n"
+        "def writer():\n"
+        "    got.append(lower_priority('idle', 0)); go.set(); done.wait(30)\n"
+        "    got.append(os.sched_getscheduler(0) == os.SCHED_OTHER)\n"
+        "t = threading.Thread(target=writer); t.start(); go.wait(30)\n"
+        "print(got[0], os.sched_getscheduler(0) == os.SCHED_OTHER)\n"
+        "print(raise_priority().split()[0]); done.set(); t.join(); print(got[1])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True, cwd=ROOT).stdout.split()
-    assert out[:2] == ["True", "True"]
+    assert out[:2] == ["idle", "True"]
     if out[2] == "normal":  # privileged (or RLIMIT_NICE allows it)
         assert out[3] == "True"
     else:  # unprivileged: refused, and said so
