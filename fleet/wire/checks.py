@@ -290,8 +290,10 @@ def consensus_values(b: Bounds, m: Consensus, big: float) -> str | None:
 
 
 def command_values(b: Bounds, m: Command) -> str | None:
-    # the robot scales to its limits: anything beyond is not a command of this fleet
-    if abs(m.v) > b.v_max * (1 + 1e-6) or abs(m.omega) > b.omega_max * (1 + 1e-6):
+    # The plant saturates a command to the robot's limits (plant_sim.dynamics.saturate: a
+    # robot of another make may ask for more); only one beyond RATE_SLACK x the limits is
+    # not a command but a broken or forged message.
+    if abs(m.v) > RATE_SLACK * b.v_max or abs(m.omega) > RATE_SLACK * b.omega_max:
         return "speed"
     return _stamp(b, m.stamp, m.tick)
 

@@ -153,7 +153,7 @@ class Harness:
             seq=tick,
             stamp=tick / self.sc.rates.control_hz,
             tick=tick,
-            sender=rid,
+            sender=f"robot-{rid}",  # a robot process's name: the plant checks the sender
             robot=rid,
             v=v,
             omega=w,
