@@ -116,7 +116,7 @@ class Run:
         self.t_start: float | None = None  # Control(start) sent [monotonic s]
         self.budget_s = (cfg.wall_budget_s if cfg.wall_budget_s is not None
                          else wall_budget_s(cfg.mode, cfg.rate_factor, scenario.duration_s,
-                                            len(scenario.robot_ids()) + 3 + int(cfg.record)))
+                                            _fleet_processes(scenario, cfg.record)))
         self.budget_exceeded = False
         self.recording: RecordingStatus | None = None
 
@@ -375,6 +375,11 @@ def _warn_fault_clock(obs: Observer) -> None:
 # process does its share of each control tick on the same cores (a 16-robot fleet, 20
 # processes, measured at 0.44x real time on a busy 2-core host: 0.11 s per process)
 LOCKSTEP_S_PER_PROCESS = 0.5
+
+
+def _fleet_processes(scenario: Scenario, record: bool) -> int:
+    """The fleet's OS processes: one per robot, the plant, the camera and the recorder."""
+    return len(scenario.robot_ids()) + 2 + int(record)
 
 
 def wall_budget_s(mode: Mode, rate_factor: float, duration_s: float, processes: int) -> float:
