@@ -28,6 +28,10 @@ pytestmark = [pytest.mark.process, pytest.mark.timeout(120)]
 ROOT = Path(__file__).resolve().parents[2]
 UP_TIMEOUT_S = 60.0  # 7 interpreters starting on 2 shared cores
 GONE_WITHIN_S = 2.0  # issue 12: no process of the run is left 2 s after the orchestrator
+# With routers that outlive a killed orchestrator (--connect), the token goes when the router
+# drops the dead session: at once when it sees the socket close, at the latest when Zenoh's
+# lease (10 s by default) expires (seen under load 19 on 2 cores).
+ZENOH_LEASE_S = 10.0
 
 # A stand-in orchestrator: a Zenoh session (router or client, argv[1]) on endpoint argv[2]
 # that declares the run's orchestrator token (argv[3]), says so, and waits to be killed.
@@ -125,9 +129,10 @@ def _fleet(procs: list[subprocess.Popen[bytes]], tmp_path: Path, run: str, ep: s
 
 def _gone_within(fleet: dict[str, subprocess.Popen[bytes]], t_kill: float) -> dict[str, float]:
     """Seconds after `t_kill` at which each process of `fleet` was seen gone (by pid; at
-    most GONE_WITHIN_S + 10 s of waiting)."""
+    most ZENOH_LEASE_S + GONE_WITHIN_S + 10 s of waiting)."""
     gone: dict[str, float] = {}
-    while len(gone) < len(fleet) and time.monotonic() - t_kill < GONE_WITHIN_S + 10.0:
+    while len(gone) < len(fleet) and (time.monotonic() - t_kill
+                                      < ZENOH_LEASE_S + GONE_WITHIN_S + 10.0):
         for name, p in fleet.items():
             if name not in gone and not _alive(p.pid):
                 gone[name] = time.monotonic() - t_kill
@@ -136,10 +141,10 @@ def _gone_within(fleet: dict[str, subprocess.Popen[bytes]], t_kill: float) -> di
 
 
 def _check(fleet: dict[str, subprocess.Popen[bytes]], gone: dict[str, float],
-           tmp_path: Path) -> None:
+           tmp_path: Path, within_s: float = GONE_WITHIN_S) -> None:
     late = {n: round(gone.get(n, float("inf")), 2) for n in fleet
-            if gone.get(n, float("inf")) > GONE_WITHIN_S}
-    assert not late, f"still running {GONE_WITHIN_S} s after the orchestrator went: {late}"
+            if gone.get(n, float("inf")) > within_s}
+    assert not late, f"still running {within_s} s after the orchestrator went: {late}"
     for name, p in fleet.items():
         log = (tmp_path / f"{name}.log").read_text(errors="replace")
         assert p.wait(timeout=5) == 0, f"{name}: exit {p.returncode}\n{log}"
@@ -181,7 +186,7 @@ def test_every_process_stops_when_an_orchestrator_client_is_killed(
         gone = _gone_within(fleet, t_kill)
     finally:
         router.close()
-    _check(fleet, gone, tmp_path)
+    _check(fleet, gone, tmp_path, within_s=ZENOH_LEASE_S + GONE_WITHIN_S)
 
 
 def test_a_process_without_an_orchestrator_token_keeps_running(
