@@ -104,7 +104,7 @@ def _fleet(tmp_path: Path, name: str, hostile: bool) -> tuple[int, dict[str, Any
             for key, payload, who, reason in _hostile(keys, at_tick[0]):
                 session.put(key, payload)
                 sent.append((key, who, reason))
-        out, err = proc.communicate(timeout=600)
+        _, err = proc.communicate(timeout=600)
         sub.undeclare()
     finally:
         session.close()
