@@ -188,8 +188,8 @@ def _max(vals: list[Any]) -> float | None:
 def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The (scenario, rule) row of suite.json over its seeds' entries (summarise_run plus
     exit_code; a run without report.json is {"error": ...}): success count, median time to
-    goal of the seeds that reached it (with or without a violation), worst min h per family, worst band error, QP sums and the
-    deadlock episodes by how they ended."""
+    goal of the seeds that reached it (with or without a violation), worst min h per
+    family, worst band error, QP sums and the deadlock episodes by how they ended."""
     ok = [r for r in runs if "error" not in r]
     times = sorted(r["time_to_goal_s"] for r in ok if r["goal_reached"])
     dl = [e for r in ok for e in r["deadlocks"]]
@@ -285,7 +285,8 @@ def markdown(result: dict[str, Any], figures: list[str]) -> str:
                      f"{'; '.join(fails) or 'none'}.")
     lines += ["", "## Results", "", *table(result), "",
               "Columns: success = successful seeds / seeds; time to goal = median over the "
-              "seeds that reached every goal, violation or not [s]; min h = the worst ground-truth value over all seeds "
+              "seeds that reached every goal, violation or not [s]; min h = the worst "
+              "ground-truth value over all seeds "
               "(formation [m²], obstacle [m²] for circles, group [-], boundary = smallest "
               "distance of a look-ahead point to the field edge [m]; < 0 is a violation); band "
               "error = worst max |d - a| - epsilon [m] (> 0: the band was broken); relaxed / "
