@@ -95,6 +95,9 @@ class SolveResult(Protocol):
     @property
     def h(self) -> Mapping[str, FloatArray]: ...
 
+    @property
+    def slack_by_family(self) -> Mapping[str, float]: ...
+
 
 @dataclass(frozen=True)
 class TickInputs:
@@ -203,6 +206,9 @@ class Stats:
     max_slack: float = 0.0
     nudges: int = 0
     held: int = 0
+    # family -> relaxed QPs in which its rows gave way, and its largest slack [row units]
+    relaxed_by_family: dict[str, int] = field(default_factory=dict)
+    max_slack_by_family: dict[str, float] = field(default_factory=dict)
 
     def account(self, res: SolveResult) -> None:
         self.ticks += 1
@@ -211,6 +217,9 @@ class Stats:
         if res.status == "relaxed":
             self.relaxed += 1
             self.max_slack = max(self.max_slack, float(res.slack))
+            for fam, v in res.slack_by_family.items():
+                self.relaxed_by_family[fam] = self.relaxed_by_family.get(fam, 0) + 1
+                self.max_slack_by_family[fam] = max(self.max_slack_by_family.get(fam, 0.0), v)
         elif res.status == "stopped":
             self.stopped += 1
 
@@ -513,8 +522,10 @@ class Robot:
             counters={
                 "qp_solves": s.solves, "qp_relaxed": s.relaxed, "qp_stopped": s.stopped,
                 "ticks": s.ticks, "deadlock_nudges": s.nudges, "hold_ticks": s.held,
+                **{f"qp_relaxed_{fam}": n for fam, n in s.relaxed_by_family.items()},
             },
-            extra={"max_slack": s.max_slack, "leader": self.lead.is_leader,
+            extra={"max_slack": s.max_slack, "max_slack_by_family": s.max_slack_by_family,
+                   "leader": self.lead.is_leader,
                    "trust": {**self.peers.ages.summary(),
                              "max_age_limit_s": self.peers.limits.max_age_s},
                    "leader_changes": self.lead.changes,

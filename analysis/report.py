@@ -365,6 +365,10 @@ def _qp(robots: list[ProcessMetrics]) -> Qp:
     def csum(name: str) -> int:
         return sum(int(m.counters.get(name, 0)) for m in robots)
 
+    # the families whose rows gave way in some relaxed QP (counters qp_relaxed_<family>)
+    pre = "qp_relaxed_"
+    fams = sorted({k[len(pre):] for m in robots for k in m.counters if k.startswith(pre)})
+
     return Qp(
         solves=csum("qp_solves"),
         relaxed=csum("qp_relaxed"),
@@ -372,6 +376,9 @@ def _qp(robots: list[ProcessMetrics]) -> Qp:
         deadlock_nudges=csum("deadlock_nudges"),
         max_slack=max((float(m.extra.get("max_slack", 0.0)) for m in robots), default=0.0),
         solve_time_us=_stats([x for m in robots for x in m.samples.get("qp_solve_us", [])], 2),
+        relaxed_by_family={fam: csum(f"qp_relaxed_{fam}") for fam in fams},
+        max_slack_by_family={fam: max(float((m.extra.get("max_slack_by_family") or {}).get(
+            fam, 0.0)) for m in robots) for fam in fams},
     )
 
 

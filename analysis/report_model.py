@@ -118,6 +118,10 @@ class Qp(_Section):
     deadlock_nudges: int
     max_slack: float
     solve_time_us: Stats
+    # family -> relaxed QPs in which its rows gave way / its largest slack (row units); last
+    # so that reports of runs without them read alike
+    relaxed_by_family: dict[str, int] = {}
+    max_slack_by_family: dict[str, float] = {}
 
 
 class Totals(_Section):

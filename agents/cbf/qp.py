@@ -34,6 +34,14 @@ POLISH_WINDOW = 1e-4
 # Relaxed QP: penalty rho * sum(s^2) + lin * sum(s) on slacks s >= 0 of the CBF rows.
 RELAX_RHO = 1e6
 RELAX_LIN = 1e3
+# A slack fixed for the next stage of the prioritised fallback is widened by this much,
+# relative to its row's bound (the solver's slack is accurate to about its tolerance). The
+# collision rows' is wider: fixed at their least slack, two opposing rows leave a sliver of
+# that width, on which piqp's slacked solve of the next stage needs >= 1e-6 to converge.
+SLACK_TOL = 1e-8
+COLLISION_SLACK_TOL = 1e-6
+# Band relaxation as one weighted solve (False) or a lexicographic pair of solves (True).
+LEXICOGRAPHIC = False
 _INF = math.inf
 
 
@@ -52,6 +60,9 @@ class SafeInput:
         infeasible; slacked QP solved, CBF rows may be violated by up to `slack`) or
         "stopped" (no usable solution; u = 0).
     slack: max violation of the CBF rows by u (0.0 unless relaxed) [units of the row].
+        "relaxed" lets the band rows (formation_upper/lower) give way first, with every
+        collision row (obstacle, group, field) kept hard; collision rows give way (as
+        little as they can) only when they cannot all hold together: see slack_by_family.
     solve_time_s: wall time of the whole call [s] (row building + solve for `safe_input`).
     u_nominal: (2,) [m/s] copy of the nominal input (read-only array).
     iterations: piqp iterations (0 on the fast path).
@@ -61,8 +72,11 @@ class SafeInput:
     rows: (G (m, 2), lower (m,), labels) of every row, box included, as `build_constraints`.
     cbf_rows: the `CbfRows` the input was computed from.
 
-    h, active and rows are computed on first access from `cbf_rows` (they are off the
-    per-tick hot path; most ticks never read them).
+    slack_by_family: family (H_KEYS) -> the largest violation of its rows by u, for the
+        families violated by more than 1e-7 ({} unless relaxed): the families that gave way.
+
+    slack_by_family, h, active and rows are computed on first access from `cbf_rows` (they
+    are off the per-tick hot path; most ticks never read them).
     """
 
     u: FloatArray
@@ -96,6 +110,13 @@ class SafeInput:
         d["iterations"] = iterations
         d["cbf_rows"] = cbf_rows
         return obj
+
+    @cached_property
+    def slack_by_family(self) -> dict[str, float]:
+        return (
+            self.cbf_rows.violation_by_family(self.u, ACCEPT_TOL)
+            if self.status == "relaxed" else {}
+        )
 
     @cached_property
     def h(self) -> dict[str, FloatArray]:
@@ -214,29 +235,36 @@ class QPWorkspace:
         return s, s.solve()
 
 
-def _solve_relaxed(rows: CbfRows, hx: float, hy: float) -> tuple[Any, Any]:
-    """min ||u - u_hat||^2 + rho ||s||^2 + lin sum(s), G u + s >= lower, s >= 0, box hard.
+def _solve_relaxed(
+    g: tuple[list[float], list[float], list[float]], box: float | None, u_hat: tuple[float, float],
+    soft: range, u_weight: float = 1.0,
+) -> tuple[Any, Any]:
+    """min u_weight ||u - u_hat||^2 + rho ||s||^2 + lin sum(s) over u (2,) [m/s] and s (k,)
+    >= 0 s.t. G_i u + s_{i - soft.start} >= lower_i for the rows i in `soft`, G_j u >= lower_j
+    (hard) for the other rows, the box hard. g = (gx, gy, lower) (m,) of the CBF rows.
 
-    Always feasible in exact arithmetic (any u in the box, with large enough s)."""
-    m = len(rows.lower)
-    n = 2 + m
+    Always feasible when every row is soft (any u in the box, with large enough s); with
+    hard rows piqp reports infeasibility as a status (not PIQP_SOLVED)."""
+    gx, gy, lower = g
+    m, k = len(lower), len(soft)
+    n = 2 + k
     idx = np.arange(2, n)
     P = np.zeros((n, n), order="F")
-    P[0, 0] = P[1, 1] = 2.0
+    P[0, 0] = P[1, 1] = 2.0 * u_weight
     P[idx, idx] = 2.0 * RELAX_RHO
     c = np.full(n, RELAX_LIN)
-    c[0], c[1] = -2.0 * hx, -2.0 * hy
+    c[0], c[1] = -2.0 * u_weight * u_hat[0], -2.0 * u_weight * u_hat[1]
     G = np.zeros((m, n), order="F")
-    G[:, 0] = rows.gx
-    G[:, 1] = rows.gy
-    G[np.arange(m), idx] = 1.0
-    b = _INF if rows.box is None else rows.box
+    G[:, 0] = gx
+    G[:, 1] = gy
+    G[np.asarray(soft, dtype=np.intp), idx] = 1.0
+    b = _INF if box is None else box
     xl = np.zeros(n)
     xl[0] = xl[1] = -b
     xu = np.full(n, _INF)
     xu[0] = xu[1] = b
     s = _new_solver()
-    s.setup(P, c, None, None, G, np.array(rows.lower, dtype=np.float64), None, xl, xu)
+    s.setup(P, c, None, None, G, np.array(lower, dtype=np.float64), None, xl, xu)
     return s, s.solve()
 
 
@@ -312,15 +340,95 @@ def _optimum(
     return u, iters
 
 
-def _fallback(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, float], str, float, int]:
-    """Infeasible (or the solver failed): relax the CBF rows, never use u_hat. Returns
-    (u, status "relaxed" or "stopped", slack, piqp iterations)."""
-    s, st = _solve_relaxed(rows, hx, hy)
-    iters = int(s.result.info.iter)
+def _shifted(rows: CbfRows, lower: list[float]) -> CbfRows:
+    """`rows` with the CBF rows' lower bounds replaced by `lower` (same length); box kept."""
+    box = rows.box
+    all_lower = lower if box is None else [*lower, -box, -box, -box, -box]
+    return rows._replace(lower=lower, all_lower=all_lower)
+
+
+def _fix_slack(rows: CbfRows, first: int, slack: Any, tol: float) -> CbfRows:
+    """`rows` with rows first.. first + len(slack) - 1 lowered by their slack (a solver's
+    answer, clipped at 0) plus tol relative to the bound, so that the next stage, which keeps
+    them hard, is feasible although the solver's slack is only accurate to its tolerance."""
+    lo = list(rows.lower)
+    for j, sj in enumerate(slack):
+        i = first + j
+        lo[i] -= max(0.0, float(sj)) + tol * (1.0 + abs(lo[i]))
+    return _shifted(rows, lo)
+
+
+def _band_first(
+    rows: CbfRows, hx: float, hy: float, lexicographic: bool = LEXICOGRAPHIC
+) -> tuple[tuple[float, float] | None, int]:
+    """Band rows (formation upper/lower) soft, collision rows and box hard: (u or None when
+    the collision rows cannot hold or a solve failed, piqp iterations).
+
+    Weighted (default): one slacked solve min ||u - u_hat||^2 + rho ||s||^2 + lin sum s,
+    then the band rows are fixed at their slack and the exact polish projects u_hat.
+    Lexicographic: first min rho ||s||^2 + lin sum s alone, then QP (12) with the band
+    rows fixed at that slack (a second piqp solve, then the polish)."""
+    nb = 2 * rows.counts[0]
+    if nb == 0:
+        return None, 0  # no band row to give way: QP (12) itself has already failed
+    s, st = _solve_relaxed(
+        (rows.gx, rows.gy, rows.lower), rows.box, (hx, hy), range(nb), 0.0 if lexicographic else 1.0
+    )
+    res = s.result
+    iters = int(res.info.iter)
     if st != piqp.PIQP_SOLVED:
+        return None, iters
+    x = res.x
+    fixed = _fix_slack(rows, 0, x[2:], SLACK_TOL)
+    u = None if lexicographic else _polish(fixed, float(x[0]), float(x[1]), hx, hy)
+    if u is None:
+        u, more = _optimum(fixed, hx, hy, None)
+        iters += more
+    return u, iters
+
+
+def _collision_first(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, float] | None, int]:
+    """The collision rows cannot all hold: their least slack (band rows left out, weight
+    rho against ||u - u_hat||^2), then those rows fixed at it and QP (12) on the result,
+    or `_band_first` if the band cannot hold then either, so a collision row never gives
+    way for a band row. (u or None, iterations)."""
+    nb, m = 2 * rows.counts[0], len(rows.lower)
+    if m == nb:
+        return None, 0
+    g = (rows.gx[nb:], rows.gy[nb:], rows.lower[nb:])
+    s, st = _solve_relaxed(g, rows.box, (hx, hy), range(m - nb))
+    res = s.result
+    iters = int(res.info.iter)
+    if st != piqp.PIQP_SOLVED:
+        return None, iters
+    fixed = _fix_slack(rows, nb, res.x[2:], COLLISION_SLACK_TOL)
+    u, more = _optimum(fixed, hx, hy, None)  # the band may hold once the collision rows give
+    iters += more
+    if u is None and nb:
+        u, more = _band_first(fixed, hx, hy)
+        iters += more
+    return u, iters
+
+
+def _fallback(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, float], str, float, int]:
+    """Infeasible (or the solver failed): relax in priority order, never use u_hat.
+
+    First the band rows take the slack with every collision row hard; only if the
+    collision rows cannot hold together (with the box) do they take the least slack they
+    need, the band rows the rest; if that fails too, u = 0. Returns (u, status "relaxed" or
+    "stopped", slack = the largest CBF-row violation of u, piqp iterations)."""
+    u, iters = _band_first(rows, hx, hy)
+    if u is None and rows.counts[0]:
+        # piqp can stall on the weighted form when band slacks are large (hundreds of h/s):
+        # the lexicographic pair is scaled differently (measured: it solves those cases)
+        u, more = _band_first(rows, hx, hy, not LEXICOGRAPHIC)
+        iters += more
+    if u is None:
+        u, more = _collision_first(rows, hx, hy)
+        iters += more
+    if u is None:
         return (0.0, 0.0), "stopped", 0.0, iters  # slack 0.0: nothing was relaxed
-    x = s.result.x
-    ux, uy = float(x[0]), float(x[1])
+    ux, uy = u
     box = rows.box
     if box is not None:  # the box is hard: clip solver round-off
         ux = min(max(ux, -box), box)

@@ -173,6 +173,23 @@ class CbfRows(NamedTuple):
             "field": harr[e4 : e4 + n_fd],
         }
 
+    def violation_by_family(self, u: ArrayLike, tol: float = 0.0) -> dict[str, float]:
+        """Family (H_KEYS order) -> largest violation max_i (lower_i - G_i u) of its rows at
+        u (2,) [m/s] [units of the family's rows], for the families violated by more than
+        tol (box excluded: it is always hard)."""
+        ux, uy = xy(u, "u")
+        n_nb, n_ob, n_el, n_fd = self.counts
+        e4 = 2 * n_nb + n_ob + n_el
+        ends = (n_nb, 2 * n_nb, 2 * n_nb + n_ob, e4, e4 + n_fd)
+        out: dict[str, float] = {}
+        start = 0
+        for fam, end in zip(H_KEYS, ends, strict=True):
+            v = max_violation(self.gx[start:end], self.gy[start:end], self.lower[start:end], ux, uy)
+            if v > tol:
+                out[fam] = v
+            start = end
+        return out
+
     def residual(self, u: ArrayLike) -> float:
         """max_i (lower_i - G_i u) over every row, box included, for u (2,) [m/s]: > 0 when
         u violates a row; -inf when there are no rows."""
