@@ -154,13 +154,10 @@ def safe_input(
     h >= 0, and the box contains 0. So inside the safe set the QP always has a (unique,
     strictly convex) solution. It can be infeasible only when some h < 0 (noise, delay) or
     with the moving rule (the other ellipse's motion may demand an evasion faster than the
-    box allows). Then the nominal input is never used: the rows are relaxed in priority
-    order with slacks s >= 0 (never the box) and penalty 1e6 ||s||^2 + 1e3 sum(s): first
-    only the band rows (formation upper/lower) with every collision row (obstacle, group,
-    field) hard; only if the collision rows cannot hold together do they take the least
-    slack they need, the band the rest (status "relaxed" either way, `slack` = the largest
-    row violation of the returned u, `slack_by_family` = which families gave way and by how
-    much); if that fails too, u = 0 (status "stopped"). See docs/CBF_API.md.
+    box allows). Then the nominal input is never used: band rows take slack first, collision
+    rows (obstacle, group, field; never the box) only if they cannot hold together (status
+    "relaxed", `slack` = the largest row violation of u, `slack_by_family` = which families
+    gave way; docs/CBF_API.md); if that fails too, u = 0 (status "stopped").
 
     Fast path: if u_nominal meets every row (to 1e-12) it is returned exactly, without the
     solver. Otherwise piqp's interior-point answer is polished by an exact 2-D active-set
