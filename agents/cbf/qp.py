@@ -35,7 +35,7 @@ POLISH_WINDOW = 1e-4
 RELAX_RHO = 1e6
 RELAX_LIN = 1e3
 # A slack fixed for the next stage of the prioritised fallback is widened by this much,
-# relative to its row's bound (the solver's slack is accurate to about its tolerance). The
+# relative to its row's bound (room for the polish's exact candidates). The
 # collision rows' is wider: fixed at their least slack, two opposing rows leave a sliver of
 # that width, on which piqp's slacked solve of the next stage needs >= 1e-6 to converge.
 SLACK_TOL = 1e-8
@@ -272,7 +272,7 @@ def _solve_relaxed(
 
 
 def _polish(
-    rows: CbfRows, ux: float, uy: float, hx: float, hy: float
+    rows: CbfRows, ux: float, uy: float, hx: float, hy: float, window: float = POLISH_WINDOW
 ) -> tuple[float, float] | None:
     """Exact 2-D active-set step from an interior-point answer (ux, uy).
 
@@ -280,13 +280,14 @@ def _polish(
     line of one active row, or the intersection of two. Rows near-active at the solver's
     answer contain the true active set, so the feasible candidate closest to u_hat among
     them is the exact optimum (no feasible point is closer to u_hat than the optimum).
-    None if no candidate is feasible.
+    None if no candidate is feasible. window=inf: every row is a candidate, an exact
+    enumeration independent of (ux, uy) (O(m^3), for the fallbacks only).
     """
     gx, gy, lo = rows.all_gx, rows.all_gy, rows.all_lower
     # near-active: the solver's answer is within POLISH_WINDOW [m/s] of the row's line
     # (geometric, so rows of any scale are treated alike; interior-point answers can be a
     # few 1e-6 off even with tight tolerances)
-    w2 = POLISH_WINDOW * POLISH_WINDOW
+    w2 = window * window
     near = []
     for i, (ax, ay, b) in enumerate(zip(gx, gy, lo, strict=True)):
         res = b - (ax * ux + ay * uy)
@@ -347,14 +348,20 @@ def _shifted(rows: CbfRows, lower: list[float]) -> CbfRows:
     return rows._replace(lower=lower, all_lower=all_lower)
 
 
-def _fix_slack(rows: CbfRows, first: int, slack: Any, tol: float) -> CbfRows:
-    """`rows` with rows first.. first + len(slack) - 1 lowered by their slack (a solver's
-    answer, clipped at 0) plus tol relative to the bound, so that the next stage, which keeps
-    them hard, is feasible although the solver's slack is only accurate to its tolerance."""
+def _fix_slack(rows: CbfRows, rng: range, x: Any, tol: float) -> CbfRows:
+    """`rows` with the rows in rng lowered to what a solver's answer u = x[:2] (clipped to
+    the box) meets, minus tol relative to the bound: the slack is taken from u itself, not
+    from the solver's slack variables (accurate only to its tolerance), so that u meets the
+    fixed rows by construction and the next stage, which keeps them hard, is feasible."""
+    ux, uy = float(x[0]), float(x[1])
+    box = rows.box
+    if box is not None:
+        ux = min(max(ux, -box), box)
+        uy = min(max(uy, -box), box)
     lo = list(rows.lower)
-    for j, sj in enumerate(slack):
-        i = first + j
-        lo[i] -= max(0.0, float(sj)) + tol * (1.0 + abs(lo[i]))
+    gx, gy = rows.gx, rows.gy
+    for i in rng:
+        lo[i] = min(lo[i], gx[i] * ux + gy[i] * uy) - tol * (1.0 + abs(lo[i]))
     return _shifted(rows, lo)
 
 
@@ -364,10 +371,10 @@ def _band_first(
     """Band rows (formation upper/lower) soft, collision rows and box hard: (u or None when
     the collision rows cannot hold or a solve failed, piqp iterations).
 
-    Weighted (default): one slacked solve min ||u - u_hat||^2 + rho ||s||^2 + lin sum s,
-    then the band rows are fixed at their slack and the exact polish projects u_hat.
-    Lexicographic: first min rho ||s||^2 + lin sum s alone, then QP (12) with the band
-    rows fixed at that slack (a second piqp solve, then the polish)."""
+    One slacked piqp solve, weighted (default): min ||u - u_hat||^2 + rho ||s||^2 + lin
+    sum s, or lexicographic: the least band slack rho ||s||^2 + lin sum s alone; then the
+    band rows are fixed at what its u meets and u_hat is projected exactly (enumeration;
+    piqp on the fixed rows if that finds nothing)."""
     nb = 2 * rows.counts[0]
     if nb == 0:
         return None, 0  # no band row to give way: QP (12) itself has already failed
@@ -379,8 +386,9 @@ def _band_first(
     if st != piqp.PIQP_SOLVED:
         return None, iters
     x = res.x
-    fixed = _fix_slack(rows, 0, x[2:], SLACK_TOL)
-    u = None if lexicographic else _polish(fixed, float(x[0]), float(x[1]), hx, hy)
+    fixed = _fix_slack(rows, range(nb), x, SLACK_TOL)
+    # exact enumeration: piqp's u can be 1e-3 off when the slacks dominate the objective
+    u = _polish(fixed, 0.0, 0.0, hx, hy, _INF)
     if u is None:
         u, more = _optimum(fixed, hx, hy, None)
         iters += more
@@ -401,9 +409,8 @@ def _collision_first(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, 
     iters = int(res.info.iter)
     if st != piqp.PIQP_SOLVED:
         return None, iters
-    fixed = _fix_slack(rows, nb, res.x[2:], COLLISION_SLACK_TOL)
-    u, more = _optimum(fixed, hx, hy, None)  # the band may hold once the collision rows give
-    iters += more
+    fixed = _fix_slack(rows, range(nb, m), res.x, COLLISION_SLACK_TOL)
+    u = _polish(fixed, 0.0, 0.0, hx, hy, _INF)  # the band may hold once collision gives
     if u is None and nb:
         u, more = _band_first(fixed, hx, hy)
         iters += more

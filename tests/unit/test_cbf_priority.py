@@ -161,3 +161,25 @@ def test_collision_rows_hold_whenever_they_can(
     if r.status == "relaxed":
         viol = {lab[0] for i, lab in enumerate(labels) if lower[i] - G[i] @ r.u > 1e-7}
         assert viol == set(r.slack_by_family)
+
+
+def test_robot_stats_and_report_count_relaxations_per_family() -> None:
+    from agents.robot import Stats
+    from analysis.report import _qp
+    from fleet.wire.messages import ProcessMetrics
+
+    stats = Stats()
+    r = safe_input(np.zeros(2), np.array([0.0, 0.1]), **_band_vs_obstacle())
+    stats.account(r)
+    stats.account(r)
+    assert stats.relaxed == 2 and stats.relaxed_by_family == {"formation_upper": 2}
+    assert stats.max_slack_by_family == {"formation_upper": r.slack}
+    pm = ProcessMetrics(
+        seq=0, stamp=0.0, sender="robot-a1", name="robot-a1", role="robot", pid=1, traffic=[],
+        counters={"qp_solves": 2, "qp_relaxed": 2, "qp_relaxed_formation_upper": 2},
+        extra={"max_slack": r.slack, "max_slack_by_family": {"formation_upper": r.slack}},
+    )
+    q = _qp([pm]).model_dump()
+    assert list(q)[-2:] == ["relaxed_by_family", "max_slack_by_family"]
+    assert q["relaxed_by_family"] == {"formation_upper": 2}
+    assert q["max_slack_by_family"] == {"formation_upper": r.slack}
