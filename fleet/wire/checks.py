@@ -336,7 +336,14 @@ def pose_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[Pose]:
 
 
 def _peer_tick(b: Bounds, clock: TickClock) -> Callable[[int], str | None]:
-    return lambda t: clock.window(t, b.past_ticks)
+    # A peer's message may be for any later tick of the run: the receiver reads its inbox
+    # bounded by its own tick (`Mailbox.latest_at_most`, `get`), so a future message enters
+    # no computation before the receiver's clock reaches it, while rejecting it loses data
+    # that a lagging receiver needs. Seen: a robot resumed after SIGSTOP receives its
+    # neighbours' states of the ticks it slept through before its own backlog of poses has
+    # moved its clock on; with a one-tick window they were rejected and it waited for them
+    # until the lockstep timeout (longer than the rest of a short run).
+    return lambda t: clock.window(t, b.past_ticks, future=b.max_tick)
 
 
 def state_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[State]:

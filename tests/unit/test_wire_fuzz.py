@@ -259,9 +259,12 @@ def test_ticks_far_from_the_receivers_clock_are_rejected(name: str, offset: int)
     clock = chk.clock
     assert clock is not None
     reason = _screen(name, _dump(d), chk)
+    # the time source (pose, truth) may be one tick ahead, a command none; a peer's message
+    # any later tick of the run (the receiver reads it only once its own clock is there)
+    peer = name in ("state", "consensus", "ellipse", "dissemination", "all_pairs")
     future = 0 if name == "command" else 1
     past = 0 if name in ("pose", "truth") else B.past_ticks
-    if tick > NOW + future:
+    if tick > (B.max_tick if peer else NOW + future):
         assert reason == "tick_future"
     elif tick < NOW - past:
         assert reason == "tick_past"
