@@ -242,9 +242,13 @@ class Node:
             if count:
                 self.counters.add("received", category, peer, len(payload))
             if verdict > 0.0:
+                # Hold before settling: once settled, a lockstep wait may return and its
+                # thread call release_due for the next tick before this callback thread
+                # runs on; a message held only then was released a tick late, in some
+                # runs and not others (seeded delay faults were not deterministic).
+                self.delays.hold(msg.stamp + verdict, on_message, msg)
                 if on_drop is not None:
                     on_drop(msg)
-                self.delays.hold(msg.stamp + verdict, on_message, msg)
             else:
                 on_message(msg)
 

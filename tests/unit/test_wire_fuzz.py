@@ -384,6 +384,46 @@ def test_node_counts_rejects_per_key_and_survives_a_raising_callback(
     assert node.traffic()[0].messages == 4  # only admitted messages count as received
 
 
+class _DelayAll:
+    """A fault filter that delays every message by 0.05 s of simulated time."""
+
+    def admit(self, category: str, sender: str, receiver: str, msg: object) -> float | None:
+        return 0.05
+
+
+def test_a_delayed_message_is_held_before_its_wait_is_settled() -> None:
+    """The lockstep wait settles on a delayed message's arrival; the message must already
+    be in the delay line then, or the waiting thread can release the next tick's due
+    messages without it (a race that made seeded delay faults non-deterministic)."""
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+    session = open_session(ZenohEndpoints(mode="peer", listen=(ep,)))
+    keys = Keys("fuzz")
+    node = Node("robot-a1", "robot", session, keys, fault_filter=_DelayAll())
+    held_at_settle: list[int] = []
+    settled = threading.Event()
+    delivered: list[Pose] = []
+
+    def on_drop(msg: Pose) -> None:
+        held_at_settle.append(len(node.delays))
+        settled.set()
+
+    key = keys.pose(G1, A1)
+    try:
+        node.subscribe(key, Pose, Category.POSE, "camera", delivered.append,
+                       on_drop=on_drop, check=pose_check(B, _clock(), A1))
+        pub = session.declare_publisher(key)
+        time.sleep(0.2)  # let the local subscriber's declaration settle (start-up only)
+        good = _json("pose")
+        pub.put(_dump(good))
+        assert settled.wait(10.0)
+        assert held_at_settle == [1]
+        assert delivered == []  # not before its release time
+        assert node.release_due(float(good["stamp"]) + 0.05) == 1
+        assert [m.seq for m in delivered] == [good["seq"]]
+    finally:
+        node.close()
+
+
 # -- the trust policy: a link that keeps delivering rejects is stale ----------------------
 def _fleet_robot() -> tuple[Robot, FakeRuntime, Scenario]:
     sc = load_scenario("scenarios/paper_s1.toml")
