@@ -21,7 +21,6 @@ from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
-import zenoh
 
 from camera_sim.noise import NoiseInputError, camera_rng, noisy_poses
 from fleet.errors import ConfigError, FleetError
@@ -84,12 +83,6 @@ class Camera:
         bounds = Bounds.from_scenario(self.sc)
         node.subscribe(keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth,
                        check=truth_check(bounds, TickClock(bounds.max_tick)))
-        node.watch_liveliness(keys.alive("orchestrator"), self._on_orchestrator, history=True)
-
-    def _on_orchestrator(self, sample: zenoh.Sample) -> None:
-        # An orphaned camera must not run on forever.
-        if sample.kind == zenoh.SampleKind.DELETE:
-            self.rt.request_stop()
 
     def _rows(self, truth: Truth) -> np.ndarray:
         if self.order is None:

@@ -66,16 +66,13 @@ class Liveness:
         self,
         robot_ids: Sequence[str],
         on_change: Callable[[], None],
-        on_orchestrator_gone: Callable[[], None],
     ) -> None:
         self._lock = threading.Lock()
         self._known = set(robot_ids)
         self._dead: set[str] = set()
         self._rejoined: set[str] = set()
         self.version = 0
-        self.orchestrator_gone = False
         self._on_change = on_change
-        self._on_orchestrator_gone = on_orchestrator_gone
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
@@ -93,11 +90,6 @@ class Liveness:
                     # not be ready for the tick in progress).
                     self._dead.discard(rid)
                     self._rejoined.add(rid)
-            elif name == "orchestrator" and gone:
-                self.orchestrator_gone = True
-        if self.orchestrator_gone:
-            # An orphaned plant must not run on forever.
-            self._on_orchestrator_gone()
         self._on_change()
 
     def dead(self) -> set[str]:
@@ -160,7 +152,7 @@ class Plant:
         self.stats = PlantStats(command_timeouts=dict.fromkeys(self.ids, 0))
         self.stale_latched = np.zeros(self.n, dtype=bool)
         self.cmd_timeout_s = scenario.robot.command_timeout_s
-        self.liveness = Liveness(self.ids, rt.mailbox.notify, rt.request_stop)
+        self.liveness = Liveness(self.ids, rt.mailbox.notify)
         self._truth_pub: Publisher | None = None
         # received commands are checked against the scenario and the plant's own tick
         # (a command may be as old as the command timeout, never for a later tick)
