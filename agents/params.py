@@ -4,14 +4,15 @@ the CBF family settings). Frozen: the control loop never changes it."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from agents.consensus import metropolis_weights
+from agents.control import DeadlockRule
 from agents.trust import TrustLimits, default_max_age, point_speed_bound
+from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
 
 FloatArray = NDArray[np.float64]
@@ -59,6 +60,7 @@ class RobotParams:
     obstacle_ellipses: tuple[EllipseSpec, ...]
     field: tuple[float, float, float, float] | None
     power: dict[str, float]
+    deadlock: DeadlockRule | None  # the nudge's settings, validated once (None: off)
 
     @property
     def lookahead_m(self) -> float:
@@ -106,9 +108,7 @@ class RobotParams:
                 expected_ellipse_age_s=lat + 1.0 / hz,
                 speed_bound_m_s=point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box),
             ),
-            shape=_frozen(np.array([[r.start[0] + ell * math.cos(r.start[2]),
-                                     r.start[1] + ell * math.sin(r.start[2])]
-                                    for r in group.robots])),
+            shape=_frozen(np.array([lookahead_point(r.start, ell) for r in group.robots])),
             obstacles=tuple(((o.centre[0], o.centre[1]), float(o.radius or 0.0))
                             for o in scenario.obstacles if o.shape == "circle"),
             obstacle_ellipses=tuple(
@@ -122,4 +122,7 @@ class RobotParams:
                 "group": (g.robot if all_pairs else g.group).power,
                 "field": g.boundary.power,
             },
+            deadlock=DeadlockRule(ctl.deadlock_speed_m_s, ctl.deadlock_time_s,
+                                  scenario.goal_tolerance_m, ctl.speed_limit)
+            if ctl.deadlock_resolution else None,
         )

@@ -21,7 +21,6 @@ from numpy.typing import NDArray
 from agents.cbf import QPWorkspace, safe_input
 from agents.consensus_state import ConsensusState, dissemination_references
 from agents.control import (
-    deadlock_nudge,
     nominal_input,
     unicycle_from_point_velocity,
     update_still_timer,
@@ -148,12 +147,9 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
     p = inputs.point
     u_nom = nominal_input(p, params.goal, ctl.kp, ctl.speed_limit)
     nudged = False
-    if ctl.deadlock_resolution:
-        u_nom2 = deadlock_nudge(
-            u_nom, p, params.goal, speed=motion.speed, still_s=motion.still_s,
-            speed_threshold=ctl.deadlock_speed_m_s, time_threshold=ctl.deadlock_time_s,
-            goal_tolerance=sc.goal_tolerance_m, speed_limit=ctl.speed_limit,
-        )
+    if params.deadlock is not None:
+        u_nom2 = params.deadlock.nudge(u_nom, p, params.goal, speed=motion.speed,
+                                       still_s=motion.still_s)
         nudged = not np.array_equal(u_nom2, u_nom)
         u_nom = u_nom2
     gains = sc.gains

@@ -34,7 +34,7 @@ PARAMETER_EXCEPTIONS: dict[str, str] = {
     "agents.cbf.build_constraints": "safe_input's keyword signature, for its rows",
     # transitional keyword form: agents/robot.py still calls it per tick; the rule itself is
     # agents.control.DeadlockRule (validated once) with nudge(u, p, goal, speed=, still_s=)
-    "agents.control.deadlock_nudge": "keyword form until the Robot holds a DeadlockRule",
+    "agents.control.deadlock_nudge": "public keyword form of DeadlockRule.nudge (tests, docs)",
 }
 
 
