@@ -4,18 +4,22 @@ the CBF family settings). Frozen: the control loop never changes it."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.cbf import CbfParams
+from agents.circulation import CirculationRule
 from agents.consensus import metropolis_weights
 from agents.control import DeadlockRule
-from agents.trust import TrustLimits, default_max_age, point_speed_bound
+from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
 
 FloatArray = NDArray[np.float64]
+_log = logging.getLogger(__name__)
 
 Circle = tuple[tuple[float, float], float]  # centre [m], radius [m]
 EllipseSpec = tuple[tuple[float, float], float, float, float]  # centre, a, b [m], theta [rad]
@@ -24,6 +28,39 @@ EllipseSpec = tuple[tuple[float, float], float, float, float]  # centre, a, b [m
 def _frozen(a: FloatArray) -> FloatArray:
     a.setflags(write=False)
     return a
+
+
+def _filter(sc: Scenario, group: Group, has_edges: bool, est: float
+            ) -> tuple[dict[str, float], tuple[float, float, float, float] | None, CbfParams]:
+    """(power per family, field box or None, the filter's CbfParams) of a robot of
+    `group`: the band tightened by 2 est [m] on each side, the field by est [m]."""
+    g, f, ctl = sc.gains, sc.field, sc.controller
+    all_pairs = ctl.inter_group == "all_pairs"
+    inter = g.robot if all_pairs else g.group
+    power = {"formation": g.formation.power, "obstacle": g.obstacle.power,
+             "group": inter.power, "field": g.boundary.power}
+    field = (f.x[0], f.x[1], f.y[0], f.y[1]) if f.boundary_cbf else None
+    band = min(2.0 * est, 0.5 * group.epsilon) if has_edges else 0.0
+    if band < 2.0 * est:
+        # noisier than the band can absorb: tighten by half the band, and say so
+        _log.warning("group %s: band tightening capped at epsilon / 2 = %.4g m (the estimate "
+                     "error bound 2 x %.4g m is larger): the band may break on ground truth",
+                     group.id, band, est)
+    cbf = CbfParams(
+        group.epsilon - band,
+        (g.formation.gamma, g.obstacle.gamma, inter.gamma, g.boundary.gamma),
+        power, ctl.u_box, field, f.margin_m + est, ctl.negative_h_slope,
+    )
+    return power, field, cbf
+
+
+def _circulation(sc: Scenario, shape: FloatArray) -> CirculationRule:
+    """The group's circulation rule; its radius [m]: the start shape's largest distance
+    from its centroid plus the robot body (shape: (n_k, 2) start look-ahead points [m])."""
+    ctl = sc.controller
+    radius = float(np.max(np.hypot(*(shape - shape.mean(axis=0)).T))) + sc.robot.radius_m
+    return CirculationRule.checked(ctl.circulation_gain, ctl.speed_limit,
+                                   ctl.circulation_range_m, radius)
 
 
 @dataclass(frozen=True)
@@ -37,7 +74,13 @@ class RobotParams:
     and the leader scheme runs); goal: (2,) [m]; dt: control period [s]; shape: (n_k, 2)
     start look-ahead points [m] of the group (the desired shape for rigidity tests);
     obstacles / obstacle_ellipses: circles and ellipses as `safe_input` takes them;
-    field: (x0, x1, y0, y1) [m] when the boundary CBF is on; power: exponent per family."""
+    field: (x0, x1, y0, y1) [m] when the boundary CBF is on; power: exponent per family.
+    est_err_m: the bound on the own point's estimate error [m]
+    (`Scenario.estimate_error_m`): obstacles above are grown by it, the band rows
+    tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`;
+    cbf: the filter's parameters, built once; circulation: the group's circulation rule
+    (None: off), goal_centroid (2,) [m]: the mean of the group's goals; shared_rows:
+    formation rows with the neighbours' reported velocities."""
 
     sc: Scenario
     id: str
@@ -61,6 +104,12 @@ class RobotParams:
     field: tuple[float, float, float, float] | None
     power: dict[str, float]
     deadlock: DeadlockRule | None  # the nudge's settings, validated once (None: off)
+    est_err_m: float
+    ellipse_margin_m: float
+    cbf: CbfParams
+    circulation: CirculationRule | None
+    goal_centroid: FloatArray
+    shared_rows: bool
 
     @property
     def lookahead_m(self) -> float:
@@ -85,9 +134,13 @@ class RobotParams:
         hz, lat = scenario.rates.control_hz, scenario.noise.latency_s
         rm = scenario.robot
         ell = rm.lookahead_m
-        f = scenario.field
-        g = scenario.gains
         x0, y0, phi0 = me.start
+        est = scenario.estimate_error_m()
+        shape = np.array([lookahead_point(r.start, ell) for r in group.robots])
+        goals = np.array([r.goal for r in group.robots], dtype=float)
+        power, field, cbf = _filter(scenario, group, bool(neigh), est)
+        circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
+        speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         return cls(
             sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
             neigh_ids=neigh_ids, weights=_frozen(weights), others=others,
@@ -97,7 +150,8 @@ class RobotParams:
                        else 1),
             # The centroid only serves the ellipse: with no other group to avoid (or in the
             # all_pairs baseline) there is nothing to estimate, so no consensus traffic.
-            needs_consensus=bool(others) and not all_pairs,
+            # (the circulation of a lone group needs it too)
+            needs_consensus=(bool(others) or circ is not None) and not all_pairs,
             goal=_frozen(np.asarray(me.goal, dtype=float)),
             start=(x0, y0, phi0),
             theta_form=float(me.theta_form or 0.0),
@@ -108,21 +162,25 @@ class RobotParams:
                 expected_ellipse_age_s=lat + 1.0 / hz,
                 speed_bound_m_s=point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box),
             ),
-            shape=_frozen(np.array([lookahead_point(r.start, ell) for r in group.robots])),
-            obstacles=tuple(((o.centre[0], o.centre[1]), float(o.radius or 0.0))
+            shape=_frozen(shape),
+            obstacles=tuple(((o.centre[0], o.centre[1]), float(o.radius or 0.0) + est)
                             for o in scenario.obstacles if o.shape == "circle"),
             obstacle_ellipses=tuple(
-                ((o.centre[0], o.centre[1]), float(o.a or 0), float(o.b or 0), o.theta)
+                enlarge_ellipse((o.centre[0], o.centre[1]), float(o.a or 0), float(o.b or 0),
+                                o.theta, est)
                 for o in scenario.obstacles if o.shape == "ellipse"
             ),
-            field=(f.x[0], f.x[1], f.y[0], f.y[1]) if f.boundary_cbf else None,
-            power={
-                "formation": g.formation.power,
-                "obstacle": g.obstacle.power,
-                "group": (g.robot if all_pairs else g.group).power,
-                "field": g.boundary.power,
-            },
+            field=field,
+            power=power,
             deadlock=DeadlockRule(ctl.deadlock_speed_m_s, ctl.deadlock_time_s,
                                   scenario.goal_tolerance_m, ctl.speed_limit)
             if ctl.deadlock_resolution else None,
+            est_err_m=est,
+            # the leader's ellipse is one control period old and its centroid is estimated
+            # from noisy points: grown by the point error and one period of motion
+            ellipse_margin_m=est + (speed / hz if est > 0.0 else 0.0),
+            cbf=cbf,
+            circulation=circ,
+            goal_centroid=_frozen(goals.mean(axis=0)),
+            shared_rows=ctl.formation_rows == "shared",
         )

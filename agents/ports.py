@@ -267,6 +267,9 @@ class PoseInbox:
         # process gets poses before its Control(start), and a State then would tell the
         # neighbours it is back before it acts (they would stop holding too early)
         self.state_open = False
+        # the point velocity [m/s] applied at the last tick, for the next State (set by the
+        # control thread before it sends the tick's command; a tuple: replaced atomically)
+        self.velocity: tuple[float, float] = (0.0, 0.0)
 
     def on_pose(self, msg: Pose) -> None:
         t_recv = time.perf_counter()
@@ -301,7 +304,8 @@ class PoseInbox:
             p = lookahead_point((pose.x, pose.y, pose.phi), self.params.lookahead_m)
             hdr = Header(stamp=pose.stamp, tick=k, sender=self.rt.name)
             st = self.ports.state
-            st.put(State(seq=st.next_seq(), robot=self.params.id, point=(p[0], p[1]), **hdr))
+            st.put(State(seq=st.next_seq(), robot=self.params.id, point=(p[0], p[1]),
+                         velocity=self.velocity, **hdr))
             ap = self.ports.ap
             if self.params.all_pairs and ap is not None:
                 ap.put(AllPairsState(seq=ap.next_seq(), robot=self.params.id,

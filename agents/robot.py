@@ -18,10 +18,13 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.cbf import QPWorkspace, safe_input
+from agents.cbf import CbfScene, QPWorkspace, build_rows
+from agents.cbf.qp import nominal, solve_from
+from agents.circulation import Blocker, circle_blocker, circulation, ellipse_blocker
 from agents.consensus_state import ConsensusState, dissemination_references
 from agents.control import (
     nominal_input,
+    point_velocity_from_unicycle,
     unicycle_from_point_velocity,
     update_still_timer,
 )
@@ -103,7 +106,9 @@ class TickInputs:
     """Everything a tick's command depends on. point: (2,) [m] own look-ahead point; phi:
     heading [rad] of the pose acted on; hold: the trust policy asks for u = 0; neighbours:
     (point (2,) [m], desired distance [m]); ellipses / rates: the other groups (or robots
-    of the all_pairs baseline) and their rates for the `moving` rule."""
+    of the all_pairs baseline) and their rates for the `moving` rule; centroid: (2,) [m]
+    the consensus estimate of the group's centroid; velocities: the neighbours' reported
+    point velocities [m/s], aligned with neighbours."""
 
     point: FloatArray
     phi: float
@@ -111,6 +116,8 @@ class TickInputs:
     neighbours: list[tuple[FloatArray, float]]
     ellipses: list[EllipseSpec]
     rates: list[Rate]
+    centroid: FloatArray | None = None
+    velocities: list[tuple[float, float]] | None = None
 
 
 @dataclass(frozen=True)
@@ -136,50 +143,68 @@ class TickPlan:
     v: float
     omega: float
     hold: bool
+    u_applied: tuple[float, float] = (0.0, 0.0)
+    w: tuple[float, float] = (0.0, 0.0)
+
+
+def blockers(params: RobotParams, inputs: TickInputs, c: FloatArray) -> list[Blocker]:
+    """What may block the group, seen from its centroid c (2,) [m]: the static obstacles and
+    the other groups' ellipses (as the filter sees them), each grown by the group radius."""
+    rule = params.circulation
+    grow = rule.radius_m if rule is not None else 0.0
+    cx, cy = float(c[0]), float(c[1])
+    out = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], grow) for o in params.obstacles]
+    out += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], grow)
+            for e in (*params.obstacle_ellipses, *inputs.ellipses)]
+    return out
+
+
+def group_velocity(params: RobotParams, inputs: TickInputs) -> tuple[float, float]:
+    """The group's circulation w [m/s] (agents/circulation.py), (0, 0) when it is off."""
+    rule = params.circulation
+    if rule is None or inputs.centroid is None:
+        return 0.0, 0.0
+    return circulation(rule, inputs.centroid, params.goal_centroid,
+                       blockers(params, inputs, inputs.centroid))
 
 
 def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
               solver: QPWorkspace) -> TickPlan:
-    """Nominal input (14) (+ deadlock nudge), safety filter QP (12), map (13) and one scale
-    factor for the unicycle limits. Pure but for the solver's workspace."""
+    """Nominal input (14) (+ the group's circulation, + deadlock nudge), safety filter QP
+    (12), map (13) and one scale factor for the unicycle limits. Pure but for the solver's
+    workspace."""
     sc = params.sc
     ctl = sc.controller
     p = inputs.point
     u_nom = nominal_input(p, params.goal, ctl.kp, ctl.speed_limit)
+    w = group_velocity(params, inputs)
+    if w != (0.0, 0.0):
+        u_nom = u_nom + np.array(w)
     nudged = False
     if params.deadlock is not None:
         u_nom2 = params.deadlock.nudge(u_nom, p, params.goal, speed=motion.speed,
                                        still_s=motion.still_s)
         nudged = not np.array_equal(u_nom2, u_nom)
         u_nom = u_nom2
-    gains = sc.gains
     # Holding aims at u = 0 (feasible inside the safe set under the static rule, and it
     # keeps a stale edge rigid: trust.py) but still goes through the filter: when an
     # approaching ellipse (the `moving` rule) or a boundary makes standing still unsafe,
     # the robot takes the smallest safe input instead of waiting to be run into.
-    res = safe_input(
-        p, np.zeros(2) if inputs.hold else u_nom,
-        neighbours=inputs.neighbours,
-        epsilon=params.group.epsilon,
-        obstacles=params.obstacles,
-        ellipses=inputs.ellipses,
-        gamma_formation=gains.formation.gamma,
-        gamma_obstacle=gains.obstacle.gamma,
-        gamma_group=(gains.robot if params.all_pairs else gains.group).gamma,
-        power=params.power,
-        u_box=ctl.u_box,
-        ellipse_rates=inputs.rates if ctl.group_avoidance == "moving" else None,
-        obstacle_ellipses=params.obstacle_ellipses,
-        field=params.field,
-        gamma_field=gains.boundary.gamma,
-        field_margin=sc.field.margin_m,
-        solver=solver,
+    t0 = time.perf_counter()
+    hx, hy = nominal(np.zeros(2) if inputs.hold else u_nom)
+    scene = CbfScene(
+        p, inputs.neighbours, params.obstacles, inputs.ellipses,
+        inputs.rates if ctl.group_avoidance == "moving" else None, params.obstacle_ellipses,
+        inputs.velocities if params.shared_rows else None,
     )
+    res = solve_from(build_rows(params.cbf, scene), hx, hy, solver, t0)
     u = np.asarray(res.u)
-    v, w = unicycle_from_point_velocity(u, inputs.phi, sc.robot.lookahead_m)
-    v, w = scale_to_limits(v, w, sc.robot.v_max, sc.robot.omega_max)
-    return TickPlan(point=p, u_nominal=u_nom, nudged=nudged, result=res, u=u, v=v, omega=w,
-                    hold=inputs.hold)
+    ell = sc.robot.lookahead_m
+    v, om = unicycle_from_point_velocity(u, inputs.phi, ell)
+    v, om = scale_to_limits(v, om, sc.robot.v_max, sc.robot.omega_max)
+    ua = point_velocity_from_unicycle(v, om, inputs.phi, ell)
+    return TickPlan(point=p, u_nominal=u_nom, nudged=nudged, result=res, u=u, v=v, omega=om,
+                    hold=inputs.hold, u_applied=(float(ua[0]), float(ua[1])), w=w)
 
 
 def next_motion(motion: Motion, plan: TickPlan, params: RobotParams) -> Motion:
@@ -366,8 +391,12 @@ class Robot:
                 self.known[g.id] = e
                 self.peers.ages.seen(ellipse_source(g.id), e.stamp or 0.0)
 
-    def _neighbour_points(self, k: int, deadline: float) -> list[tuple[FloatArray, float]]:
+    def _neighbour_points(self, k: int, deadline: float
+                          ) -> tuple[list[tuple[FloatArray, float]], list[tuple[float, float]]]:
+        """(point (2,) [m], desired distance [m]) and reported velocity (2,) [m/s] of every
+        neighbour whose State of tick k arrived."""
         neighbours: list[tuple[FloatArray, float]] = []
+        vels: list[tuple[float, float]] = []
         prm = self.params
         if prm.neigh_ids:
             self._wait({state_slot(n): n for n in prm.neigh_ids}, k, 0, deadline,
@@ -376,8 +405,9 @@ class Robot:
                 m = self.ports.read(state_slot(nid), k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
+                    vels.append(m.velocity)
                     self.peers.ages.seen(neighbour_source(nid), m.stamp)
-        return neighbours
+        return neighbours, vels
 
     def _inter_group(self, k: int, deadline: float) -> tuple[list[EllipseSpec], list[Rate]]:
         """The other groups as ellipses (leader scheme) or every other robot as a circle
@@ -399,8 +429,9 @@ class Robot:
             return ellipses, rates
         for e in self.known.values():
             # aged ellipses grown by speed bound x excess age (agents/trust.py)
-            ellipses.append(enlarge_ellipse(e.centre, e.a, e.b, e.theta,
-                                            self.peers.margins.get(e.group, 0.0)))
+            ellipses.append(enlarge_ellipse(
+                e.centre, e.a, e.b, e.theta,
+                self.peers.margins.get(e.group, 0.0) + self.params.ellipse_margin_m))
             rates.append((e.centre_velocity, e.theta_rate))
         return ellipses, rates
 
@@ -433,7 +464,7 @@ class Robot:
         centroid = self._consensus(k, p, hdr, deadline)
         if lead.path == "consensus" and not lead.is_leader and not prm.all_pairs:
             self._disseminated()
-        neighbours = self._neighbour_points(k, deadline)
+        neighbours, vels = self._neighbour_points(k, deadline)
         ep = self.ports.ell
         if lead.role is not None and ep is not None:
             own = lead.role.own_ellipse(t, p, centroid)
@@ -442,7 +473,7 @@ class Robot:
         decision = self.peers.trust(now)
         ellipses, rates = self._inter_group(k, deadline)
         return TickInputs(point=p, phi=pose.phi, hold=decision.hold, neighbours=neighbours,
-                          ellipses=ellipses, rates=rates)
+                          ellipses=ellipses, rates=rates, centroid=centroid, velocities=vels)
 
     def step(self, pose: Pose, t_recv: float) -> None:
         """One control tick for `pose` (received at perf_counter time t_recv [s]): gather
@@ -454,6 +485,7 @@ class Robot:
 
     def publish(self, plan: TickPlan, hdr: Header, t_recv: float) -> None:
         """Command, bookkeeping and telemetry of a planned tick."""
+        self.poses.velocity = plan.u_applied
         cp = self.ports.cmd
         cp.put(Command(seq=cp.next_seq(), robot=self.id, v=plan.v, omega=plan.omega, **hdr))
         self.stats.latency_ms.append((time.perf_counter() - t_recv) * 1e3)

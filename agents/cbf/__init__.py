@@ -180,6 +180,7 @@ def safe_input(
         ))  # fmt: skip
     # tuple.__new__: the same CbfScene without NamedTuple's Python-level __new__ (per tick)
     scene = tuple.__new__(
-        CbfScene, (point, neighbours, obstacles, ellipses, ellipse_rates, obstacle_ellipses)
+        CbfScene,
+        (point, neighbours, obstacles, ellipses, ellipse_rates, obstacle_ellipses, None),
     )
     return solve_from(build_rows(params, scene), hx, hy, solver, t0)

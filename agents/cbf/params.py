@@ -116,6 +116,7 @@ class _Fields(NamedTuple):
     u_box: float | None
     field: Quad | None
     field_margin: float
+    neg_slope: float | None
 
 
 class CbfParams(_Fields):
@@ -131,6 +132,9 @@ class CbfParams(_Fields):
     field: (xmin, xmax, ymin, ymax) [m] world frame -> four boundary rows, or None.
     field_margin: the field is shrunk by this [m] on every side (finite; the shrunk field
         must not be empty).
+    neg_slope: None (the paper's beta everywhere) or kappa > 0 [1/s]: for h < 0 the rows
+        use beta(h) = min(gamma sign(h) |h|**power, kappa h), so that recovery from h < 0 is
+        at least linear (gamma h^3 is vanishingly flat near 0).
 
     Raises ValueError naming the field and the value. `_replace` validates again.
     """
@@ -145,6 +149,7 @@ class CbfParams(_Fields):
         u_box: float | None = None,
         field: Sequence[float] | None = None,
         field_margin: float = 0.0,
+        neg_slope: float | None = None,
     ) -> CbfParams:
         eps = _positive(epsilon, "epsilon")
         gains = _gains(gamma)
@@ -157,7 +162,9 @@ class CbfParams(_Fields):
         mg = float(field_margin)
         if not -_INF < mg < _INF:
             raise ValueError(f"field_margin must be a finite number [m], got {field_margin!r}")
-        fields = (eps, gains, powers, box, None if field is None else _field(field, mg), mg)
+        slope = None if neg_slope is None else _positive(neg_slope, "neg_slope")
+        fields = (eps, gains, powers, box, None if field is None else _field(field, mg), mg,
+                  slope)
         return tuple.__new__(cls, fields)
 
     def _replace(self, **changes: Any) -> CbfParams:

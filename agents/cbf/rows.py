@@ -26,7 +26,7 @@ Label = tuple[str, int]
 Lists = tuple[list[float], list[float], list[float], list[float]]  # gx, gy, lower, h
 
 __all__ = ["ACTIVE_TOL", "H_KEYS", "CbfRows", "CbfScene", "Label", "build_rows", "class_k",
-           "row_lower_bounds"]
+           "recover", "row_lower_bounds"]
 
 # Keys of `CbfRows.h_by_family` / `SafeInput.h`, in row order.
 H_KEYS = ("formation_upper", "formation_lower", "obstacle", "group", "field")
@@ -71,6 +71,18 @@ def row_lower_bounds(hs: Sequence[float], gamma: float, power: float) -> list[fl
     return out
 
 
+def recover(lower: list[float], hs: Sequence[float], start: int, slope: float | None) -> None:
+    """Raise lower[start + i] to -slope * hs[i] where h < 0 (in place, on the row builder's
+    own list): beta(h) = min(gamma h^p, slope h) for negative h, at least linear recovery."""
+    if slope is None:
+        return
+    for i, h in enumerate(hs):
+        if h < 0.0:
+            v = -slope * h
+            if v > lower[start + i]:
+                lower[start + i] = v
+
+
 def class_k(h: float, gamma: float, power: float = 3) -> float:
     """Extended class-K function beta(h) = gamma * sign(h) * |h|**power.
 
@@ -92,6 +104,9 @@ class CbfScene(NamedTuple):
     ellipse_rates: None (paper's rule: ellipses static) or, aligned with ellipses,
         (centre_velocity (2,) [m/s], theta_rate [rad/s]): the `moving` rule.
     obstacle_ellipses: static elliptic obstacles (centre, a, b, theta), family obstacle.
+    neighbour_velocities: None (paper: neighbours stand still) or, aligned with
+        neighbours, each neighbour's reported point velocity (2,) [m/s]: the "shared"
+        formation rows, dh/dt = grad_i h . u_i + grad_j h . v_j >= -beta(h).
     """
 
     point: ArrayLike
@@ -100,6 +115,7 @@ class CbfScene(NamedTuple):
     ellipses: Sequence[tuple[ArrayLike, float, float, float]] = ()
     ellipse_rates: Sequence[tuple[ArrayLike, float]] | None = None
     obstacle_ellipses: Sequence[tuple[ArrayLike, float, float, float]] = ()
+    neighbour_velocities: Sequence[ArrayLike] | None = None
 
 
 def max_violation(
@@ -263,6 +279,7 @@ def _obstacle_rows(
     n = len(hv) - n0
     if n:
         lo += row_lower_bounds(hv[n0:], params.gamma[1], params.power[1])
+        recover(lo, hv[n0:], n0, params.neg_slope)
     return n
 
 
@@ -296,6 +313,7 @@ def _group_rows(px: float, py: float, scene: CbfScene, params: CbfParams, out: L
             # dh/dt = grad_p h . u + dh/dc . c_dot + dh/dtheta theta_dot, dh/dc = -grad_p h
             low[m] -= -(ex * vx + ey * vy) + eth * float(thr)
     lo += low
+    recover(lo, hv[n0:], n0, params.neg_slope)
     return len(dth)
 
 
@@ -312,8 +330,23 @@ def _field_rows(px: float, py: float, params: CbfParams, out: Lists) -> int:
         hv.append(h)
         gx.append(ax)
         gy.append(ay)
+    n0 = len(lo)
     lo += row_lower_bounds(hs, params.gamma[3], params.power[3])
+    recover(lo, hs, n0, params.neg_slope)
     return 4
+
+
+def _neighbour_motion(vels: Sequence[Any], gx: list[float], gy: list[float],
+                     lo: list[float]) -> None:
+    """Shared formation rows: dh/dp_j = -grad_i h, so the neighbour's velocity v_j moves
+    each band row's bound by grad_i h . v_j (upper row j, then lower row j)."""
+    n = len(gx) // 2
+    if len(vels) != n:
+        raise ValueError(f"neighbour_velocities has {len(vels)} entries but neighbours has {n}")
+    for j, v in enumerate(vels):
+        vx, vy = xy(v, f"neighbour_velocities[{j}]")
+        for r in (j, j + n):
+            lo[r] += gx[r] * vx + gy[r] * vy
 
 
 def build_rows(params: CbfParams, scene: CbfScene) -> CbfRows:
@@ -365,6 +398,9 @@ def build_rows(params: CbfParams, scene: CbfScene) -> CbfRows:
         gy += lgy
         hv += hl
         lo += row_lower_bounds(hv, params.gamma[0], params.power[0])
+        recover(lo, hv, 0, params.neg_slope)
+        if scene.neighbour_velocities is not None:
+            _neighbour_motion(scene.neighbour_velocities, gx, gy, lo)
     out: Lists = (gx, gy, lo, hv)
     # (a family with no entry costs no call)
     counts = (

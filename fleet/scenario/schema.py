@@ -26,7 +26,7 @@ import math
 from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, Strict, field_validator
+from pydantic import Field, Strict, field_validator, model_validator
 
 from fleet.faults import ConfigModel, Fault  # Fault: a union discriminated on `kind`
 from fleet.geometry import ellipse_h, lookahead_point
@@ -104,6 +104,16 @@ class RobotModel(_Model):
     command_timeout_s: SFloat = Field(default=0.5, gt=0)
 
 
+# The settings of `controller.profile = "paper"`: the paper's algorithm (section III).
+PAPER_CONTROLLER: dict[str, Any] = {
+    "circulation": False,
+    "deadlock_resolution": False,
+    "formation_rows": "static",
+    "estimate_sigmas": 0.0,
+    "negative_h_slope": False,
+}
+
+
 class Controller(_Model):
     kp: SFloat = Field(default=0.8, gt=0)  # nominal P gain (14) [1/s]
     speed_limit: SFloat = Field(default=0.1, gt=0)  # |u_hat| <= speed_limit [m/s]
@@ -125,6 +135,38 @@ class Controller(_Model):
     # `moving` rule: a leader estimates its ellipse's velocity by least squares over this
     # many control ticks; longer windows filter camera and consensus noise out of theta_rate
     ellipse_rate_window: SInt = Field(default=10, ge=2)
+    # --- issue 11: liveness and ground-truth safety (docs/DESIGN.md "Liveness") ---
+    # "paper" fills every setting below that the file does not give with the paper's
+    # algorithm (no circulation, no nudge, no margins, static rows, flat class-K);
+    # "project" keeps the project's defaults written here.
+    profile: Literal["project", "paper"] = "project"
+    # group circulation (agents/circulation.py): |w| <= gain * speed_limit, objects count
+    # once the group's clearance is below range [m]
+    circulation: SBool = True
+    circulation_gain: SFloat = Field(default=1.0, gt=0)
+    circulation_range_m: SFloat = Field(default=0.5, gt=0)
+    # formation rows (8)/(9): "static" (paper: neighbours stand still) or "shared" (the
+    # neighbour's reported point velocity enters the row, as the moving rule's ellipses do)
+    formation_rows: Literal["static", "shared"] = "static"
+    # the estimate-error bound the collision and band rows are tightened by, in standard
+    # deviations of the camera noise (0: no tightening); agents/params.py computes it
+    estimate_sigmas: SFloat = Field(default=3.0, ge=0)
+    # recovery for h < 0: beta(h) = min(gamma h^p, slope * h) [row units per s]; None:
+    # the flat gamma h^p of the paper
+    negative_h_slope: SFloat | None = Field(default=1.0, gt=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _profile(cls, data: Any) -> Any:
+        # the paper's algorithm for every setting the file leaves open
+        if isinstance(data, dict) and data.get("profile") == "paper":
+            return {**PAPER_CONTROLLER, **data}
+        return data
+
+    @field_validator("negative_h_slope", mode="before")
+    @classmethod
+    def _slope_off(cls, value: Any) -> Any:
+        return None if value is False else value
 
     @field_validator("u_box", mode="before")
     @classmethod
@@ -271,6 +313,19 @@ class Scenario(_Model):
                 if r.id == robot_id:
                     return r
         raise KeyError(robot_id)
+
+    def estimate_error_m(self) -> float:
+        """Bound [m] on the error of a robot's estimate of its own look-ahead point:
+        controller.estimate_sigmas x (camera position std + l x heading std), plus the
+        distance the point can move during the camera latency at the nominal speed limit.
+        The collision rows are tightened by it and the band rows by twice it (both ends of
+        an edge err), so that they hold on ground truth (docs/DESIGN.md "Liveness")."""
+        k = self.controller.estimate_sigmas
+        n = self.noise
+        if k == 0.0:
+            return 0.0
+        return (k * (n.position_std_m + self.robot.lookahead_m * n.heading_std_rad)
+                + n.latency_s * self.controller.speed_limit)
 
     def lookahead_point(self, pose: Sequence[float]) -> Vec2:
         """Look-ahead point p [m], world frame, of a wheel-centre pose [x m, y m, phi rad]

@@ -250,6 +250,8 @@ def pose_values(b: Bounds, m: Pose) -> str | None:
 def point_values(b: Bounds, m: State | AllPairsState) -> str | None:
     if not b.xy(*m.point):
         return "position"
+    if isinstance(m, State) and math.hypot(*m.velocity) > RATE_SLACK * b.point_speed:
+        return "speed"
     return _stamp(b, m.stamp, m.tick)
 
 

@@ -90,10 +90,13 @@ class Pose(Message):
 
 
 class State(Message):
-    """A robot's estimate of its own look-ahead point p_i [m], sent to graph neighbours."""
+    """A robot's estimate of its own look-ahead point p_i [m], sent to graph neighbours,
+    and the point velocity u [m/s] (world frame) it applied at its previous tick (the
+    "shared" formation rows read it; (0, 0) before its first tick)."""
 
     robot: str
     point: Vec2
+    velocity: Vec2 = (0.0, 0.0)
 
 
 class EllipseState(BaseModel):

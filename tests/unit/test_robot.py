@@ -40,7 +40,9 @@ DT = 0.05  # 1 / control_hz of the three scenarios [s]
 
 
 def _robot(name: str, rid: str) -> tuple[Robot, FakeRuntime, Scenario]:
-    sc = load_scenario(f"scenarios/{name}.toml")
+    # the paper's algorithm: the ticks below are checked against safe_input written out
+    # with the paper's rows (the project's additions have their own tests, test_liveness)
+    sc = load_scenario(f"scenarios/{name}.toml", ["controller.profile=paper"])
     rt = FakeRuntime(ident=rid, lockstep_timeout_s=0.2)
     robot = Robot(rt, sc, rid)
     robot.declare()

@@ -1,0 +1,130 @@
+"""Group-level liveness (issue 11, part 3): one circulation velocity per group, added to
+every member's nominal input, so that a formation goes round what blocks it as one body.
+
+Pure mathematics, plain floats in and out. World frame, metres, seconds.
+
+Why a shared term: a per-robot nudge turns one robot while its formation rows hold it to
+its neighbours (the group stays where it is); a velocity common to every member is a rigid
+translation, which no formation row opposes. The CBF filter still runs after it, so it
+changes only the nominal input and never the certificate.
+
+The rule (a clockwise vortex around what is in the way, after the "right-hand rule"
+perturbations of Wang, Ames and Egerstedt 2017 and the circulation fields discussed by
+Grover et al. 2020 for deadlocks of CBF-QPs): for every obstacle, field wall and other
+group's ellipse, grown by the group's radius, let s be the clearance of the group centroid c
+[m], n the outward unit normal at c and e the unit direction from c to the group's goal.
+The object blocks with weight g = max(0, -n . e) (it lies ahead) * clip(1 - s / range, 0, 1)
+(it is near). The circulation is
+
+    w = gain * speed_limit * fade * sum_o g_o * t_o,   t_o = (n_y, -n_x)
+
+(clockwise about the object), saturated to gain * speed_limit, with fade = min(1, |G - c| /
+radius) so it vanishes at the goal. Clockwise for every object and every group: two groups
+meeting head-on both pass to their own left, three or four crossing groups circle as in a
+roundabout, without negotiation; a wall is followed to one of its ends.
+
+Every member evaluates the same rule on the same data (scenario obstacles, the other groups'
+ellipses from its leader, and its consensus estimate of the centroid), so the members' w
+agree to the consensus error, and w is continuous in that data.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+ArrayLike = Any  # a (2,) sequence or numpy array of floats
+
+__all__ = ["Blocker", "CirculationRule", "circle_blocker", "circulation", "ellipse_blocker"]
+
+
+class Blocker(NamedTuple):
+    """One object as the group centroid sees it: clearance s [m] (< 0: the grown object
+    contains c), outward unit normal (nx, ny) at c."""
+
+    clearance: float
+    nx: float
+    ny: float
+
+
+class CirculationRule(NamedTuple):
+    """gain: |w| <= gain * speed_limit; speed_limit [m/s] (> 0); range_m: clearance [m]
+    (> 0) below which an object starts to count; radius_m: the group's radius [m] (> 0),
+    by which every object is grown."""
+
+    gain: float
+    speed_limit: float
+    range_m: float
+    radius_m: float
+
+    @classmethod
+    def checked(cls, gain: float, speed_limit: float, range_m: float,
+                radius_m: float) -> CirculationRule:
+        """The rule, ValueError naming a non-finite or non-positive argument."""
+        vals = {"gain": gain, "speed_limit": speed_limit, "range_m": range_m,
+                "radius_m": radius_m}
+        for name, v in vals.items():
+            f = float(v)
+            if not 0.0 < f < math.inf:
+                raise ValueError(f"circulation {name} must be a finite number > 0, got {v!r}")
+        return cls(float(gain), float(speed_limit), float(range_m), float(radius_m))
+
+
+def circle_blocker(cx: float, cy: float, ox: float, oy: float, radius: float,
+                   grow: float) -> Blocker:
+    """A circle (centre (ox, oy), radius [m]) grown by `grow` [m], seen from c = (cx, cy)."""
+    dx, dy = cx - ox, cy - oy
+    r = math.hypot(dx, dy)
+    if r < 1e-9:  # c at the centre: any normal; +x keeps the rule deterministic
+        return Blocker(-(radius + grow), 1.0, 0.0)
+    return Blocker(r - radius - grow, dx / r, dy / r)
+
+
+def ellipse_blocker(cx: float, cy: float, ex: float, ey: float, a: float, b: float,
+                    theta: float, grow: float) -> Blocker:
+    """An ellipse (centre (ex, ey), semi-axes a, b [m], major axis at theta [rad]) grown
+    by `grow` [m] on both axes, seen from c: clearance along the ray from the centre
+    through c, |c - centre| (1 - 1/sqrt(q)) with q = (x'/A)^2 + (y'/B)^2, normal = the
+    gradient of q (the ellipse's own normal, not the ray)."""
+    A, B = a + grow, b + grow
+    co, si = math.cos(theta), math.sin(theta)
+    dx, dy = cx - ex, cy - ey
+    x1 = co * dx + si * dy
+    y1 = -si * dx + co * dy
+    q = (x1 / A) ** 2 + (y1 / B) ** 2
+    r = math.hypot(dx, dy)
+    if q < 1e-18:
+        return Blocker(-min(A, B), 1.0, 0.0)
+    g1, g2 = x1 / (A * A), y1 / (B * B)
+    gx, gy = co * g1 - si * g2, si * g1 + co * g2
+    gn = math.hypot(gx, gy)
+    return Blocker(r * (1.0 - 1.0 / math.sqrt(q)), gx / gn, gy / gn)
+
+
+def circulation(rule: CirculationRule, centroid: ArrayLike, goal: ArrayLike,
+                blockers: Sequence[Blocker]) -> tuple[float, float]:
+    """The group's circulation velocity w (wx, wy) [m/s] at centroid c (2,) [m] for goal
+    centroid G (2,) [m] and the objects `blockers` (see the module docstring)."""
+    cx, cy = float(centroid[0]), float(centroid[1])  # (2,) [m]
+    ex, ey = float(goal[0]) - cx, float(goal[1]) - cy
+    dist = math.hypot(ex, ey)
+    if dist < 1e-9:
+        return 0.0, 0.0
+    ex, ey = ex / dist, ey / dist
+    wx = wy = 0.0
+    for s, nx, ny in blockers:
+        ahead = -(nx * ex + ny * ey)
+        near = 1.0 - s / rule.range_m
+        if ahead <= 0.0 or near <= 0.0:
+            continue
+        g = ahead * min(near, 1.0)
+        wx += g * ny
+        wy -= g * nx
+    cap = rule.gain * rule.speed_limit
+    scale = cap * min(1.0, dist / rule.radius_m)
+    wx, wy = wx * scale, wy * scale
+    n = math.hypot(wx, wy)
+    if n > cap:
+        wx, wy = wx * cap / n, wy * cap / n
+    return wx, wy
