@@ -65,6 +65,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--wall-budget", type=float, default=None, metavar="SECONDS",
                    help="stop the run (exit 8) after this much wall-clock time from its "
                    "start (default: scaled with duration and fleet size, README)")
+    r.add_argument("--plant", choices=["sim", "ros2"], default=None,
+                   help="what moves the robots (default: the scenario's `plant`): sim, or "
+                   "ros2 robots through ros2_bridge, realtime only (docs/ROS2.md)")
     r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="add a fault (repeatable), e.g. link_outage:edge=r1-r2,at=15,for=5 "
                    "(docs/FAULTS.md)")
@@ -132,7 +135,7 @@ def _run_config(args: argparse.Namespace) -> object:
         listen=tuple(args.listen), record=not args.no_record, progress=not args.no_progress,
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
         restart=args.restart, max_restarts=args.max_restarts,
-        figures=not args.no_figures, extra_faults=tuple(args.faults),
+        figures=not args.no_figures, extra_faults=tuple(args.faults), plant=args.plant,
         recorder_args=tuple(args.recorder_args), wall_budget_s=args.wall_budget,
     )
 

@@ -23,7 +23,14 @@ from typing import Any
 
 from analysis.figures import Trajectory
 from analysis.recording import describe, recording_status
-from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
+from analysis.report import (
+    Observations,
+    Outcome,
+    RunInfo,
+    WallTimes,
+    build_report,
+    plant_metrics,
+)
 from analysis.report_md import write_outputs
 from analysis.report_model import RebuiltReport
 from analysis.safety import SafetyMonitor, SafetySample
@@ -74,7 +81,7 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     ctl = [r for r in rec.iter_raw(rec.topics(Category.CONTROL))]
     own = [TrafficCount(direction="sent", category=Category.CONTROL, peer="all",
                         messages=len(ctl), bytes=sum(len(r.data) for r in ctl))] if ctl else []
-    plant = metrics.get("plant")
+    plant = plant_metrics(metrics)
     # the recording does not know the orchestrator's options; the plant reports its mode
     mode = str(plant.extra["mode"]) if plant is not None and "mode" in plant.extra else "unknown"
     seen = Observations(monitor=monitor, metrics=metrics, final=final, last_truth=last,

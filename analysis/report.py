@@ -36,7 +36,7 @@ from analysis.report_model import (
 from analysis.safety import SafetyMonitor, SafetySample
 from fleet.faults import AnyFault
 from fleet.scenario import Scenario
-from fleet.wire.keys import Category
+from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
 
 
@@ -342,12 +342,18 @@ def _round_or_none(x: float | None, digits: int) -> float | None:
     return round(x, digits) if x is not None else None
 
 
+def plant_metrics(metrics: Mapping[str, ProcessMetrics]) -> ProcessMetrics | None:
+    """The final metrics of the process that owned the run's clock and ground truth: the
+    plant, or the ROS 2 bridge in its place (plant = "ros2"); None if none arrived."""
+    return metrics.get("plant") or metrics.get(ROS2_BRIDGE)
+
+
 def _goal(seen: Observations, sim_t: float) -> Goal:
     """The plant's goal figures, else the final truth's flag and the monitor's last error.
 
     A plant stopped before its end (a wall-clock abort, an interrupt) reports no final
     error: the error of the last ground truth received stands in for it."""
-    plant = seen.metrics.get("plant")
+    plant = plant_metrics(seen.metrics)
     extra = (plant.extra.get("goal") if plant is not None else None) or {}
     reached = bool(seen.final.goal_reached) if seen.final is not None else False
     last = seen.last_sample
@@ -416,7 +422,7 @@ def build_report(scenario: Scenario, run: RunInfo, seen: Observations, wall: Wal
     """report.json of a run (its model_dump() is the file)."""
     sim_t = float(seen.last_truth.stamp) if seen.last_truth is not None else 0.0
     metrics = dict(seen.metrics)
-    plant = metrics.get("plant")
+    plant = plant_metrics(metrics)
     robots = [m for m in metrics.values() if m.role == "robot"]
     lat_ms = [x for m in robots for x in m.samples.get("control_latency_ms", [])]
     return Report(

@@ -127,8 +127,12 @@ class Children:
         def add(name: str, role: str, argv: list[str]) -> None:
             self._by_name[name] = Child(name, role, argv, self.logs / f"{name}.log")
 
-        add("plant", "plant", [py, "-m", "plant_sim", *common])
-        add("camera", "camera", [py, "-m", "camera_sim", *common])
+        if scenario.plant == "ros2":
+            # ROS 2 robots: one bridge process is the plant and the camera (ros2_bridge)
+            add("ros2_bridge", "plant", [py, "-m", "ros2_bridge", *common])
+        else:
+            add("plant", "plant", [py, "-m", "plant_sim", *common])
+            add("camera", "camera", [py, "-m", "camera_sim", *common])
         if recorder_args is not None:
             add("recorder", "recorder", [py, "-m", "recorder", *common, *recorder_args,
                                          "--progress", str(self.progress_path)])

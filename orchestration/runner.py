@@ -86,6 +86,8 @@ class RunConfig:
     recorder_args: tuple[str, ...] = ()
     # wall-clock budget from Control(start) [s]; None: wall_budget_s's formula (README)
     wall_budget_s: float | None = None
+    # `--plant`: overrides the scenario's `plant` ("sim" or "ros2", docs/ROS2.md)
+    plant: Literal["sim", "ros2"] | None = None
 
 
 def default_out_dir(scenario: Scenario) -> Path:
@@ -298,7 +300,16 @@ def _load(cfg: RunConfig) -> Scenario:
                                               and math.isfinite(cfg.wall_budget_s)):
         raise ConfigError(f"--wall-budget = {cfg.wall_budget_s}: must be a finite number "
                           "of seconds > 0")
-    scenario = load_scenario(cfg.scenario, cfg.overrides, cfg.extra_faults)
+    plant = (f"plant={cfg.plant}",) if cfg.plant is not None else ()
+    scenario = load_scenario(cfg.scenario, (*cfg.overrides, *plant), cfg.extra_faults)
+    if scenario.plant == "ros2":
+        # real robots follow the wall clock: no lockstep barrier, no faster time
+        if cfg.mode != "realtime":
+            raise ConfigError(f"plant = \"ros2\" with --mode {cfg.mode}: ROS 2 robots run in "
+                              "realtime mode only (use --mode realtime)")
+        if cfg.rate_factor != 1.0:
+            raise ConfigError(f"plant = \"ros2\" with --rate-factor {cfg.rate_factor}: ROS 2 "
+                              "robots need rate factor 1 (they move in wall-clock time)")
     if cfg.recorder_args:
         if not cfg.record:
             raise ConfigError("--recorder-arg given with --no-record: there is no recorder")
@@ -378,8 +389,10 @@ LOCKSTEP_S_PER_PROCESS = 0.5
 
 
 def _fleet_processes(scenario: Scenario, record: bool) -> int:
-    """The fleet's OS processes: one per robot, the plant, the camera and the recorder."""
-    return len(scenario.robot_ids()) + 2 + int(record)
+    """The fleet's OS processes: one per robot, the plant and the camera (or the ROS 2
+    bridge in their place) and the recorder."""
+    plant = 1 if scenario.plant == "ros2" else 2
+    return len(scenario.robot_ids()) + plant + int(record)
 
 
 def wall_budget_s(mode: Mode, rate_factor: float, duration_s: float, processes: int) -> float:

@@ -46,7 +46,7 @@ from fleet.runtime import (
     run_parsed,
 )
 from fleet.scenario import Scenario
-from fleet.wire.keys import Category
+from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove
 from recorder.mcap_io import RecordingWriter, sim_ns
@@ -437,7 +437,8 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
     """Subscribe, record until stop, finalise the file and publish the final metrics."""
     # Every fleet process publishes its metrics at stop; once all are recorded there is
     # nothing left to wait for.
-    expected = {"plant", "camera", *(f"robot-{r}" for r in scenario.robot_ids())}
+    plant = [ROS2_BRIDGE] if scenario.plant == "ros2" else ["plant", "camera"]
+    expected = {*plant, *(f"robot-{r}" for r in scenario.robot_ids())}
     # discard: no writer thread, nothing reaches Python, the file holds no fleet message
     writing = config.intake != "discard"
     at_stop = "unchanged"

@@ -26,6 +26,7 @@ from fleet.scenario.fail import Fail
 from fleet.scenario.fault_checks import check_faults
 from fleet.scenario.margin import ellipse_from_margin
 from fleet.scenario.placement import check_placement
+from fleet.scenario.ros2 import check_ros2
 from fleet.scenario.schema import (
     LEADER_CENTROID_MIN_M,
     Controller,
@@ -62,6 +63,7 @@ def resolve(scn: Scenario, source: str = "<scenario>") -> Scenario:
         out = scn.model_copy(update={"groups": groups})
         check_placement(out, fail)
     check_faults(out, fail)
+    check_ros2(out, fail)
     return out
 
 

@@ -30,6 +30,7 @@ from pydantic import Field, Strict, field_validator, model_validator
 
 from fleet.faults import ConfigModel, Fault  # Fault: a union discriminated on `kind`
 from fleet.geometry import ellipse_h, lookahead_point
+from fleet.scenario.ros2 import Ros2, Ros2Robot
 
 # Strict numbers: an int is a fine float, but a bool or a string is an error, never coerced.
 # Every float is finite: the rule lives in the models' base (fleet.faults.ConfigModel).
@@ -216,6 +217,8 @@ class Robot(_Model):
     start: Pose3  # wheel-centre pose [x m, y m, phi rad]
     goal: Vec2 | None = None  # explicit, or derived from the group goal (look-ahead point)
     theta_form: SFloat | None = None  # derived
+    # plant = "ros2": this robot's ROS 2 topics (None: the defaults, fleet.scenario.ros2)
+    ros2: Ros2Robot | None = None
 
 
 class Group(_Model):
@@ -285,6 +288,10 @@ class Scenario(_Model):
     obstacles: list[Obstacle] = Field(default_factory=list)
     groups: list[Group] = Field(min_length=1)
     faults: list[Fault] = Field(default_factory=list)
+    # what moves the robots: "sim" (plant_sim and camera_sim) or "ros2" (real or simulated
+    # ROS 2 robots through ros2_bridge, docs/ROS2.md; realtime mode only)
+    plant: Literal["sim", "ros2"] = "sim"
+    ros2: Ros2 = Ros2()
 
     def robot_ids(self) -> list[str]:
         """All robot ids in scenario order (groups in order, robots in order)."""

@@ -24,6 +24,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
+from fleet.wire.keys import ROS2_BRIDGE
 from fleet.wire.messages import (
     AllPairsState,
     Command,
@@ -333,7 +334,7 @@ def truth_values(b: Bounds, m: Truth) -> str | None:
 # -- one check per subscription of the fleet's processes -----------------------------------
 def pose_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[Pose]:
     """A robot's own camera pose: the robot's time source."""
-    return WireCheck(senders=("camera",), robot=robot, clock=clock,
+    return WireCheck(senders=("camera", ROS2_BRIDGE), robot=robot, clock=clock,
                      values=lambda m: pose_values(b, m), tick=clock.source)
 
 
@@ -414,7 +415,8 @@ def truth_max_bytes(b: Bounds) -> int:
 
 def truth_check(b: Bounds, clock: TickClock) -> WireCheck[Truth]:
     """Ground truth (camera, orchestrator): the receiver's time source."""
-    return WireCheck(senders=("plant",), clock=clock, values=lambda m: truth_values(b, m),
+    return WireCheck(senders=("plant", ROS2_BRIDGE), clock=clock,
+                     values=lambda m: truth_values(b, m),
                      tick=clock.source, max_bytes=truth_max_bytes(b))
 
 

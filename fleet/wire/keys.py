@@ -96,6 +96,9 @@ def qos(category: Category) -> QoS:
 
 # The orchestrator's process name (its metrics sender and liveliness token).
 ORCHESTRATOR = "orchestrator"
+# The process that replaces the plant and the camera when the robots are ROS 2 robots
+# (scenario plant = "ros2", ros2_bridge): it publishes the ground truth and the poses.
+ROS2_BRIDGE = "ros2_bridge"
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("fleet", "agents", "leader", "camera_sim", "plant_sim", "recorder", "analysis",
-            "orchestration")
+            "orchestration", "ros2_bridge", "ros2_sim")
 # Pure mathematics: numpy in, results out. No transport, no pydantic scenario, no CLI error
 # tree (a maths error is mapped to an exit code only at the command line).
 MATHS = ("fleet.geometry", "agents.cbf", "agents.control", "agents.consensus",

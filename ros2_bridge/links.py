@@ -1,0 +1,156 @@
+"""One robot's link to ROS 2 through zenoh-bridge-ros2dds: its command out (Twist or
+TwistStamped CDR on the bridge's key), its newest measured pose in (PoseStamped or Odometry
+CDR), the watchdog state and the counts the bridge reports.
+
+Every method that touches a link's state holds the link's lock: commands arrive in one
+Zenoh callback thread, poses in another, and the watchdog and the stop run in the main
+thread; a zero command must never be overtaken by a late forwarded one (`halt`)."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from fleet.scenario import Scenario
+from fleet.scenario.ros2 import Ros2Robot, robot_keys
+from fleet.wire.keys import Category, qos
+from ros2_bridge.cdr import CdrError, RosPose, decode_pose, encode_command
+
+
+def clip(value: float, limit: float) -> float:
+    """value limited to [-limit, limit]; 0 for a non-finite value (never moves a robot)."""
+    if not math.isfinite(value):
+        return 0.0
+    return max(-limit, min(limit, value))
+
+
+@dataclass
+class LinkStats:
+    """What went over one robot's link (counts)."""
+
+    commands: int = 0  # forwarded fleet commands
+    zeros: int = 0  # zero commands sent by the watchdog, the end of the run or the stop
+    saturated: int = 0  # forwarded commands clipped to the robot's limits
+    timeouts: int = 0  # transitions into "commands stale" (watchdog)
+    poses: int = 0  # poses decoded
+    bad_poses: int = 0  # payloads that were not the expected CDR
+    cmd_bytes: int = 0
+    pose_bytes: int = 0
+
+
+@dataclass
+class RobotLink:
+    """Robot `rid` of group `gid`: ROS 2 keys and types, the newest pose and the command
+    state. Times are monotonic wall-clock seconds."""
+
+    rid: str
+    gid: str
+    cmd_key: str
+    pose_key: str
+    cfg: Ros2Robot
+    v_max: float
+    omega_max: float
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    publisher: Any = None  # zenoh.Publisher on cmd_key, set by `open`
+    pose: RosPose | None = None
+    pose_wall: float = 0.0
+    last_cmd_wall: float | None = None
+    sent: tuple[float, float] = (0.0, 0.0)  # the last (v m/s, omega rad/s) sent
+    stale: bool = False
+    halted: bool = False
+    stats: LinkStats = field(default_factory=LinkStats)
+
+    def open(self, session: Any) -> None:
+        """Declare the command publisher (the fleet's command QoS: BLOCK, real-time)."""
+        q = qos(Category.COMMAND)
+        self.publisher = session.declare_publisher(
+            self.cmd_key, priority=q.priority, congestion_control=q.congestion_control,
+            express=q.express)
+
+    def _put(self, v: float, omega: float) -> int:
+        """Encode and send (v, omega); called with the lock held. Returns the bytes sent."""
+        payload = encode_command(self.cfg.cmd_type, v, omega, time.time_ns(),
+                                 self.cfg.cmd_frame_id)
+        if self.publisher is not None:
+            self.publisher.put(payload)
+        self.sent = (v, omega)
+        self.stats.cmd_bytes += len(payload)
+        return len(payload)
+
+    def forward(self, v: float, omega: float) -> int:
+        """Send a fleet command, clipped to the limits; nothing once halted. Returns the
+        bytes sent (0: none)."""
+        with self.lock:
+            if self.halted:
+                return 0
+            cv, cw = clip(v, self.v_max), clip(omega, self.omega_max)
+            if (cv, cw) != (v, omega):
+                self.stats.saturated += 1
+            n = self._put(cv, cw)
+            self.stats.commands += 1
+            self.last_cmd_wall = time.monotonic()
+            self.stale = False
+            return n
+
+    def halt(self) -> int:
+        """Send a zero command and forward nothing after it (end of the run, stop).
+        Returns the bytes sent."""
+        with self.lock:
+            self.halted = True
+            self.stats.zeros += 1
+            return self._put(0.0, 0.0)
+
+    def resume(self) -> None:
+        """Forward commands again (after the zero a bridge sends as it comes up)."""
+        with self.lock:
+            self.halted = False
+
+    def watchdog(self, now: float, since: float, timeout_s: float) -> int | None:
+        """At monotonic time `now`: if the last command (or, before any, `since`) is at
+        least `timeout_s` old, send zero (again on every call: a lost zero must not leave
+        the robot moving). Returns None when fresh, else the bytes sent (stale)."""
+        with self.lock:
+            last = self.last_cmd_wall if self.last_cmd_wall is not None else since
+            if now - last < timeout_s:
+                return None
+            if not self.stale:
+                self.stats.timeouts += 1
+                self.stale = True
+            if self.halted:
+                return 0
+            self.stats.zeros += 1
+            return self._put(0.0, 0.0)
+
+    def on_pose_payload(self, payload: bytes) -> str | None:
+        """Decode a pose payload and keep it as the newest; the reason on bad input."""
+        try:
+            pose = decode_pose(self.cfg.pose_type, payload)
+        except CdrError as exc:
+            with self.lock:
+                self.stats.bad_poses += 1
+            return str(exc)
+        with self.lock:
+            self.pose = pose
+            self.pose_wall = time.monotonic()
+            self.stats.poses += 1
+            self.stats.pose_bytes += len(payload)
+        return None
+
+    def newest(self) -> tuple[RosPose | None, float]:
+        with self.lock:
+            return self.pose, self.pose_wall
+
+
+def links_of(scenario: Scenario) -> list[RobotLink]:
+    """Every robot's link, in scenario order."""
+    out = []
+    rm = scenario.robot
+    for g in scenario.groups:
+        for r in g.robots:
+            cmd_key, pose_key = robot_keys(r.id, r.ros2)
+            out.append(RobotLink(r.id, g.id, cmd_key, pose_key, r.ros2 or Ros2Robot(),
+                                 rm.v_max, rm.omega_max))
+    return out
