@@ -36,7 +36,8 @@ from typing import Any, NamedTuple
 
 ArrayLike = Any  # a (2,) sequence or numpy array of floats
 
-__all__ = ["Blocker", "CirculationRule", "circle_blocker", "circulation", "ellipse_blocker"]
+__all__ = ["Blocker", "CirculationRule", "circle_blocker", "circulation", "ellipse_blocker",
+           "project_out"]
 
 
 class Blocker(NamedTuple):
@@ -128,3 +129,22 @@ def circulation(rule: CirculationRule, centroid: ArrayLike, goal: ArrayLike,
     if n > cap:
         wx, wy = wx * cap / n, wy * cap / n
     return wx, wy
+
+
+def project_out(rule: CirculationRule, u: tuple[float, float],
+                blockers: Sequence[Blocker]) -> tuple[float, float]:
+    """u (2,) [m/s] without (a share of) its component into each object: the share is
+    clip(1 - s / range, 0, 1), all of it once the grown object reaches the centroid.
+
+    Every member projects its own nominal input along the same group normals, so a group
+    whose disc touches an obstacle slides along it as one body instead of pulling its
+    free members round the obstacle's end while the blocked ones stay behind (the
+    formation then straddles the obstacle and cannot leave)."""
+    ux, uy = float(u[0]), float(u[1])
+    for s, nx, ny in blockers:
+        into = ux * nx + uy * ny
+        share = min(1.0, 1.0 - s / rule.range_m)
+        if into < 0.0 and share > 0.0:
+            ux -= share * into * nx
+            uy -= share * into * ny
+    return ux, uy

@@ -63,6 +63,16 @@ def _circulation(sc: Scenario, shape: FloatArray) -> CirculationRule:
                                    ctl.circulation_range_m, radius)
 
 
+def _own_circulation(sc: Scenario) -> CirculationRule | None:
+    """A robot's own circulation about the static obstacles (None: off): half the group's
+    range, faded within one body radius of its goal."""
+    ctl = sc.controller
+    if not ctl.own_circulation:
+        return None
+    return CirculationRule.checked(ctl.circulation_gain, ctl.speed_limit,
+                                   0.5 * ctl.circulation_range_m, sc.robot.radius_m)
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Static view of robot `id` in scenario `sc`.
@@ -108,6 +118,7 @@ class RobotParams:
     ellipse_margin_m: float
     cbf: CbfParams
     circulation: CirculationRule | None
+    own_circulation: CirculationRule | None
     goal_centroid: FloatArray
     shared_rows: bool
 
@@ -181,6 +192,7 @@ class RobotParams:
             ellipse_margin_m=est + (speed / hz if est > 0.0 else 0.0),
             cbf=cbf,
             circulation=circ,
+            own_circulation=_own_circulation(scenario) if circ is not None else None,
             goal_centroid=_frozen(goals.mean(axis=0)),
             shared_rows=ctl.formation_rows == "shared",
         )

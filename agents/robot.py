@@ -20,7 +20,13 @@ from numpy.typing import NDArray
 
 from agents.cbf import CbfScene, QPWorkspace, build_rows
 from agents.cbf.qp import nominal, solve_from
-from agents.circulation import Blocker, circle_blocker, circulation, ellipse_blocker
+from agents.circulation import (
+    Blocker,
+    circle_blocker,
+    circulation,
+    ellipse_blocker,
+    project_out,
+)
 from agents.consensus_state import ConsensusState, dissemination_references
 from agents.control import (
     nominal_input,
@@ -147,25 +153,53 @@ class TickPlan:
     w: tuple[float, float] = (0.0, 0.0)
 
 
+def static_blockers(params: RobotParams, c: FloatArray) -> list[Blocker]:
+    """The static obstacles seen from the group's centroid c (2,) [m], grown by the group
+    radius."""
+    rule = params.circulation
+    grow = rule.radius_m if rule is not None else 0.0
+    cx, cy = float(c[0]), float(c[1])
+    out = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], grow) for o in params.obstacles]
+    out += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], grow)
+            for e in params.obstacle_ellipses]
+    return out
+
+
 def blockers(params: RobotParams, inputs: TickInputs, c: FloatArray) -> list[Blocker]:
     """What may block the group, seen from its centroid c (2,) [m]: the static obstacles and
     the other groups' ellipses (as the filter sees them), each grown by the group radius."""
     rule = params.circulation
     grow = rule.radius_m if rule is not None else 0.0
     cx, cy = float(c[0]), float(c[1])
-    out = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], grow) for o in params.obstacles]
-    out += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], grow)
-            for e in (*params.obstacle_ellipses, *inputs.ellipses)]
+    return static_blockers(params, c) + [
+        ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], grow)
+        for e in inputs.ellipses]
+
+
+def own_blockers(params: RobotParams, p: FloatArray) -> list[Blocker]:
+    """The static obstacles seen from the robot's own point p (2,) [m], not grown."""
+    px, py = float(p[0]), float(p[1])
+    out = [circle_blocker(px, py, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
+    out += [ellipse_blocker(px, py, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
+            for e in params.obstacle_ellipses]
     return out
 
 
 def group_velocity(params: RobotParams, inputs: TickInputs) -> tuple[float, float]:
-    """The group's circulation w [m/s] (agents/circulation.py), (0, 0) when it is off."""
+    """The circulation w [m/s] (agents/circulation.py) added to the nominal input: the
+    group's (from its centroid, every object grown by the group radius) plus, with
+    `own_circulation`, the robot's own about the static obstacles (a member hooked on an
+    obstacle's end that the centroid has already passed); (0, 0) when it is off."""
     rule = params.circulation
     if rule is None or inputs.centroid is None:
         return 0.0, 0.0
-    return circulation(rule, inputs.centroid, params.goal_centroid,
-                       blockers(params, inputs, inputs.centroid))
+    wx, wy = circulation(rule, inputs.centroid, params.goal_centroid,
+                         blockers(params, inputs, inputs.centroid))
+    own = params.own_circulation
+    if own is not None and (params.obstacles or params.obstacle_ellipses):
+        ox, oy = circulation(own, inputs.point, params.goal, own_blockers(params, inputs.point))
+        wx, wy = wx + ox, wy + oy
+    return wx, wy
 
 
 def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
@@ -177,6 +211,12 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
     ctl = sc.controller
     p = inputs.point
     u_nom = nominal_input(p, params.goal, ctl.kp, ctl.speed_limit)
+    if params.circulation is not None and inputs.centroid is not None:
+        # the group's disc slides along the static obstacles it touches (all members
+        # project along the same normals), then the circulation is added
+        ux, uy = project_out(params.circulation, (u_nom[0], u_nom[1]),
+                             static_blockers(params, inputs.centroid))
+        u_nom = np.array([ux, uy])
     w = group_velocity(params, inputs)
     if w != (0.0, 0.0):
         u_nom = u_nom + np.array(w)

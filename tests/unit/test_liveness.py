@@ -123,3 +123,14 @@ def test_paper_profile_fills_only_what_the_file_leaves_open() -> None:
     assert Controller(profile="paper", circulation=True).circulation
     project = Controller()
     assert project.circulation and project.estimate_sigmas == 3.0
+
+
+def test_project_out_removes_the_component_into_a_touching_obstacle() -> None:
+    from agents.circulation import project_out
+
+    touching = [Blocker(0.0, -1.0, 0.0)]  # normal -x: the obstacle is on +x, in contact
+    assert project_out(RULE, (0.1, 0.05), touching) == pytest.approx((0.0, 0.05))
+    # half-way into the range: half of it; moving away: unchanged
+    half = [Blocker(0.25, -1.0, 0.0)]
+    assert project_out(RULE, (0.1, 0.0), half) == pytest.approx((0.05, 0.0))
+    assert project_out(RULE, (-0.1, 0.0), touching) == (-0.1, 0.0)
