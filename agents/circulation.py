@@ -10,9 +10,11 @@ changes only the nominal input and never the certificate.
 
 The rule (a clockwise vortex around what is in the way, after the "right-hand rule"
 perturbations of Wang, Ames and Egerstedt 2017 and the circulation fields discussed by
-Grover et al. 2020 for deadlocks of CBF-QPs): for every obstacle, field wall and other
-group's ellipse, grown by the group's radius, let s be the clearance of the group centroid c
-[m], n the outward unit normal at c and e the unit direction from c to the group's goal.
+Grover et al. 2020 for deadlocks of CBF-QPs): for every obstacle and other group's ellipse
+let n be the outward unit normal at the group centroid c, s the clearance [m] of the group
+(c's distance to the object less how far the group reaches towards it: `GroupShape.reach`,
+the support function of the rotated start shape, plus the body) and e the unit direction
+from c to the group's goal.
 The object blocks with weight g = max(0, -n . e) (it lies ahead) * clip(1 - s / range, 0, 1)
 (it is near). The circulation is
 
@@ -34,10 +36,10 @@ import math
 from collections.abc import Sequence
 from typing import Any, NamedTuple
 
-ArrayLike = Any  # a (2,) sequence or numpy array of floats
+ArrayLike = Any  # a (2,) sequence or numpy array of floats [m]
 
-__all__ = ["Blocker", "CirculationRule", "circle_blocker", "circulation", "ellipse_blocker",
-           "project_out"]
+__all__ = ["Blocker", "CirculationRule", "GroupShape", "circle_blocker", "circulation",
+           "ellipse_blocker", "project_out"]
 
 
 class Blocker(NamedTuple):
@@ -51,8 +53,8 @@ class Blocker(NamedTuple):
 
 class CirculationRule(NamedTuple):
     """gain: |w| <= gain * speed_limit; speed_limit [m/s] (> 0); range_m: clearance [m]
-    (> 0) below which an object starts to count; radius_m: the group's radius [m] (> 0),
-    by which every object is grown."""
+    (> 0) below which an object starts to count; radius_m: the group's radius [m] (> 0):
+    the circulation fades out within it of the goal."""
 
     gain: float
     speed_limit: float
@@ -70,6 +72,38 @@ class CirculationRule(NamedTuple):
             if not 0.0 < f < math.inf:
                 raise ValueError(f"circulation {name} must be a finite number > 0, got {v!r}")
         return cls(float(gain), float(speed_limit), float(range_m), float(radius_m))
+
+
+class GroupShape(NamedTuple):
+    """The group as the circulation sees it: offsets (n_k, 2) [m] of the start shape's
+    points from its centroid (start orientation), this robot's index in it, and the body
+    radius [m] every point is grown by."""
+
+    offsets: tuple[tuple[float, float], ...]
+    me: int
+    body_m: float
+
+    def orientation(self, point: ArrayLike, centroid: ArrayLike) -> float:
+        """The formation's rotation from its start shape [rad], as this robot sees it: the
+        angle of (point - centroid) minus that of its start offset (0 when the robot sits
+        within 5 cm of the centroid, where the angle says nothing)."""
+        ox, oy = self.offsets[self.me]
+        dx, dy = float(point[0]) - float(centroid[0]), float(point[1]) - float(centroid[1])
+        if math.hypot(ox, oy) < 0.05 or math.hypot(dx, dy) < 0.05:
+            return 0.0
+        return math.atan2(dy, dx) - math.atan2(oy, ox)
+
+    def reach(self, theta: float, nx: float, ny: float) -> float:
+        """How far [m] the group rotated by theta [rad] reaches from its centroid towards
+        -n (n: unit normal pointing from the object to the centroid): its support function
+        in that direction plus the body radius."""
+        co, si = math.cos(theta), math.sin(theta)
+        best = 0.0
+        for ox, oy in self.offsets:
+            r = -((co * ox - si * oy) * nx + (si * ox + co * oy) * ny)
+            if r > best:
+                best = r
+        return best + self.body_m
 
 
 def circle_blocker(cx: float, cy: float, ox: float, oy: float, radius: float,

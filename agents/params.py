@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.cbf import CbfParams
-from agents.circulation import CirculationRule
+from agents.circulation import CirculationRule, GroupShape
 from agents.consensus import metropolis_weights
 from agents.control import DeadlockRule
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
@@ -119,6 +119,7 @@ class RobotParams:
     cbf: CbfParams
     circulation: CirculationRule | None
     own_circulation: CirculationRule | None
+    group_shape: GroupShape
     goal_centroid: FloatArray
     shared_rows: bool
 
@@ -193,6 +194,9 @@ class RobotParams:
             cbf=cbf,
             circulation=circ,
             own_circulation=_own_circulation(scenario) if circ is not None else None,
+            group_shape=GroupShape(
+                tuple((float(x), float(y)) for x, y in shape - shape.mean(axis=0)),
+                [r.id for r in group.robots].index(robot_id), rm.radius_m),
             goal_centroid=_frozen(goals.mean(axis=0)),
             shared_rows=ctl.formation_rows == "shared",
         )

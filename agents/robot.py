@@ -153,27 +153,31 @@ class TickPlan:
     w: tuple[float, float] = (0.0, 0.0)
 
 
-def static_blockers(params: RobotParams, c: FloatArray) -> list[Blocker]:
-    """The static obstacles seen from the group's centroid c (2,) [m], grown by the group
-    radius."""
-    rule = params.circulation
-    grow = rule.radius_m if rule is not None else 0.0
+def _reached(raw: list[Blocker], params: RobotParams, inputs: TickInputs,
+             c: FloatArray) -> list[Blocker]:
+    """Objects seen from the centroid c (2,) [m], their clearance reduced by how far the
+    group reaches towards each (its rotated start shape's support, plus the body)."""
+    shape = params.group_shape
+    theta = shape.orientation(inputs.point, c)
+    return [Blocker(b.clearance - shape.reach(theta, b.nx, b.ny), b.nx, b.ny) for b in raw]
+
+
+def static_blockers(params: RobotParams, inputs: TickInputs, c: FloatArray) -> list[Blocker]:
+    """The static obstacles as they block the group at centroid c (2,) [m]."""
     cx, cy = float(c[0]), float(c[1])
-    out = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], grow) for o in params.obstacles]
-    out += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], grow)
+    raw = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
+    raw += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
             for e in params.obstacle_ellipses]
-    return out
+    return _reached(raw, params, inputs, c)
 
 
 def blockers(params: RobotParams, inputs: TickInputs, c: FloatArray) -> list[Blocker]:
-    """What may block the group, seen from its centroid c (2,) [m]: the static obstacles and
-    the other groups' ellipses (as the filter sees them), each grown by the group radius."""
-    rule = params.circulation
-    grow = rule.radius_m if rule is not None else 0.0
+    """What may block the group at centroid c (2,) [m]: the static obstacles and the other
+    groups' ellipses (as the filter sees them)."""
     cx, cy = float(c[0]), float(c[1])
-    return static_blockers(params, c) + [
-        ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], grow)
-        for e in inputs.ellipses]
+    raw = [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
+           for e in inputs.ellipses]
+    return static_blockers(params, inputs, c) + _reached(raw, params, inputs, c)
 
 
 def own_blockers(params: RobotParams, p: FloatArray) -> list[Blocker]:
@@ -215,7 +219,7 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
         # the group's disc slides along the static obstacles it touches (all members
         # project along the same normals), then the circulation is added
         ux, uy = project_out(params.circulation, (u_nom[0], u_nom[1]),
-                             static_blockers(params, inputs.centroid))
+                             static_blockers(params, inputs, inputs.centroid))
         u_nom = np.array([ux, uy])
     w = group_velocity(params, inputs)
     if w != (0.0, 0.0):

@@ -134,3 +134,16 @@ def test_project_out_removes_the_component_into_a_touching_obstacle() -> None:
     half = [Blocker(0.25, -1.0, 0.0)]
     assert project_out(RULE, (0.1, 0.0), half) == pytest.approx((0.05, 0.0))
     assert project_out(RULE, (-0.1, 0.0), touching) == (-0.1, 0.0)
+
+
+def test_group_reach_is_the_rotated_support_plus_the_body() -> None:
+    from agents.circulation import GroupShape
+
+    # a 1.0 x 0.4 m rectangle along x; this robot is the corner (+0.5, +0.2)
+    shape = GroupShape(((0.5, 0.2), (0.5, -0.2), (-0.5, -0.2), (-0.5, 0.2)), 0, 0.1)
+    # an object on +x (normal -x): the group reaches 0.5 m towards it, plus the body
+    assert shape.reach(0.0, -1.0, 0.0) == pytest.approx(0.6)
+    assert shape.reach(0.0, 0.0, -1.0) == pytest.approx(0.3)  # object on +y: half-width
+    assert shape.reach(math.pi / 2, -1.0, 0.0) == pytest.approx(0.3)  # turned by 90 deg
+    # the robot sees the rotation from its own offset
+    assert shape.orientation((-0.2, 0.5), (0.0, 0.0)) == pytest.approx(math.pi / 2)
