@@ -136,6 +136,43 @@ def group_motion(sc: Scenario, t: FloatArray, poses: FloatArray,
     return out
 
 
+# A triangle counts as folded when its signed area [m^2] has the opposite sign of the start
+# shape's and is larger than this (noise around a flat triangle is not a fold).
+FOLD_AREA_M2 = 1e-3
+
+
+def _triangles(g: Any) -> list[tuple[str, str, str]]:
+    """Every triangle (a, b, c) of the group's graph, ids in scenario order."""
+    ids = [r.id for r in g.robots]
+    edges = {frozenset(e) for e in g.edges}
+    return [(a, b, c) for i, a in enumerate(ids) for j, b in enumerate(ids[i + 1:], i + 1)
+            for c in ids[j + 1:]
+            if {frozenset((a, b)), frozenset((b, c)), frozenset((a, c))} <= edges]
+
+
+def formation_folds(sc: Scenario, t: FloatArray, poses: FloatArray) -> list[dict[str, Any]]:
+    """Fold episodes on ground truth: a triangle of a group's graph whose signed area flips
+    sign against its start shape (by more than FOLD_AREA_M2), i.e. the formation became its
+    own mirror image there, which distance rows alone cannot see. One entry per triangle
+    that folded: {group, triangle, start_s, end_s}. t (T,), poses (T, N, 3)."""
+    if t.size == 0:
+        return []
+    col = {rid: i for i, rid in enumerate(sc.robot_ids())}
+    pts = lookahead_points(poses, sc.robot.lookahead_m)  # (T, N, 2)
+    out: list[dict[str, Any]] = []
+    for g in sc.groups:
+        for tri in _triangles(g):
+            a, b, c = (pts[:, col[r], :] for r in tri)
+            area = 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1])
+                          - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+            flipped = np.flatnonzero(np.sign(area[0]) * area < -FOLD_AREA_M2)
+            if flipped.size:
+                out.append({"group": g.id, "triangle": list(tri),
+                            "start_s": round(float(t[flipped[0]]), 3),
+                            "end_s": round(float(t[flipped[-1]]), 3)})
+    return out
+
+
 def boundary_margin(sc: Scenario, poses: FloatArray) -> float | None:
     """Smallest distance [m] of any look-ahead point to the field edge over the run
     (negative = outside); None without samples or without a boundary CBF."""
@@ -148,10 +185,12 @@ def boundary_margin(sc: Scenario, poses: FloatArray) -> float | None:
 
 
 def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]],
-                  boundary_m: float | None) -> dict[str, Any]:
+                  boundary_m: float | None,
+                  folds: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     """One run's entry in suite.json. success = every goal reached, no ground-truth
     violation and no process failure. band_error_m = max |d - a| over edges and time minus
-    the smallest epsilon (> 0: the band was broken on ground truth)."""
+    the smallest epsilon (> 0: the band was broken on ground truth); folds: the
+    `formation_folds` of the run (reported next to success, not part of it)."""
     s, q = report.safety, report.qp
     eps = min(g.epsilon for g in sc.groups)
     err = s.formation_max_abs_error_m
@@ -171,6 +210,7 @@ def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]
         "qp": {"solves": q.solves, "relaxed": q.relaxed, "stopped": q.stopped,
                "deadlock_nudges": q.deadlock_nudges, "max_slack": q.max_slack},
         "deadlocks": deadlocks,
+        "folds": folds or [],
         "failure": report.failure,
     }
 
@@ -207,6 +247,7 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "deadlocks": len(dl),
         "deadlocks_resolved": sum(1 for e in dl if e["ended"] == "resolved"),
         "deadlocks_stuck": sum(1 for e in dl if e["ended"] != "resolved"),
+        "folded_runs": sum(1 for r in ok if r.get("folds")),
         "errors": [r["error"] for r in runs if "error" in r],
     }
 
@@ -229,6 +270,8 @@ def _verdict(row: dict[str, Any]) -> str:
             bad.append(f"{fam} violated")
     if row["band_broken_runs"]:
         bad.append("band broken")
+    if row.get("folded_runs"):
+        bad.append("folded")
     if row["goal_reached"] < row["runs"]:
         bad.append("stall" if row["deadlocks_stuck"] else "no goal")
     return ", ".join(bad) if bad else "ok"
@@ -239,8 +282,8 @@ def table(result: dict[str, Any]) -> list[str]:
     lines = [
         "| scenario | rule | success | time to goal [s] | min h formation | min h obstacle "
         "| min h group | min boundary [m] | band error [m] | relaxed | stopped | deadlocks "
-        "(resolved / stuck) | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "(resolved / stuck) | folded | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         h = r["min_h"]
@@ -249,7 +292,7 @@ def table(result: dict[str, Any]) -> list[str]:
             f"{_f(r['time_to_goal_s'], '.1f')} | {_f(h['formation'])} | {_f(h['obstacle'])} | "
             f"{_f(h['group'])} | {_f(h['boundary'])} | {_f(r['band_error_m'], '+.3f')} | "
             f"{r['relaxed']} | {r['stopped']} | {r['deadlocks']} ({r['deadlocks_resolved']} / "
-            f"{r['deadlocks_stuck']}) | {_verdict(r)} |")
+            f"{r['deadlocks_stuck']}) | {r.get('folded_runs', 0)} | {_verdict(r)} |")
     return lines
 
 
@@ -292,7 +335,9 @@ def markdown(result: dict[str, Any], figures: list[str]) -> str:
               "error = worst max |d - a| - epsilon [m] (> 0: the band was broken); relaxed / "
               "stopped = QPs summed over robots and seeds; deadlocks = episodes of a group "
               "still (< 5 mm/s over 1 s) for >= 5 s away from its goal, found on ground "
-              "truth, resolved (it moved again) or stuck at the end of the run.", "",
+              "truth, resolved (it moved again) or stuck at the end of the run; folded = "
+              "seeds in which a triangle of a group's graph became its mirror image on "
+              "ground truth (signed area flipped by more than 1e-3 m²).", "",
               "## Scenarios", ""]
     for s in result["scenarios"]:
         lines.append(f"- **{s['name']}** ({s['groups']} group(s), {s['robots']} robots, "

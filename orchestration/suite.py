@@ -28,6 +28,7 @@ from analysis.report_model import Report
 from analysis.suite_report import (
     aggregate,
     boundary_margin,
+    formation_folds,
     group_motion,
     summarise_run,
     truth_from_recording,
@@ -142,7 +143,8 @@ def _entry(job: Job, sc: Scenario, code: int) -> dict[str, Any]:
         return {**base, "error": f"ground truth not readable: {exc}"}
     # the scenario as this run saw it (the rule and seed do not change the geometry)
     motion = group_motion(sc, t, poses)
-    return {**base, **summarise_run(sc, report, motion, boundary_margin(sc, poses))}
+    return {**base, **summarise_run(sc, report, motion, boundary_margin(sc, poses),
+                                    formation_folds(sc, t, poses))}
 
 
 def _progress(k: int, total: int, e: dict[str, Any], t0: float) -> None:

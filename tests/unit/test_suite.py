@@ -212,3 +212,25 @@ def test_suite_scenario_validates_and_says_what_it_tests(path: Path) -> None:
     w = np.array([r.start[:2] for g in s.groups for r in g.robots])
     d = np.linalg.norm(w[:, None] - w[None], axis=2) + np.eye(len(w)) * 1e9
     assert d.min() > 2 * s.robot.radius_m
+
+
+def test_formation_folds_finds_a_reflected_triangle() -> None:
+    from analysis.suite_report import formation_folds
+    from fleet.scenario import Scenario
+
+    sc = Scenario.model_validate({
+        "name": "tri", "duration_s": 10.0,
+        "groups": [{"id": "g", "robots": [
+            {"id": "a", "start": [0.0, 0.0, 0.0]}, {"id": "b", "start": [1.0, 0.0, 0.0]},
+            {"id": "c", "start": [0.5, 0.8, 0.0]}], "edges": "complete",
+            "goal": {"centre": [0.5, 0.3]}}]})
+    from fleet.scenario.resolve import resolve
+    sc = resolve(sc)
+    t = np.array([0.0, 1.0, 2.0])
+    start = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 0.8, 0.0]])
+    mirror = start * np.array([1.0, -1.0, 1.0])  # c below the a-b line: reflected
+    poses = np.stack([start, start, mirror])
+    folds = formation_folds(sc, t, poses)
+    assert folds == [{"group": "g", "triangle": ["a", "b", "c"], "start_s": 2.0,
+                      "end_s": 2.0}]
+    assert formation_folds(sc, t, np.stack([start, start, start])) == []
