@@ -38,6 +38,9 @@ from typing import Any, NamedTuple
 
 ArrayLike = Any  # a (2,) sequence or numpy array of floats [m]
 
+# project_out acts within this share of the circulation range of contact
+CONTACT_SHARE = 0.2
+
 __all__ = ["Blocker", "CirculationRule", "GroupShape", "circle_blocker", "circulation",
            "ellipse_blocker", "project_out"]
 
@@ -167,8 +170,11 @@ def circulation(rule: CirculationRule, centroid: ArrayLike, goal: ArrayLike,
 
 def project_out(rule: CirculationRule, u: tuple[float, float],
                 blockers: Sequence[Blocker]) -> tuple[float, float]:
-    """u (2,) [m/s] without (a share of) its component into each object: the share is
-    clip(1 - s / range, 0, 1), all of it once the grown object reaches the centroid.
+    """u (2,) [m/s] without (a share of) its component into each object the group
+    touches: the share is clip(1 - s / contact, 0, 1) with contact = range / 5, all of it
+    once the group's reach meets the object (s <= 0). Only near contact: further out the
+    group may well fit between two objects, and removing the components into both would
+    stop it in front of the gap (paper_s1, measured).
 
     Every member projects its own nominal input along the same group normals, so a group
     whose disc touches an obstacle slides along it as one body instead of pulling its
@@ -177,7 +183,7 @@ def project_out(rule: CirculationRule, u: tuple[float, float],
     ux, uy = float(u[0]), float(u[1])
     for s, nx, ny in blockers:
         into = ux * nx + uy * ny
-        share = min(1.0, 1.0 - s / rule.range_m)
+        share = min(1.0, 1.0 - s / (CONTACT_SHARE * rule.range_m))
         if into < 0.0 and share > 0.0:
             ux -= share * into * nx
             uy -= share * into * ny

@@ -130,8 +130,10 @@ def test_project_out_removes_the_component_into_a_touching_obstacle() -> None:
 
     touching = [Blocker(0.0, -1.0, 0.0)]  # normal -x: the obstacle is on +x, in contact
     assert project_out(RULE, (0.1, 0.05), touching) == pytest.approx((0.0, 0.05))
-    # half-way into the range: half of it; moving away: unchanged
-    half = [Blocker(0.25, -1.0, 0.0)]
+    # half-way into the contact range (range / 5 = 0.1 m): half of it; moving away and
+    # beyond contact: unchanged
+    half = [Blocker(0.05, -1.0, 0.0)]
+    assert project_out(RULE, (0.1, 0.0), [Blocker(0.2, -1.0, 0.0)]) == (0.1, 0.0)
     assert project_out(RULE, (0.1, 0.0), half) == pytest.approx((0.05, 0.0))
     assert project_out(RULE, (-0.1, 0.0), touching) == (-0.1, 0.0)
 
