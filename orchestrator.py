@@ -65,6 +65,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--wall-budget", type=float, default=None, metavar="SECONDS",
                    help="stop the run (exit 8) after this much wall-clock time from its "
                    "start (default: scaled with duration and fleet size, README)")
+    r.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None,
+                   metavar="HOST:PORT", help="stream the run to Foxglove over its WebSocket "
+                   "protocol (default 127.0.0.1:8765; README 'Live view')")
     r.add_argument("--plant", choices=["sim", "ros2"], default=None,
                    help="what moves the robots (default: the scenario's `plant`): sim, or "
                    "ros2 robots through ros2_bridge, realtime only (docs/ROS2.md)")
@@ -136,6 +139,7 @@ def _run_config(args: argparse.Namespace) -> object:
         lockstep_timeout_s=args.lockstep_timeout, run_id=args.run_id,
         restart=args.restart, max_restarts=args.max_restarts,
         figures=not args.no_figures, extra_faults=tuple(args.faults), plant=args.plant,
+        live=args.live,
         recorder_args=tuple(args.recorder_args), wall_budget_s=args.wall_budget,
     )
 

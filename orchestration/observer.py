@@ -149,6 +149,13 @@ class Observer:
         node.declare_alive()
         return endpoints
 
+    def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """One more plain subscription on the orchestrator's session, after `open` (the
+        live view's telemetry); undeclared by `close`."""
+        if self._node is None:
+            raise RuntimeError("Observer.subscribe_raw before open")
+        self._node.subscribe_raw(key, callback)
+
     def open_fault_clock(self, endpoints: ZenohEndpoints,
                          on_stamp: Callable[[float], None]) -> None:
         self.fault_clock = FaultClock(on_stamp)

@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from analysis.figures import Trajectory
 from analysis.recording import check_recording, describe
@@ -52,6 +52,9 @@ from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
 from orchestration.supervisor import RestartMode, RestartPolicy, Supervisor
+
+if TYPE_CHECKING:  # foxglove-sdk is imported only by runs with --live
+    from orchestration.live import LiveView
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +91,8 @@ class RunConfig:
     wall_budget_s: float | None = None
     # `--plant`: overrides the scenario's `plant` ("sim" or "ros2", docs/ROS2.md)
     plant: Literal["sim", "ros2"] | None = None
+    # `--live HOST:PORT`: stream the run to Foxglove (orchestration.live); None: no server
+    live: str | None = None
 
 
 def default_out_dir(scenario: Scenario) -> Path:
@@ -121,6 +126,7 @@ class Run:
                                             _fleet_processes(scenario, cfg.record)))
         self.budget_exceeded = False
         self.recording: RecordingStatus | None = None
+        self.live: LiveView | None = None
 
     def _on_token(self, name: str, gone: bool, wall: float, sim: float) -> None:
         self.supervisor.on_token(name, gone, wall, sim)
@@ -251,6 +257,21 @@ class Run:
                 break
             obs.wait(0.05)
 
+    def start_live(self) -> None:
+        """With --live: the Foxglove WebSocket server, fed by the orchestrator's session
+        (after `open`)."""
+        if self.cfg.live is None:
+            return
+        from orchestration.live import LiveView, parse_live
+
+        address = parse_live(self.cfg.live)
+        self.live = LiveView(self.sc, self.keys, address)
+        self.observer.on_truth_hooks.append(self.live.on_truth)
+        self.observer.subscribe_raw(f"{self.keys.root}/g/*/r/*/telemetry",
+                                    self.live.on_telemetry)
+        print(f"live view: ws://{address.host}:{self.live.port} (Foxglove: Open connection, "
+              "Foxglove WebSocket)", file=sys.stderr, flush=True)
+
     def check_recording(self) -> None:
         """Read the run's recording (after the recorder has exited) into `recording`."""
         if not self.cfg.record:
@@ -302,6 +323,10 @@ def _load(cfg: RunConfig) -> Scenario:
                           "of seconds > 0")
     plant = (f"plant={cfg.plant}",) if cfg.plant is not None else ()
     scenario = load_scenario(cfg.scenario, (*cfg.overrides, *plant), cfg.extra_faults)
+    if cfg.live is not None:
+        from orchestration.live import parse_live
+
+        parse_live(cfg.live)  # a bad address fails before anything is launched
     if scenario.plant == "ros2":
         # real robots follow the wall clock: no lockstep barrier, no faster time
         if cfg.mode != "realtime":
@@ -341,6 +366,7 @@ def main(cfg: RunConfig) -> int:
     t0 = time.monotonic()
     try:
         endpoints = run.open()
+        run.start_live()
         if cfg.listen:
             # what another terminal needs for `orchestrator.py inject` (docs/FAULTS.md)
             print(f"run id {run.run_id}; router listening on {', '.join(cfg.listen)}",
@@ -359,6 +385,8 @@ def main(cfg: RunConfig) -> int:
         run.stop(grace_s=max(5.0, 0.25 * len(run.children)))
         run.observer.close()
         run.observer.drain_truth()
+        if run.live is not None:
+            run.live.close()
         for s, h in old.items():
             signal.signal(s, h)
     run.check_recording()
