@@ -108,6 +108,7 @@ class RobotModel(_Model):
 # The settings of `controller.profile = "paper"`: the paper's algorithm (section III).
 PAPER_CONTROLLER: dict[str, Any] = {
     "circulation": False,
+    "own_circulation": False,
     "deadlock_resolution": False,
     "formation_rows": "static",
     "estimate_sigmas": 0.0,
@@ -146,9 +147,11 @@ class Controller(_Model):
     circulation: SBool = True
     circulation_gain: SFloat = Field(default=1.0, gt=0)
     circulation_range_m: SFloat = Field(default=0.5, gt=0)
+    # each robot also circulates about the static obstacles from its own point
+    own_circulation: SBool = True
     # formation rows (8)/(9): "static" (paper: neighbours stand still) or "shared" (the
     # neighbour's reported point velocity enters the row, as the moving rule's ellipses do)
-    formation_rows: Literal["static", "shared"] = "static"
+    formation_rows: Literal["static", "shared"] = "shared"
     # the estimate-error bound the collision and band rows are tightened by, in standard
     # deviations of the camera noise (0: no tightening); agents/params.py computes it
     estimate_sigmas: SFloat = Field(default=3.0, ge=0)
