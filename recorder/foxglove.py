@@ -14,6 +14,9 @@ Topics written by the recorder:
   value of every h family (``<family>_min``), slack, |u| [m/s] and the solve time [us].
 - ``/plot/edges`` (``fleet.plot.EdgeDistances``): from truth, every formation edge's
   look-ahead distance [m], desired distance [m] and error [m].
+- ``/tf`` (``foxglove.FrameTransforms``) and ``/plot/<robot>/speed`` (``fleet.plot.Speed``):
+  world -> ``<robot>/base_footprint`` and the applied (v, omega), with each scene
+  (``recorder.frames``).
 
 Entity timestamps are the receive (log) time, which is Foxglove's playback clock for a
 recording; the simulated time [s] is in each entity's metadata ("sim_t") and in the plots' "t".

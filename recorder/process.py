@@ -48,7 +48,7 @@ from fleet.runtime import (
 from fleet.scenario import Scenario
 from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Telemetry, Truth, decode
-from recorder import foxglove
+from recorder import foxglove, frames
 from recorder.mcap_io import RecordingWriter, sim_ns
 from recorder.priority import lower_priority, raise_priority
 from recorder.progress import ProgressFile, State
@@ -312,7 +312,8 @@ class Recorder:
                 log_ns,
                 pub,
             )
-            self.derived += 2
+            self._frames(truth, log_ns, pub)
+            self.derived += 3 + len(truth.robots)
         elif cat == Category.TELEMETRY:
             try:
                 tel = decode(Telemetry, payload, key=key)
@@ -329,6 +330,16 @@ class Recorder:
             self.derived += 1
 
     # -- end -------------------------------------------------------------------------------
+    def _frames(self, truth: Truth, log_ns: int, pub: int) -> None:
+        """/tf (world -> every robot's base_footprint) and /plot/<robot>/speed alongside
+        each scene (recorder.frames); transforms are stamped like the scene's entities, with
+        the log time (the recording's playback clock), the simulated time is publish_time."""
+        self.writer.write_json(frames.TF_TOPIC, frames.TF_SCHEMA_NAME, frames.tf_schema_bytes(),
+                               frames.frame_transforms(truth, log_ns), log_ns, pub)
+        for rid, plot in frames.speed_plots(truth):
+            self.writer.write_json(frames.speed_topic(rid), frames.SPEED_SCHEMA_NAME,
+                                   frames.speed_schema_bytes(), plot, log_ns, pub)
+
     def linger(self, quiet_s: float, max_s: float, expected: set[str] | None = None) -> None:
         """Keep recording at most `max_s` [s]: until the metrics of every process in
         `expected` are recorded or, without `expected`, until `quiet_s` pass without a

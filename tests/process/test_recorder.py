@@ -23,7 +23,7 @@ from fleet.net import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Category, Keys, category_of, qos
 from fleet.wire.messages import Command, Control, Message, Pose, Telemetry, Truth, encode
-from recorder import foxglove
+from recorder import foxglove, frames
 from recorder.mcap_io import read_recording
 
 pytestmark = [pytest.mark.process, pytest.mark.timeout(20)]
@@ -271,6 +271,23 @@ def test_records_every_message_and_finalises_on_stop(
         assert len(plots) == 30
         for _, p in plots:
             hv.validate(p)
+    # frame transforms and speeds alongside each scene, stamped like the scene's entities
+    tv = jsonschema.Draft202012Validator(frames.TF_SCHEMA)
+    tfs = list(rec.iter_json(frames.TF_TOPIC))
+    assert len(tfs) == len(scenes)
+    for (log_ns, tf), (_, scene) in zip(tfs, scenes, strict=True):
+        tv.validate(tf)
+        assert [t["child_frame_id"] for t in tf["transforms"]] == [
+            frames.robot_frame(r) for r in scenario.robot_ids()]
+        stamp = tf["transforms"][0]["timestamp"]
+        assert stamp == scene["entities"][0]["timestamp"]
+        assert stamp["sec"] * 10**9 + stamp["nsec"] == log_ns
+    spv = jsonschema.Draft202012Validator(frames.SPEED_SCHEMA)
+    for r in scenario.robot_ids():
+        speeds = list(rec.iter_json(frames.speed_topic(r)))
+        assert len(speeds) == len(scenes)
+        for _, p in speeds:
+            spv.validate(p)
 
     final = json.loads(metrics[-1])
     assert final["name"] == "recorder"
