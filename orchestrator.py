@@ -1,4 +1,5 @@
-"""formation-fleet's command line: check, run, compare, sweep, suite, inspect, report, inject.
+"""formation-fleet's command line: check, run, compare, sweep, suite, inspect, report, inject,
+access.
 
 Argument parsing lives only in `cli`; each subcommand builds a config object and calls the
 `main(config) -> int` of the module that implements it.
@@ -48,6 +49,12 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="use existing Zenoh router(s) instead of the embedded one")
     r.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                    help="embedded router: also listen here (for processes on other hosts)")
+    r.add_argument("--insecure", action="store_true",
+                   help="no identities, no access policy: any client of the router may "
+                   "read and write everything (docs/SECURITY.md)")
+    r.add_argument("--identities", default=None, metavar="DIR",
+                   help="with --connect: the access files made for this run id by "
+                   "`orchestrator.py access` (the routers run its router_config.json5)")
     r.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     r.add_argument("--recorder-arg", dest="recorder_args", action="append", default=[],
                    metavar="ARG", help="pass ARG on to the recorder process, e.g. "
@@ -96,7 +103,20 @@ def _parser() -> argparse.ArgumentParser:
                     required=True, help="the run's router, e.g. tcp/127.0.0.1:7447")
     ij.add_argument("--run", required=True, help="the run id (run --run-id)")
     ij.add_argument("--scenario", default=None, help="validate SPEC against this scenario")
+    ij.add_argument("--identity", default=None, metavar="FILE",
+                    help="the run's inject identity, DIR/zenoh/inject.json5 (not needed "
+                    "with run --insecure)")
     ij.add_argument("spec", metavar="SPEC", help="e.g. random_loss:p=0.2,links=all,for=10")
+
+    ac = sub.add_parser("access", help="write a run's identities and access policy (for "
+                        "routers started by hand; docs/SECURITY.md)")
+    ac.add_argument("scenario")
+    ac.add_argument("--run-id", required=True, help="the run id the policy is for")
+    ac.add_argument("--out", required=True, help="folder (the files go to OUT/zenoh/)")
+    ac.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                    help="listen endpoints written into router_config.json5")
+    ac.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="PATH=VALUE", help="override a scenario field (as for run)")
 
     cp = sub.add_parser("compare", help="run a scenario under both inter-group schemes "
                         "(leaders vs all_pairs) and compare communication and safety")
@@ -141,6 +161,7 @@ def _run_config(args: argparse.Namespace) -> object:
         figures=not args.no_figures, extra_faults=tuple(args.faults), plant=args.plant,
         live=args.live,
         recorder_args=tuple(args.recorder_args), wall_budget_s=args.wall_budget,
+        insecure=args.insecure, identities=args.identities,
     )
 
 
@@ -165,7 +186,15 @@ def cli(argv: Sequence[str] | None = None) -> int:
             from orchestration.inject import main as inject_main
 
             return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
-                                            spec=args.spec, scenario=args.scenario))
+                                            spec=args.spec, scenario=args.scenario,
+                                            identity=args.identity))
+        if args.command == "access":
+            from orchestration.security import AccessConfig
+            from orchestration.security import main as access_main
+
+            return access_main(AccessConfig(
+                scenario=args.scenario, run_id=args.run_id, out_dir=args.out,
+                listen=tuple(args.listen), overrides=tuple(args.overrides)))
         if args.command == "compare":
             from orchestration.compare import CompareConfig
             from orchestration.compare import main as compare_main

@@ -38,9 +38,19 @@ import zenoh
 
 from fleet.errors import ConfigError, FleetError
 from fleet.faults import FaultInjector, injector_for
-from fleet.net import Mailbox, Node, Publisher, ZenohEndpoints, open_session, wait_matching
+from fleet.net import (
+    Mailbox,
+    Node,
+    Publisher,
+    ZenohEndpoints,
+    load_credentials,
+    open_session,
+    wait_matching,
+)
+from fleet.net.acl import INJECT
 from fleet.scenario import Scenario, scenario_from_resolved_json, validate_fault
-from fleet.wire.keys import Category, Keys
+from fleet.wire.checks import control_check
+from fleet.wire.keys import ORCHESTRATOR, Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics
 
 log = logging.getLogger(__name__)
@@ -60,7 +70,11 @@ class ProcessConfig:
 
     scenario_json: path of the resolved scenario (written by the orchestrator);
     ident: robot id for robot processes, None otherwise; lockstep_timeout_s: how long a
-    lockstep wait may block before the process treats the peer as lost."""
+    lockstep wait may block before the process treats the peer as lost; identity: path of
+    this process's own identity file (its usrpwd user and password, written mode 0600 in
+    the run directory by the orchestrator: docs/SECURITY.md), None for a run without
+    authentication (`run --insecure`). A path, not the secret: a forked or exec'd child
+    reads it itself, and the password is never on a command line."""
 
     run: str
     scenario_json: str
@@ -70,6 +84,7 @@ class ProcessConfig:
     ident: str | None = None
     lockstep_timeout_s: float = 10.0
     extra: dict[str, Any] = field(default_factory=dict)
+    identity: str | None = None
 
     def load_scenario(self) -> Scenario:
         """The resolved scenario; ConfigError if the file cannot be read or `ident` names no
@@ -106,6 +121,8 @@ def add_process_arguments(p: argparse.ArgumentParser, *, with_ident: bool = Fals
     p.add_argument("--zenoh-mode", choices=["client", "peer", "router"], default="client")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--listen", action="append", default=[], metavar="ENDPOINT")
+    p.add_argument("--identity", default=None, metavar="FILE",
+                   help="this process's identity file (Zenoh usrpwd user and password)")
     p.add_argument("--log-level", choices=LOG_LEVELS, default="WARNING", type=str.upper,
                    help="threshold of this process's log (stderr) [default WARNING]; "
                    "Zenoh's own log follows RUST_LOG")
@@ -139,6 +156,7 @@ def config_from_args(args: argparse.Namespace) -> ProcessConfig:
         rate_factor=args.rate_factor,
         ident=getattr(args, "ident", None),
         lockstep_timeout_s=args.lockstep_timeout,
+        identity=getattr(args, "identity", None),
     )
 
 
@@ -225,16 +243,27 @@ class ProcessRuntime:
 
     # -- lifecycle -------------------------------------------------------------------------
     def __enter__(self) -> ProcessRuntime:
-        session = open_session(self.config.endpoints)
+        ident = self.config.identity
+        cred = load_credentials(ident) if ident is not None else None
+        if cred is not None and cred.user != self.name:
+            # the router's policy is per identity: under another's, every put would be
+            # dropped in silence
+            raise ConfigError(f"--identity {ident}: the identity of {cred.user!r}, not of "
+                              f"this process ({self.name!r})")
+        session = open_session(self.config.endpoints, cred)
         self.node = Node(self.name, self.role, session, self.keys)
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+        # control from the orchestrator or `orchestrator.py inject`, acks from the
+        # orchestrator only (the router's policy allows no one else to write them either)
         self.node.subscribe(
-            self.keys.control(), Control, Category.CONTROL, "orchestrator", self._on_control
+            self.keys.control(), Control, Category.CONTROL, "orchestrator", self._on_control,
+            check=control_check((ORCHESTRATOR, INJECT)),
         )
         self.node.subscribe(
-            self.keys.ack(), Control, Category.SHUTDOWN, "orchestrator", self._on_control
+            self.keys.ack(), Control, Category.SHUTDOWN, "orchestrator", self._on_control,
+            check=control_check((ORCHESTRATOR,)),
         )
         self._metrics_pub = self.node.publisher(
             self.keys.metrics(self.name), Category.METRICS, "orchestrator"

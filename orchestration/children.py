@@ -20,7 +20,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -114,10 +114,12 @@ class Children:
         return set(self._by_name)
 
     def plan(self, scenario: Scenario, common: Sequence[str],
-             recorder_args: Sequence[str] | None) -> None:
+             recorder_args: Sequence[str] | None,
+             identities: Mapping[str, Path] | None = None) -> None:
         """Decide every child process and its command line. common: the options every
         process takes (run id, scenario, mode, endpoints); recorder_args: the recorder's own
-        options, None for no recorder."""
+        options, None for no recorder; identities: each process's identity file by name
+        (orchestration.security), passed as `--identity PATH` (None: no authentication)."""
         self.logs.mkdir(parents=True, exist_ok=True)
         self.progress_path.unlink(missing_ok=True)  # a previous run's, in the same directory
         self._duration_s = scenario.duration_s
@@ -125,6 +127,8 @@ class Children:
         py = sys.executable
 
         def add(name: str, role: str, argv: list[str]) -> None:
+            if identities is not None:  # a path: the child reads its password itself
+                argv = [*argv, "--identity", str(identities[name])]
             self._by_name[name] = Child(name, role, argv, self.logs / f"{name}.log")
 
         if scenario.plant == "ros2":

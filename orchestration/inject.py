@@ -20,7 +20,8 @@ from pydantic import TypeAdapter, ValidationError
 
 from fleet.errors import ConfigError, ScenarioError, TransportError
 from fleet.faults import Fault, format_spec, parse_spec
-from fleet.net import Node, ZenohEndpoints, open_session, wait_matching
+from fleet.net import Node, ZenohEndpoints, load_credentials, open_session, wait_matching
+from fleet.net.acl import INJECT
 from fleet.scenario import validate_fault
 from fleet.wire.keys import Category, Keys
 from fleet.wire.messages import Control, Truth, decode
@@ -38,6 +39,8 @@ class InjectConfig:
     run: str
     spec: str
     scenario: str | None = None
+    # the run's inject identity file (DIR/zenoh/inject.json5); None: a run --insecure
+    identity: str | None = None
 
 
 def _sim_time(session: zenoh.Session, keys: Keys, timeout_s: float = 3.0) -> float:
@@ -77,8 +80,14 @@ def main(cfg: InjectConfig) -> int:
             where = ".".join(str(p) for p in err["loc"][1:]) or "spec"
             raise ScenarioError(f"--fault {cfg.spec!r}: {where}: {err['msg']}") from None
     keys = Keys(cfg.run)
-    session = open_session(ZenohEndpoints(mode="client", connect=cfg.connect))
-    node = Node("inject", "inject", session, keys)
+    cred = load_credentials(cfg.identity) if cfg.identity is not None else None
+    try:
+        session = open_session(ZenohEndpoints(mode="client", connect=cfg.connect), cred)
+    except TransportError as exc:
+        hint = ("" if cred is not None else "; a run without --insecure admits only its "
+                "identities: give --identity RUN_DIR/zenoh/inject.json5")
+        raise TransportError(f"{exc}{hint}") from None
+    node = Node(INJECT, INJECT, session, keys)
     try:
         replies = list(session.liveliness().get(keys.alive("orchestrator"), timeout=3.0))
         if not any(r.ok is not None for r in replies):
@@ -91,7 +100,7 @@ def main(cfg: InjectConfig) -> int:
         fault = fault.model_copy(update={"at_s": now + fault.at_s})
         pub = node.publisher(keys.control(), Category.CONTROL, "all")
         wait_matching([pub], _MATCH_TIMEOUT_S)
-        pub.put(Control(seq=pub.next_seq(), stamp=now, sender="inject", command="fault",
+        pub.put(Control(seq=pub.next_seq(), stamp=now, sender=INJECT, command="fault",
                         payload={"fault": fault.model_dump(mode="json")}))
         # BLOCK congestion control queues the put; give it a moment to leave the session.
         time.sleep(0.2)

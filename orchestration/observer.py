@@ -23,11 +23,13 @@ import zenoh
 from analysis.safety import SafetyMonitor, SafetySample
 from fleet.errors import FleetError
 from fleet.faults import AnyFault, format_spec
-from fleet.net import Node, ZenohEndpoints, free_loopback_port, open_session
+from fleet.net import Credentials, Node, ZenohEndpoints, free_loopback_port, open_session
+from fleet.net.acl import INJECT
 from fleet.scenario import Scenario, validate_fault
 from fleet.wire.checks import Bounds, TickClock, control_check, metrics_check, truth_check
-from fleet.wire.keys import Category, Keys
+from fleet.wire.keys import ORCHESTRATOR, Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth
+from orchestration.security import RunAccess
 
 log = logging.getLogger(__name__)
 
@@ -67,9 +69,12 @@ class FaultClock:
         self.first_error: str | None = None
         self._session: zenoh.Session | None = None
 
-    def open(self, endpoints: ZenohEndpoints, keys: Keys) -> None:
-        """Subscribe to the run's ground truth on a new client session."""
-        self._session = open_session(ZenohEndpoints(mode="client", connect=endpoints.connect))
+    def open(self, endpoints: ZenohEndpoints, keys: Keys,
+             credentials: Credentials | None = None) -> None:
+        """Subscribe to the run's ground truth on a new client session (as the
+        orchestrator's identity `credentials` under a run's access policy)."""
+        self._session = open_session(ZenohEndpoints(mode="client", connect=endpoints.connect),
+                                     credentials)
         self._session.declare_subscriber(
             keys.truth(), lambda sample: self.handle(sample.payload.to_bytes()))
 
@@ -116,38 +121,55 @@ class Observer:
         self._on_token = on_token
         self._node: Node | None = None
         self._live_sub: Any = None
+        self.access: RunAccess | None = None
 
     # -- Zenoh --------------------------------------------------------------------------
-    def open(self, connect: tuple[str, ...], listen: tuple[str, ...]) -> ZenohEndpoints:
+    def open(self, connect: tuple[str, ...], listen: tuple[str, ...],
+             access: RunAccess | None = None) -> ZenohEndpoints:
         """Open the orchestrator's session and subscriptions; returns the endpoints the
-        children connect to."""
+        children connect to. `access`: the run's identities and policy (None: no
+        authentication, `run --insecure`): the embedded router enforces it; with
+        `connect` the orchestrator is a client under its own identity."""
+        self.access = access
+        cred = access.credentials(ORCHESTRATOR) if access is not None else None
         if connect:
             own = ZenohEndpoints(mode="client", connect=connect)
             endpoints = ZenohEndpoints(mode="client", connect=connect)
+            session = open_session(own, cred)
         else:
             ep = f"tcp/127.0.0.1:{free_loopback_port()}"
             own = ZenohEndpoints(mode="router", listen=(ep, *listen))
             endpoints = ZenohEndpoints(mode="client", connect=(ep,))
-        session = open_session(own)
+            session = open_session(own, access=access.router if access is not None else None)
         node = self._node = Node("orchestrator", "orchestrator", session, self.keys)
         self._live_sub = session.liveliness().declare_subscriber(
             self.keys.alive_all(), self._on_alive, history=True
         )
         # every message is checked at decode (fleet.wire.checks): a Truth must list the
         # scenario's robots, in the field, at the orchestrator's clock (the last truth
-        # accepted); a metrics message name its sender. Metrics are not counted as
-        # traffic (they are the account itself).
+        # accepted); metrics are subscribed per process by `expect`.
         b = Bounds.from_scenario(self.sc)
-        node.subscribe(f"{self.keys.root}/metrics/*", ProcessMetrics, Category.METRICS,
-                       "*", self._on_metrics, check=metrics_check(b), count=False)
         node.subscribe(self.keys.truth(), Truth, Category.TRUTH, "plant", self._on_truth,
                        check=truth_check(b, TickClock(b.max_tick)))
         self._ctl_pub = node.publisher(self.keys.control(), Category.CONTROL, "all")
         self._ack_pub = node.publisher(self.keys.ack(), Category.SHUTDOWN, "all")
         node.subscribe(self.keys.control(), Control, Category.CONTROL, "inject",
-                       self._on_control, check=control_check())
+                       self._on_control, check=control_check((ORCHESTRATOR, INJECT)))
         node.declare_alive()
         return endpoints
+
+    def expect(self, processes: dict[str, str | None]) -> None:
+        """Accept the final metrics of these processes (name -> role, None: any role),
+        each only on its own key and naming itself (fleet.wire.checks.metrics_check):
+        one process cannot pass its account off as another's. Metrics are not counted as
+        traffic (they are the account itself). Call once, before the children start."""
+        node = self._node
+        if node is None:
+            raise RuntimeError("Observer.expect before open")
+        b = Bounds.from_scenario(self.sc)
+        for name, role in processes.items():
+            node.subscribe(self.keys.metrics(name), ProcessMetrics, Category.METRICS, name,
+                           self._on_metrics, check=metrics_check(b, name, role), count=False)
 
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """One more plain subscription on the orchestrator's session, after `open` (the
@@ -159,7 +181,9 @@ class Observer:
     def open_fault_clock(self, endpoints: ZenohEndpoints,
                          on_stamp: Callable[[float], None]) -> None:
         self.fault_clock = FaultClock(on_stamp)
-        self.fault_clock.open(endpoints, self.keys)
+        access = self.access
+        self.fault_clock.open(endpoints, self.keys,
+                              access.credentials(ORCHESTRATOR) if access is not None else None)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         st = self.state

@@ -51,6 +51,7 @@ from orchestration.children import Children
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
+from orchestration.security import RunAccess, load_access, write_access
 from orchestration.supervisor import RestartMode, RestartPolicy, Supervisor
 
 if TYPE_CHECKING:  # foxglove-sdk is imported only by runs with --live
@@ -91,6 +92,12 @@ class RunConfig:
     wall_budget_s: float | None = None
     # `--plant`: overrides the scenario's `plant` ("sim" or "ros2", docs/ROS2.md)
     plant: Literal["sim", "ros2"] | None = None
+    # no identities and no access policy (docs/SECURITY.md); by default the embedded
+    # router admits only the run's identities and enforces the policy of the scenario
+    insecure: bool = False
+    # with connect: the access files made beforehand for this run id (`orchestrator.py
+    # access`), which the routers were started with; None: no credentials
+    identities: str | None = None
     # `--live HOST:PORT`: stream the run to Foxglove (orchestration.live); None: no server
     live: str | None = None
 
@@ -126,6 +133,7 @@ class Run:
                                             _fleet_processes(scenario, cfg.record)))
         self.budget_exceeded = False
         self.recording: RecordingStatus | None = None
+        self.access: RunAccess | None = None  # identities and policy (set by `open`)
         self.live: LiveView | None = None
 
     def _on_token(self, name: str, gone: bool, wall: float, sim: float) -> None:
@@ -141,8 +149,17 @@ class Run:
                            force=force, force_hwm=force_hwm)
 
     def open(self) -> ZenohEndpoints:
-        """The orchestrator's session; returns the endpoints the children connect to."""
-        endpoints = self.observer.open(self.cfg.connect, self.cfg.listen)
+        """The run's identities and access policy (`access`), then the orchestrator's
+        session; returns the endpoints the children connect to."""
+        cfg = self.cfg
+        if cfg.insecure:
+            self.access = None
+        elif cfg.connect:
+            self.access = (load_access(cfg.identities, self.run_id)
+                           if cfg.identities is not None else None)
+        else:
+            self.access = write_access(self.sc, self.keys, self.out, cfg.listen)
+        endpoints = self.observer.open(cfg.connect, cfg.listen, self.access)
         pf = self.supervisor.proc_faults
         if pf.pending():
             self.observer.open_fault_clock(endpoints, pf.on_truth)
@@ -160,7 +177,11 @@ class Run:
             *endpoints.to_args(),
         ]
         recorder = ["--out", str(self.out), *cfg.recorder_args] if cfg.record else None
-        self.children.plan(self.sc, common, recorder)
+        self.children.plan(self.sc, common, recorder,
+                           self.access.identities if self.access is not None else None)
+        # metrics are accepted from these processes only, each on its own key
+        self.observer.expect({ch.name: _metrics_role(ch.name, ch.role)
+                              for ch in self.children})
 
     def wait_up(self) -> None:
         """Block until every child's liveliness token is seen (or one dies / timeout)."""
@@ -313,6 +334,14 @@ class Run:
         return report
 
 
+def _metrics_role(name: str, role: str) -> str | None:
+    """The role a child's metrics must carry (its ProcessRuntime role): a leader's is
+    "robot"; None for a process named otherwise than its role (ros2_bridge)."""
+    if role in ("robot", "leader") and name.startswith("robot-"):
+        return "robot"
+    return role if role == name else None
+
+
 def _load(cfg: RunConfig) -> Scenario:
     """The scenario, with the options checked before anything is launched."""
     if not cfg.rate_factor > 0 or not math.isfinite(cfg.rate_factor):
@@ -321,6 +350,10 @@ def _load(cfg: RunConfig) -> Scenario:
                                               and math.isfinite(cfg.wall_budget_s)):
         raise ConfigError(f"--wall-budget = {cfg.wall_budget_s}: must be a finite number "
                           "of seconds > 0")
+    if cfg.identities is not None and (cfg.insecure or not cfg.connect):
+        raise ConfigError(f"--identities {cfg.identities}: only with --connect (routers "
+                          "started with its router_config.json5) and without --insecure; the "
+                          "embedded router makes a run's identities itself")
     plant = (f"plant={cfg.plant}",) if cfg.plant is not None else ()
     scenario = load_scenario(cfg.scenario, (*cfg.overrides, *plant), cfg.extra_faults)
     if cfg.live is not None:

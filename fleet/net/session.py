@@ -1,5 +1,7 @@
 """Opening a Zenoh session: how a process reaches the network (endpoints), the Zenoh config
-built from them, and a free loopback port for an embedded router.
+built from them, the usrpwd identity a session opens with (`Credentials`, read from an
+identity file) and what a router admits and enforces (`RouterAccess`: fleet.net.acl,
+docs/SECURITY.md), and a free loopback port for an embedded router.
 
 Nothing here knows about messages or processes; `fleet.net.node` builds on the session.
 """
@@ -8,12 +10,13 @@ from __future__ import annotations
 
 import json
 import socket
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
 
 import zenoh
 
-from fleet.errors import TransportError
+from fleet.errors import ConfigError, TransportError
 
 ZenohMode = Literal["client", "peer", "router"]
 
@@ -40,9 +43,61 @@ class ZenohEndpoints:
         return out
 
 
-def zenoh_config(ep: ZenohEndpoints) -> zenoh.Config:
+@dataclass(frozen=True)
+class Credentials:
+    """A Zenoh usrpwd identity: the user name (the process name: robot-r1, plant, ...) and
+    its password. The password never appears in a repr, a log or a report."""
+
+    user: str
+    password: str = field(repr=False)
+
+
+@dataclass(frozen=True)
+class RouterAccess:
+    """What a router checks: `dictionary_file` (usrpwd, one `user:password` a line) and the
+    Zenoh `access_control` section (fleet.net.acl.access_control); `credentials`: the
+    router's own identity towards other routers of the run (None: it connects to none)."""
+
+    dictionary_file: str
+    access_control: dict[str, Any]
+    credentials: Credentials | None = None
+
+
+def identity_config(cred: Credentials) -> dict[str, Any]:
+    """The Zenoh config fragment of an identity file (JSON, which is JSON5)."""
+    return {"transport": {"auth": {"usrpwd": {"user": cred.user,
+                                              "password": cred.password}}}}
+
+
+def load_credentials(path: str | Path) -> Credentials:
+    """The identity of an identity file (`identity_config`, written by the orchestrator
+    mode 0600 in the run directory); ConfigError naming the file and what is wrong."""
+    try:
+        data = json.loads(Path(path).read_text())
+        auth = data["transport"]["auth"]["usrpwd"]
+        user, password = auth["user"], auth["password"]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--identity {path}: cannot read: {exc}") from exc
+    except (ValueError, KeyError, TypeError):
+        raise ConfigError(f"--identity {path}: not an identity file (JSON with "
+                          "transport.auth.usrpwd.user and .password)") from None
+    if not (isinstance(user, str) and user and isinstance(password, str) and password):
+        raise ConfigError(f"--identity {path}: transport.auth.usrpwd.user and .password "
+                          "must be non-empty strings")
+    return Credentials(user, password)
+
+
+def _insert_credentials(conf: zenoh.Config, cred: Credentials) -> None:
+    conf.insert_json5("transport/auth/usrpwd/user", json.dumps(cred.user))
+    conf.insert_json5("transport/auth/usrpwd/password", json.dumps(cred.password))
+
+
+def zenoh_config(ep: ZenohEndpoints, credentials: Credentials | None = None,
+                 access: RouterAccess | None = None) -> zenoh.Config:
     """A Zenoh config for `ep`: multicast scouting off (every link is explicit, start-up does
-    not wait for scouting), and the given connect/listen endpoints."""
+    not wait for scouting), and the given connect/listen endpoints; `credentials`: the
+    usrpwd identity this session opens with; `access` (a router): the users it admits and
+    the access policy it enforces."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(ep.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -55,16 +110,28 @@ def zenoh_config(ep: ZenohEndpoints) -> zenoh.Config:
         conf.insert_json5("listen/endpoints", json.dumps(list(ep.listen)))
     elif ep.mode != "client":
         conf.insert_json5("listen/endpoints", "[]")
+    if credentials is not None:
+        _insert_credentials(conf, credentials)
+    if access is not None:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file",
+                          json.dumps(access.dictionary_file))
+        conf.insert_json5("access_control", json.dumps(access.access_control))
+        if access.credentials is not None:
+            _insert_credentials(conf, access.credentials)
     return conf
 
 
-def open_session(ep: ZenohEndpoints) -> zenoh.Session:
-    """Open a Zenoh session; raises TransportError naming the endpoints on failure."""
+def open_session(ep: ZenohEndpoints, credentials: Credentials | None = None,
+                 access: RouterAccess | None = None) -> zenoh.Session:
+    """Open a Zenoh session (`zenoh_config`); raises TransportError naming the endpoints
+    (and the identity, never its password) on failure: a router that refuses the identity
+    closes the session at once, so a wrong or missing password fails here."""
     try:
-        return zenoh.open(zenoh_config(ep))
+        return zenoh.open(zenoh_config(ep, credentials, access))
     except Exception as exc:  # zenoh raises ZError and others
+        who = f" as {credentials.user!r}" if credentials is not None else ""
         raise TransportError(
-            f"cannot open a Zenoh {ep.mode} session (connect={list(ep.connect)}, "
+            f"cannot open a Zenoh {ep.mode} session{who} (connect={list(ep.connect)}, "
             f"listen={list(ep.listen)}): {exc}"
         ) from exc
 

@@ -12,7 +12,8 @@ per message (measured in docs/COMMUNICATION.md, "Validation").
 Reasons: "size" (payload over the key's limit), "json" / "non_finite" / "range" / "schema"
 (at parse, `decode_or_reason`), "sender", "robot_id", "group_id" (wrong ids), "position",
 "speed", "angle", "stamp", "axes", "length" (list lengths against the scenario),
-"tick_future", "tick_past" (against the receiver's clock), "seq" (not increasing).
+"tick_future", "tick_past" (against the receiver's clock), "seq" (not increasing), "role"
+(a metrics message of another role than its process's).
 """
 
 from __future__ import annotations
@@ -420,17 +421,23 @@ def truth_check(b: Bounds, clock: TickClock) -> WireCheck[Truth]:
                      tick=clock.source, max_bytes=truth_max_bytes(b))
 
 
-def control_check() -> WireCheck[Control]:
-    """Control and ack messages: from the orchestrator or `orchestrator.py inject` (a new
-    process each time, so no seq rule)."""
-    return WireCheck(seq=False)
+def control_check(senders: Iterable[str] | None = None) -> WireCheck[Control]:
+    """Control and ack messages: from `senders` (the orchestrator, and `orchestrator.py
+    inject` on the control key; None: any), no seq rule (inject is a new process each
+    time). The router's policy lets only those identities write these keys; this check
+    stops the same forgery where there is no policy (`run --insecure`)."""
+    return WireCheck(senders=senders, seq=False)
 
 
-def metrics_check(b: Bounds) -> WireCheck[ProcessMetrics]:
+def metrics_check(b: Bounds, name: str | None = None,
+                  role: str | None = None) -> WireCheck[ProcessMetrics]:
     """A process's final account (one per process, re-sent by a restarted one: no seq
-    rule): its name is its sender; samples are one or two per control tick."""
+    rule): its name is its sender, and is `name` (the process whose key it came on) with
+    role `role` when given; samples are one or two per control tick."""
     def values(m: ProcessMetrics) -> str | None:
-        return "sender" if m.name != m.sender else None
+        if m.name != m.sender or (name is not None and m.name != name):
+            return "sender"
+        return "role" if role is not None and m.role != role else None
 
-    return WireCheck(values=values, seq=False,
+    return WireCheck(senders=None if name is None else (name,), values=values, seq=False,
                      max_bytes=DEFAULT_MAX_BYTES + 64 * 4 * b.max_tick)

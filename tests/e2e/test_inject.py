@@ -28,11 +28,12 @@ def test_inject_applies_a_fault_to_a_running_fleet(tmp_path: Path) -> None:
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
-        _wait_sim_time(port, 2.0)
+        _wait_sim_time(port, 2.0, out)
         inj = subprocess.run(
             [sys.executable, str(ROOT / "orchestrator.py"), "inject", "--connect",
              f"tcp/127.0.0.1:{port}", "--run", "inject-e2e", "--scenario",
-             str(SCENARIOS / "paper_s1.toml"), "random_loss:p=0.5,links=all,for=2"],
+             str(SCENARIOS / "paper_s1.toml"), "--identity", str(out / "zenoh" / "inject.json5"),
+             "random_loss:p=0.5,links=all,for=2"],
             cwd=ROOT, capture_output=True, text=True, timeout=60,
         )
         assert inj.returncode == 0, inj.stderr

@@ -4,6 +4,7 @@ realtime mode, start-up."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -91,10 +92,12 @@ def _start(out: Path, port: int, *extra: str) -> subprocess.Popen[str]:
     )
 
 
-def _wait_sim_time(port: int, stamp_s: float, timeout_s: float = 60.0) -> None:
+def _wait_sim_time(port: int, stamp_s: float, out: Path, timeout_s: float = 60.0) -> None:
     """Block until the run's ground truth reaches `stamp_s` of simulated time: a Zenoh client
-    of the run's router watches `fleet/*/plant/truth` (an event, not a guess)."""
-    from fleet.net import ZenohEndpoints, open_session
+    of the run's router, under the run's observer identity (from its access files in
+    `out`/zenoh), watches the run's truth key (an event, not a guess)."""
+    from fleet.net import ZenohEndpoints, load_credentials, open_session
+    from fleet.wire.keys import Keys
     from fleet.wire.messages import Truth, decode
 
     reached = threading.Event()
@@ -104,16 +107,19 @@ def _wait_sim_time(port: int, stamp_s: float, timeout_s: float = 60.0) -> None:
             reached.set()
 
     deadline = time.monotonic() + timeout_s
+    access = out / "zenoh"
     session = None
     while session is None:
-        try:
-            session = open_session(ZenohEndpoints(connect=(f"tcp/127.0.0.1:{port}",)))
+        try:  # the access files and the router come up with the run
+            run_id = json.loads((access / "access.json").read_text())["run_id"]
+            session = open_session(ZenohEndpoints(connect=(f"tcp/127.0.0.1:{port}",)),
+                                   load_credentials(access / "observer.json5"))
         except Exception:
             if time.monotonic() > deadline:
                 raise
             reached.wait(0.1)  # the router is not listening yet
     try:
-        session.declare_subscriber("fleet/*/plant/truth", on_truth)
+        session.declare_subscriber(Keys(run_id).truth(), on_truth)
         assert reached.wait(max(0.0, deadline - time.monotonic())), "run did not progress"
     finally:
         session.close()
@@ -124,7 +130,7 @@ def test_signal_stops_cleanly_and_keeps_the_data(tmp_path: Path, sig: signal.Sig
     out = tmp_path / "run"
     port = free_loopback_port()
     p = _start(out, port, "--lockstep-timeout", "5")
-    _wait_sim_time(port, 5.0)
+    _wait_sim_time(port, 5.0, out)
     p.send_signal(sig)
     _, stderr = p.communicate(timeout=60)
     assert p.returncode == 130, stderr[-2000:]
@@ -148,7 +154,7 @@ def test_a_dying_process_is_named(tmp_path: Path) -> None:
     out = tmp_path / "run"
     port = free_loopback_port()
     p = _start(out, port, "--no-record", "--lockstep-timeout", "5")
-    _wait_sim_time(port, 3.0)
+    _wait_sim_time(port, 3.0, out)
     import json
 
     # find robot r3's pid from the process table: its command line names it
@@ -257,7 +263,7 @@ def test_a_recorder_killed_mid_run_gives_an_incomplete_recording(tmp_path: Path)
     out = tmp_path / "run"
     port = free_loopback_port()
     p = _start(out, port, "--no-figures", "--set", "duration_s=20", "--lockstep-timeout", "5")
-    _wait_sim_time(port, 3.0)
+    _wait_sim_time(port, 3.0, out)
     os.kill(_child_pid(out, b"recorder"), signal.SIGKILL)
     _, stderr = p.communicate(timeout=120)
     assert p.returncode == 5, stderr[-2000:]
@@ -280,7 +286,7 @@ def test_a_recording_cut_at_shutdown_changes_the_exit_code(tmp_path: Path) -> No
     out = tmp_path / "run"
     port = free_loopback_port()
     p = _start(out, port, "--no-figures", "--set", "duration_s=8", "--lockstep-timeout", "5")
-    _wait_sim_time(port, 6.0)
+    _wait_sim_time(port, 6.0, out)
     rec_pid = _child_pid(out, b"recorder")
     os.kill(rec_pid, signal.SIGSTOP)
     try:

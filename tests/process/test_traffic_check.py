@@ -1,6 +1,9 @@
-"""Independent check of the communication counts: a plain Zenoh subscriber, in the test's own
-session (the router the whole run connects to), counts every message and byte on the run's
-key space `fleet/<run>/**` by category; report.json's publication counts must agree exactly.
+"""Independent check of the communication counts: a plain Zenoh subscriber counts every
+message and byte on the run's key space `fleet/<run>/**` by category; report.json's
+publication counts must agree exactly. The run is secured as a default run is, with routers
+started by hand: `orchestrator.py access` writes the run's identities and policy, the test
+opens the router from the generated router_config.json5 and subscribes under the observer
+identity, and the run connects with `--connect ... --identities DIR`.
 
 Metrics are excluded: each process snapshots its counters into the metrics message it is
 about to publish, so that message cannot count itself."""
@@ -17,7 +20,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from fleet.net import ZenohEndpoints, free_loopback_port, open_session
+from fleet.net import ZenohEndpoints, free_loopback_port, load_credentials, open_session
 from fleet.wire.keys import Category, Keys, category_of
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -46,14 +49,23 @@ def test_report_counts_match_a_plain_subscriber(tmp_path: Path, scheme: str) -> 
             slot[0] += 1
             slot[1] += n
 
-    session = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
+    scenario = [str(ROOT / "scenarios" / "paper_s2.toml"), "--set", "duration_s=1.5",
+                "--set", f"controller.inter_group={scheme}"]
+    made = subprocess.run(
+        [sys.executable, str(ROOT / "orchestrator.py"), "access", *scenario, "--run-id",
+         run_id, "--out", str(tmp_path), "--listen", ep],
+        cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert made.returncode == 0, made.stderr
+    access = tmp_path / "zenoh"
+    router = zenoh.open(zenoh.Config.from_file(str(access / "router_config.json5")))
+    session = open_session(ZenohEndpoints(mode="client", connect=(ep,)),
+                           load_credentials(access / "observer.json5"))
     try:
         sub = session.declare_subscriber(keys.everything(), on_sample)
         out = tmp_path / "run"
         proc = subprocess.run(
-            [sys.executable, str(ROOT / "orchestrator.py"), "run",
-             str(ROOT / "scenarios" / "paper_s2.toml"), "--set", "duration_s=1.5",
-             "--set", f"controller.inter_group={scheme}", "--connect", ep,
+            [sys.executable, str(ROOT / "orchestrator.py"), "run", *scenario,
+             "--connect", ep, "--identities", str(access),
              "--run-id", run_id, "--out", str(out), "--no-record", "--no-figures",
              "--no-progress"],
             cwd=ROOT, capture_output=True, text=True, timeout=180,
@@ -63,6 +75,7 @@ def test_report_counts_match_a_plain_subscriber(tmp_path: Path, scheme: str) -> 
         sub.undeclare()
     finally:
         session.close()
+        router.close()
 
     by_cat = report["communication"]["by_category"]
     published = {c: (v["messages"], v["bytes"]) for c, v in by_cat.items() if "messages" in v}

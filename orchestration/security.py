@@ -1,0 +1,169 @@
+"""A run's identities and access policy on disk: one random password per identity, the
+usrpwd dictionary and the router's Zenoh config, written to `DIR/zenoh/` (docs/SECURITY.md).
+
+Files (the folder is mode 0700; files holding a password are mode 0600):
+
+    DIR/zenoh/<name>.json5          identity of process <name> (robot-r1, plant, camera,
+                                    recorder, orchestrator, inject, observer, router):
+                                    a Zenoh client config with its usrpwd user and password
+    DIR/zenoh/passwords.txt         the router's usrpwd dictionary (`user:password` a line)
+    DIR/zenoh/router_config.json5   a complete Zenoh router config: listen endpoints,
+                                    usrpwd (dictionary + the router's own identity towards
+                                    other routers) and access_control
+    DIR/zenoh/access_control.json5  the policy alone (no secret, mode 0644), to read
+    DIR/zenoh/access.json           run id and scenario the files were made for (no secret)
+
+Passwords come from `secrets` (the OS's CSPRNG), are never logged, and go into no report,
+recording or command line: a child gets the *path* of its identity file (`--identity`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import ConfigError
+from fleet.net import Credentials, RouterAccess, identity_config, load_credentials
+from fleet.net.acl import ROUTER, access_control, grants
+from fleet.scenario import Scenario
+from fleet.wire.keys import Keys
+
+ACCESS_DIR = "zenoh"
+MANIFEST = "access.json"
+DICTIONARY = "passwords.txt"
+ROUTER_CONFIG = "router_config.json5"
+POLICY = "access_control.json5"
+# 24 bytes of the CSPRNG, base64url: 192 bits, and no ':' (the dictionary's separator)
+PASSWORD_BYTES = 24
+
+
+@dataclass(frozen=True)
+class RunAccess:
+    """The access files of one run: `dir`, each identity's file by name, and what the
+    embedded router admits and enforces (`router`)."""
+
+    dir: Path
+    identities: dict[str, Path]
+    router: RouterAccess
+
+    def identity(self, name: str) -> Path:
+        """The identity file of `name`; ConfigError if the run has none for it."""
+        path = self.identities.get(name)
+        if path is None:
+            raise ConfigError(f"{self.dir}: no identity for process {name!r} (identities: "
+                              f"{', '.join(sorted(self.identities))})")
+        return path
+
+    def credentials(self, name: str) -> Credentials:
+        return load_credentials(self.identity(name))
+
+
+def _write_secret(path: Path, text: str) -> None:
+    """Write `text` to `path` readable by its owner only (mode 0600, also when the file
+    existed with wider permissions: the mode is set before anything is written)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        os.fchmod(fd, 0o600)
+        os.write(fd, text.encode())
+    finally:
+        os.close(fd)
+
+
+def router_config(router: RouterAccess, listen: Sequence[str],
+                  connect: Sequence[str] = ()) -> dict[str, Any]:
+    """A complete Zenoh router config (JSON5) enforcing `router`: what `zenohd -c` or
+    `zenoh.Config.from_file` takes to run a router of this run on another host (add the
+    first router's endpoint to `connect/endpoints` there)."""
+    usrpwd: dict[str, Any] = {"dictionary_file": router.dictionary_file}
+    if router.credentials is not None:
+        usrpwd |= {"user": router.credentials.user, "password": router.credentials.password}
+    return {"mode": "router", "listen": {"endpoints": list(listen)},
+            "connect": {"endpoints": list(connect)},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": usrpwd}},
+            "access_control": router.access_control}
+
+
+def write_access(scenario: Scenario, keys: Keys, out: Path,
+                 listen: Sequence[str] = ()) -> RunAccess:
+    """Create the identities and policy of a run of `scenario` under `keys` in
+    `out/zenoh/` (new passwords every call) and return them; `listen`: the router's
+    endpoints, for router_config.json5."""
+    d = out / ACCESS_DIR
+    d.mkdir(parents=True, exist_ok=True)
+    os.chmod(d, 0o700)
+    by_name = grants(scenario, keys)
+    creds = {name: Credentials(name, secrets.token_urlsafe(PASSWORD_BYTES))
+             for name in by_name}
+    files: dict[str, Path] = {}
+    for name, cred in creds.items():
+        files[name] = d / f"{name}.json5"
+        _write_secret(files[name], json.dumps(identity_config(cred), indent=1) + "\n")
+    dictionary = d / DICTIONARY
+    _write_secret(dictionary, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
+    policy = access_control(by_name)
+    router = RouterAccess(str(dictionary.resolve()), policy, creds[ROUTER])
+    _write_secret(d / ROUTER_CONFIG, json.dumps(router_config(router, listen), indent=1))
+    (d / POLICY).write_text(json.dumps(policy, indent=1) + "\n")
+    (d / MANIFEST).write_text(json.dumps({"run_id": keys.run, "scenario": scenario.name,
+                                          "identities": sorted(files)}, indent=1) + "\n")
+    return RunAccess(d, files, router)
+
+
+def load_access(directory: str | Path, run_id: str) -> RunAccess:
+    """The access files written before by `write_access` (`orchestrator.py access`) for
+    run `run_id`: for a run whose routers were started with its router_config.json5 (`run
+    --connect ... --identities DIR`). ConfigError if they are missing or for another run."""
+    d = Path(directory)
+    if (d / ACCESS_DIR / MANIFEST).is_file():
+        d = d / ACCESS_DIR
+    try:
+        manifest = json.loads((d / MANIFEST).read_text())
+        policy = json.loads((d / POLICY).read_text())
+        names = [str(n) for n in manifest["identities"]]
+        made_for = str(manifest["run_id"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"--identities {directory}: not the access files of a run "
+                          f"({MANIFEST}, {POLICY}: {exc})") from None
+    if made_for != run_id:
+        raise ConfigError(f"--identities {directory}: made for run id {made_for!r}, not "
+                          f"{run_id!r} (the policy names the run's keys: give --run-id "
+                          f"{made_for})")
+    files = {n: d / f"{n}.json5" for n in names}
+    router = RouterAccess(str((d / DICTIONARY).resolve()), policy,
+                          load_credentials(files[ROUTER]) if ROUTER in files else None)
+    return RunAccess(d, files, router)
+
+
+@dataclass(frozen=True)
+class AccessConfig:
+    """`orchestrator.py access`: write the access files of run `run_id` of `scenario`
+    (with `overrides`) to `out_dir/zenoh/`; `listen`: the router's endpoints."""
+
+    scenario: str
+    run_id: str
+    out_dir: str
+    listen: tuple[str, ...] = ()
+    overrides: tuple[str, ...] = ()
+
+
+def main(cfg: AccessConfig) -> int:
+    """Write the files and say where they are (never what is in them); 0, or a
+    FleetError (exit 2) for a bad scenario or run id."""
+    from fleet.scenario import load_scenario
+
+    if not cfg.run_id or any(c in cfg.run_id for c in "/*$?#"):
+        raise ConfigError(f"--run-id {cfg.run_id!r}: must be one key chunk (no / * $ ? #)")
+    scenario = load_scenario(cfg.scenario, cfg.overrides)
+    access = write_access(scenario, Keys(cfg.run_id), Path(cfg.out_dir), cfg.listen)
+    print(f"access files of run {cfg.run_id} ({len(access.identities)} identities) in "
+          f"{access.dir}: start routers with {access.dir / ROUTER_CONFIG}, then `run "
+          f"--connect ENDPOINT --run-id {cfg.run_id} --identities {access.dir}`",
+          file=sys.stderr)
+    return 0
