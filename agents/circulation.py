@@ -38,20 +38,39 @@ from typing import Any, NamedTuple
 
 ArrayLike = Any  # a (2,) sequence or numpy array of floats [m]
 
-# project_out acts within this share of the circulation range of contact
-CONTACT_SHARE = 0.2
-
 __all__ = ["Blocker", "CirculationRule", "GroupShape", "circle_blocker", "circulation",
-           "ellipse_blocker", "project_out"]
+           "ellipse_blocker", "project_out", "strip_gate"]
 
 
 class Blocker(NamedTuple):
     """One object as the group centroid sees it: clearance s [m] (< 0: the grown object
-    contains c), outward unit normal (nx, ny) at c."""
+    contains c), outward unit normal (nx, ny) at c; gate in [0, 1]: how much it blocks the
+    group's straight path (`strip_gate`), or < 0 for the normal's own test (ahead when
+    -n . e > 0; the other groups, which move)."""
 
     clearance: float
     nx: float
     ny: float
+    gate: float = -1.0
+
+
+def strip_gate(c: ArrayLike, e: tuple[float, float], dist: float, o: tuple[float, float],
+               extent: float, reach: float, soft: float = 0.1) -> float:
+    """How much [0, 1] a static object blocks the strip the group sweeps on its straight way
+    to the goal: c (2,) [m] the centroid, e the unit direction to the goal, dist [m] the
+    distance to it; o (2,) [m] the object's centre, extent [m] its half-width across e (its
+    support function in the direction perpendicular to e), reach [m] the group's half-width
+    towards it. The strip and the object overlap by extent + reach - |offset across e|; the
+    gate ramps from 0 to 1 over `soft` [m] of overlap, and is 0 for an object behind the
+    centroid or beyond the goal. Why not the normal's test: two posts of a gate the group
+    fits through are both 'ahead', and their clockwise vortices add up to a detour round
+    the outside (ladder8_field, measured)."""
+    dx, dy = o[0] - float(c[0]), o[1] - float(c[1])
+    along = dx * e[0] + dy * e[1]
+    if along < -extent or along > dist + extent:
+        return 0.0
+    across = abs(-dx * e[1] + dy * e[0])
+    return min(1.0, max(0.0, (extent + reach - across) / soft))
 
 
 class CirculationRule(NamedTuple):
@@ -151,8 +170,8 @@ def circulation(rule: CirculationRule, centroid: ArrayLike, goal: ArrayLike,
         return 0.0, 0.0
     ex, ey = ex / dist, ey / dist
     wx = wy = 0.0
-    for s, nx, ny in blockers:
-        ahead = -(nx * ex + ny * ey)
+    for s, nx, ny, gate in blockers:
+        ahead = -(nx * ex + ny * ey) if gate < 0.0 else gate
         near = 1.0 - s / rule.range_m
         if ahead <= 0.0 or near <= 0.0:
             continue
@@ -170,20 +189,25 @@ def circulation(rule: CirculationRule, centroid: ArrayLike, goal: ArrayLike,
 
 def project_out(rule: CirculationRule, u: tuple[float, float],
                 blockers: Sequence[Blocker]) -> tuple[float, float]:
-    """u (2,) [m/s] without (a share of) its component into each object the group
-    touches: the share is clip(1 - s / contact, 0, 1) with contact = range / 5, all of it
-    once the group's reach meets the object (s <= 0). Only near contact: further out the
-    group may well fit between two objects, and removing the components into both would
-    stop it in front of the gap (paper_s1, measured).
+    """u (2,) [m/s] without (a share of) its component into each object in the group's
+    way: the share is gate * clip(1 - s / range, 0, 1), all of it once the group's reach
+    meets an object that lies across its straight way (gate 1, `strip_gate`). Only what
+    blocks: a group that fits between two posts must not lose its components into both,
+    which stopped paper_s1 in front of its gap (measured). An object without a strip gate
+    (gate < 0: a wall, see agents/group_nominal.py) counts whenever it is near: a group
+    whose centroid has passed a wall's end must not be pulled round it while its rear
+    members are still behind it (ellipse_wall, measured).
 
     Every member projects its own nominal input along the same group normals, so a group
     whose disc touches an obstacle slides along it as one body instead of pulling its
     free members round the obstacle's end while the blocked ones stay behind (the
     formation then straddles the obstacle and cannot leave)."""
     ux, uy = float(u[0]), float(u[1])
-    for s, nx, ny in blockers:
+    for s, nx, ny, gate in blockers:
         into = ux * nx + uy * ny
-        share = min(1.0, 1.0 - s / (CONTACT_SHARE * rule.range_m))
+        share = min(1.0, 1.0 - s / rule.range_m)
+        if gate >= 0.0:
+            share *= gate
         if into < 0.0 and share > 0.0:
             ux -= share * into * nx
             uy -= share * into * ny

@@ -20,13 +20,6 @@ from numpy.typing import NDArray
 
 from agents.cbf import CbfScene, QPWorkspace, build_rows
 from agents.cbf.qp import nominal, solve_from
-from agents.circulation import (
-    Blocker,
-    circle_blocker,
-    circulation,
-    ellipse_blocker,
-    project_out,
-)
 from agents.consensus_state import ConsensusState, dissemination_references
 from agents.control import (
     nominal_input,
@@ -34,6 +27,7 @@ from agents.control import (
     unicycle_from_point_velocity,
     update_still_timer,
 )
+from agents.group_nominal import group_nominal
 from agents.leadership import Leadership
 from agents.params import EllipseSpec, RobotParams
 from agents.peers import PeerWatch
@@ -153,59 +147,6 @@ class TickPlan:
     w: tuple[float, float] = (0.0, 0.0)
 
 
-def _reached(raw: list[Blocker], params: RobotParams, inputs: TickInputs,
-             c: FloatArray) -> list[Blocker]:
-    """Objects seen from the centroid c (2,) [m], their clearance reduced by how far the
-    group reaches towards each (its rotated start shape's support, plus the body)."""
-    shape = params.group_shape
-    theta = shape.orientation(inputs.point, c)
-    return [Blocker(b.clearance - shape.reach(theta, b.nx, b.ny), b.nx, b.ny) for b in raw]
-
-
-def static_blockers(params: RobotParams, inputs: TickInputs, c: FloatArray) -> list[Blocker]:
-    """The static obstacles as they block the group at centroid c (2,) [m]."""
-    cx, cy = float(c[0]), float(c[1])
-    raw = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
-    raw += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-            for e in params.obstacle_ellipses]
-    return _reached(raw, params, inputs, c)
-
-
-def blockers(params: RobotParams, inputs: TickInputs, c: FloatArray) -> list[Blocker]:
-    """What may block the group at centroid c (2,) [m]: the static obstacles and the other
-    groups' ellipses (as the filter sees them)."""
-    cx, cy = float(c[0]), float(c[1])
-    raw = [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-           for e in inputs.ellipses]
-    return static_blockers(params, inputs, c) + _reached(raw, params, inputs, c)
-
-
-def own_blockers(params: RobotParams, p: FloatArray) -> list[Blocker]:
-    """The static obstacles seen from the robot's own point p (2,) [m], not grown."""
-    px, py = float(p[0]), float(p[1])
-    out = [circle_blocker(px, py, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
-    out += [ellipse_blocker(px, py, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-            for e in params.obstacle_ellipses]
-    return out
-
-
-def group_velocity(params: RobotParams, inputs: TickInputs) -> tuple[float, float]:
-    """The circulation w [m/s] (agents/circulation.py) added to the nominal input: the
-    group's (from its centroid, every object grown by the group radius) plus, with
-    `own_circulation`, the robot's own about the static obstacles (a member hooked on an
-    obstacle's end that the centroid has already passed); (0, 0) when it is off."""
-    rule = params.circulation
-    if rule is None or inputs.centroid is None:
-        return 0.0, 0.0
-    wx, wy = circulation(rule, inputs.centroid, params.goal_centroid,
-                         blockers(params, inputs, inputs.centroid))
-    own = params.own_circulation
-    if own is not None and (params.obstacles or params.obstacle_ellipses):
-        ox, oy = circulation(own, inputs.point, params.goal, own_blockers(params, inputs.point))
-        wx, wy = wx + ox, wy + oy
-    return wx, wy
-
-
 def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
               solver: QPWorkspace) -> TickPlan:
     """Nominal input (14) (+ the group's circulation, + deadlock nudge), safety filter QP
@@ -215,15 +156,7 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
     ctl = sc.controller
     p = inputs.point
     u_nom = nominal_input(p, params.goal, ctl.kp, ctl.speed_limit)
-    if params.circulation is not None and inputs.centroid is not None:
-        # the group's disc slides along the static obstacles it touches (all members
-        # project along the same normals), then the circulation is added
-        ux, uy = project_out(params.circulation, (u_nom[0], u_nom[1]),
-                             static_blockers(params, inputs, inputs.centroid))
-        u_nom = np.array([ux, uy])
-    w = group_velocity(params, inputs)
-    if w != (0.0, 0.0):
-        u_nom = u_nom + np.array(w)
+    u_nom, w = group_nominal(params, u_nom, inputs.point, inputs.centroid, inputs.ellipses)
     nudged = False
     if params.deadlock is not None:
         u_nom2 = params.deadlock.nudge(u_nom, p, params.goal, speed=motion.speed,

@@ -130,12 +130,28 @@ def test_project_out_removes_the_component_into_a_touching_obstacle() -> None:
 
     touching = [Blocker(0.0, -1.0, 0.0)]  # normal -x: the obstacle is on +x, in contact
     assert project_out(RULE, (0.1, 0.05), touching) == pytest.approx((0.0, 0.05))
-    # half-way into the contact range (range / 5 = 0.1 m): half of it; moving away and
-    # beyond contact: unchanged
-    half = [Blocker(0.05, -1.0, 0.0)]
-    assert project_out(RULE, (0.1, 0.0), [Blocker(0.2, -1.0, 0.0)]) == (0.1, 0.0)
-    assert project_out(RULE, (0.1, 0.0), half) == pytest.approx((0.05, 0.0))
+    # half-way into the range (0.5 m): half of it; moving away: unchanged
+    assert project_out(RULE, (0.1, 0.0), [Blocker(0.25, -1.0, 0.0)]) == pytest.approx(
+        (0.05, 0.0))
     assert project_out(RULE, (-0.1, 0.0), touching) == (-0.1, 0.0)
+    # a post beside the way (strip gate 0) takes nothing, one half across it half
+    assert project_out(RULE, (0.1, 0.0), [Blocker(0.0, -1.0, 0.0, 0.0)]) == (0.1, 0.0)
+    assert project_out(RULE, (0.1, 0.0), [Blocker(0.0, -1.0, 0.0, 0.5)]) == pytest.approx(
+        (0.05, 0.0))
+
+
+def test_strip_gate_opens_for_a_gap_the_group_fits_through() -> None:
+    from agents.circulation import strip_gate
+
+    e = (1.0, 0.0)
+    # a post of radius 0.3 centred 0.8 m off the way, group half-width 0.3: 0.2 m to spare
+    assert strip_gate((0.0, 0.0), e, 5.0, (2.0, 0.8), 0.3, 0.3) == 0.0
+    # a post on the way blocks fully; one behind or past the goal not at all
+    assert strip_gate((0.0, 0.0), e, 5.0, (2.0, 0.1), 0.3, 0.3) == 1.0
+    assert strip_gate((0.0, 0.0), e, 5.0, (-1.0, 0.0), 0.3, 0.3) == 0.0
+    assert strip_gate((0.0, 0.0), e, 1.0, (2.0, 0.0), 0.3, 0.3) == 0.0
+    # 5 cm of overlap: half (the ramp is 0.1 m)
+    assert strip_gate((0.0, 0.0), e, 5.0, (2.0, 0.55), 0.3, 0.3) == pytest.approx(0.5)
 
 
 def test_group_reach_is_the_rotated_support_plus_the_body() -> None:
