@@ -117,6 +117,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="listen endpoints written into router_config.json5")
     ac.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="PATH=VALUE", help="override a scenario field (as for run)")
+    ac.add_argument("--routers", type=int, default=1, metavar="N",
+                    help="routers of the run (one config each; default 1)")
 
     cp = sub.add_parser("compare", help="run a scenario under both inter-group schemes "
                         "(leaders vs all_pairs) and compare communication and safety")
@@ -194,7 +196,8 @@ def cli(argv: Sequence[str] | None = None) -> int:
 
             return access_main(AccessConfig(
                 scenario=args.scenario, run_id=args.run_id, out_dir=args.out,
-                listen=tuple(args.listen), overrides=tuple(args.overrides)))
+                listen=tuple(args.listen), overrides=tuple(args.overrides),
+                routers=args.routers))
         if args.command == "compare":
             from orchestration.compare import CompareConfig
             from orchestration.compare import main as compare_main

@@ -362,6 +362,12 @@ class ProcessRuntime:
         unmatched = list(publishers)
         while unmatched and not self.stopping and (left := deadline - time.monotonic()) > 0:
             unmatched = wait_matching(unmatched, min(0.1, left))
+        if unmatched and self.config.identity is not None and not self.stopping:
+            # a router under the run's policy tells a publisher of no subscriber it does not
+            # allow, and drops its puts in silence: say so where the symptom shows
+            log.warning("%s: no subscriber matched %s within %.0f s; under the run's access "
+                        "policy (docs/SECURITY.md) a key it does not allow never matches",
+                        self.name, [p.key for p in unmatched], timeout_s)
         self.node.declare_alive()
         return unmatched
 

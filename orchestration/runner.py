@@ -51,7 +51,13 @@ from orchestration.children import Children
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
-from orchestration.security import RunAccess, load_access, write_access
+from orchestration.security import (
+    RunAccess,
+    load_access,
+    silence_hint,
+    startup_hint,
+    write_access,
+)
 from orchestration.supervisor import RestartMode, RestartPolicy, Supervisor
 
 if TYPE_CHECKING:  # foxglove-sdk is imported only by runs with --live
@@ -409,7 +415,7 @@ def main(cfg: RunConfig) -> int:
         try:
             run.wait_up()
         except ProcessFailureError as exc:
-            failure = str(exc)
+            failure = str(exc) + startup_hint(run.access)
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
     finally:
@@ -432,6 +438,9 @@ def main(cfg: RunConfig) -> int:
     _warn_fault_clock(run.observer)
     code = report.exit.code if report.exit is not None else exit_status(report).code
     _print_summary(report, out, code)
+    hint = silence_hint(data, run.access)
+    if hint is not None:
+        print(f"warning: {hint}", file=sys.stderr)
     return code
 
 

@@ -9,7 +9,9 @@ Files (the folder is mode 0700; files holding a password are mode 0600):
     DIR/zenoh/passwords.txt         the router's usrpwd dictionary (`user:password` a line)
     DIR/zenoh/router_config.json5   a complete Zenoh router config: listen endpoints,
                                     usrpwd (dictionary + the router's own identity towards
-                                    other routers) and access_control
+                                    other routers) and access_control (with several
+                                    routers also router_config-2.json5, ..., each with its
+                                    own Zenoh id)
     DIR/zenoh/access_control.json5  the policy alone (no secret, mode 0644), to read
     DIR/zenoh/access.json           run id and scenario the files were made for (no secret)
 
@@ -76,25 +78,40 @@ def _write_secret(path: Path, text: str) -> None:
 
 
 def router_config(router: RouterAccess, listen: Sequence[str],
-                  connect: Sequence[str] = ()) -> dict[str, Any]:
+                  connect: Sequence[str] = (), zid: str | None = None) -> dict[str, Any]:
     """A complete Zenoh router config (JSON5) enforcing `router`: what `zenohd -c` or
-    `zenoh.Config.from_file` takes to run a router of this run on another host (add the
-    first router's endpoint to `connect/endpoints` there)."""
+    `zenoh.Config.from_file` takes to run a router of this run (on another host: the
+    first router's endpoint in `connect/endpoints`); `zid`: its Zenoh id (several
+    routers: the policy names them)."""
     usrpwd: dict[str, Any] = {"dictionary_file": router.dictionary_file}
     if router.credentials is not None:
         usrpwd |= {"user": router.credentials.user, "password": router.credentials.password}
-    return {"mode": "router", "listen": {"endpoints": list(listen)},
+    return {**({"id": zid} if zid is not None else {}),
+            "mode": "router", "listen": {"endpoints": list(listen)},
             "connect": {"endpoints": list(connect)},
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"auth": {"usrpwd": usrpwd}},
             "access_control": router.access_control}
 
 
+def new_zid() -> str:
+    """A random Zenoh id: 128 bits in lowercase hex without a leading zero (Zenoh's rule)."""
+    return f"{secrets.randbits(127) | (1 << 127):x}"
+
+
+def router_config_name(i: int) -> str:
+    """The file of router `i` (0-based): router_config.json5, then router_config-2.json5..."""
+    return ROUTER_CONFIG if i == 0 else ROUTER_CONFIG.replace(".json5", f"-{i + 1}.json5")
+
+
 def write_access(scenario: Scenario, keys: Keys, out: Path,
-                 listen: Sequence[str] = ()) -> RunAccess:
+                 listen: Sequence[str] = (), routers: int = 1) -> RunAccess:
     """Create the identities and policy of a run of `scenario` under `keys` in
     `out/zenoh/` (new passwords every call) and return them; `listen`: the router's
-    endpoints, for router_config.json5."""
+    endpoints, for router_config.json5; `routers` > 1: one config per router, each with
+    its own Zenoh id, which the policy names (`access_control`'s router_zids)."""
+    if routers < 1:
+        raise ConfigError(f"--routers = {routers}: must be >= 1")
     d = out / ACCESS_DIR
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
@@ -107,9 +124,13 @@ def write_access(scenario: Scenario, keys: Keys, out: Path,
         _write_secret(files[name], json.dumps(identity_config(cred), indent=1) + "\n")
     dictionary = d / DICTIONARY
     _write_secret(dictionary, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
-    policy = access_control(by_name)
+    zids = tuple(new_zid() for _ in range(routers)) if routers > 1 else ()
+    policy = access_control(by_name, zids)
     router = RouterAccess(str(dictionary.resolve()), policy, creds[ROUTER])
-    _write_secret(d / ROUTER_CONFIG, json.dumps(router_config(router, listen), indent=1))
+    for i in range(routers):
+        conf = router_config(router, listen if i == 0 else (), (),
+                             zids[i] if zids else None)
+        _write_secret(d / router_config_name(i), json.dumps(conf, indent=1))
     (d / POLICY).write_text(json.dumps(policy, indent=1) + "\n")
     (d / MANIFEST).write_text(json.dumps({"run_id": keys.run, "scenario": scenario.name,
                                           "identities": sorted(files)}, indent=1) + "\n")
@@ -141,6 +162,34 @@ def load_access(directory: str | Path, run_id: str) -> RunAccess:
     return RunAccess(d, files, router)
 
 
+def startup_hint(access: RunAccess | None) -> str:
+    """What to add to a start-up failure under a policy: a liveliness token the policy
+    does not allow is dropped in silence, and the process then looks hung."""
+    if access is None:
+        return ""
+    return (f"; under the run's access policy ({access.dir / POLICY}) a process whose "
+            "token or keys it does not allow never comes up: compare with --insecure")
+
+
+def silence_hint(report: dict[str, Any], access: RunAccess | None) -> str | None:
+    """A warning for a secured lockstep run in which expected messages never arrived
+    (deliveries a process waited for in vain, commands the plant timed out on) without an
+    injected fault to explain them: the router drops a message its policy does not allow without a
+    word to the publisher, so that is what a policy missing a rule looks like."""
+    if (access is None or report.get("mode") != "lockstep"
+            or report.get("faults", {}).get("per_fault")):
+        return None
+    cats = report.get("communication", {}).get("by_category", {})
+    missing = sum(int(c.get("missing", 0)) for c in cats.values())
+    timeouts = sum((report.get("plant") or {}).get("command_timeouts", {}).values())
+    if not missing and not timeouts:
+        return None
+    return (f"{missing} expected message(s) never arrived and the plant timed out on "
+            f"{timeouts} command(s), with no fault injected: a process may be dead or slow, "
+            f"or the run's access policy ({access.dir / POLICY}) may lack a rule (the "
+            "router drops what it does not allow, silently); compare with --insecure")
+
+
 @dataclass(frozen=True)
 class AccessConfig:
     """`orchestrator.py access`: write the access files of run `run_id` of `scenario`
@@ -151,6 +200,7 @@ class AccessConfig:
     out_dir: str
     listen: tuple[str, ...] = ()
     overrides: tuple[str, ...] = ()
+    routers: int = 1
 
 
 def main(cfg: AccessConfig) -> int:
@@ -161,9 +211,10 @@ def main(cfg: AccessConfig) -> int:
     if not cfg.run_id or any(c in cfg.run_id for c in "/*$?#"):
         raise ConfigError(f"--run-id {cfg.run_id!r}: must be one key chunk (no / * $ ? #)")
     scenario = load_scenario(cfg.scenario, cfg.overrides)
-    access = write_access(scenario, Keys(cfg.run_id), Path(cfg.out_dir), cfg.listen)
+    access = write_access(scenario, Keys(cfg.run_id), Path(cfg.out_dir), cfg.listen,
+                          cfg.routers)
+    configs = ", ".join(router_config_name(i) for i in range(cfg.routers))
     print(f"access files of run {cfg.run_id} ({len(access.identities)} identities) in "
-          f"{access.dir}: start routers with {access.dir / ROUTER_CONFIG}, then `run "
-          f"--connect ENDPOINT --run-id {cfg.run_id} --identities {access.dir}`",
-          file=sys.stderr)
+          f"{access.dir}: start the router(s) with {configs}, then `run --connect ENDPOINT "
+          f"--run-id {cfg.run_id} --identities {access.dir}`", file=sys.stderr)
     return 0

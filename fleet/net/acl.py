@@ -183,9 +183,16 @@ def identity_rules(name: str, g: Grants, all_subs: Iterable[str]) -> list[dict[s
     return [_rule(f"{name}/{part}", flow, msgs, ks) for part, flow, msgs, ks in parts if ks]
 
 
-def access_control(by_name: dict[str, Grants]) -> dict[str, Any]:
+def access_control(by_name: dict[str, Grants],
+                   router_zids: tuple[str, ...] = ()) -> dict[str, Any]:
     """The Zenoh `access_control` config section for `by_name` (name -> Grants): default
-    deny, one subject per identity (matched by usrpwd username), one policy each."""
+    deny, one subject per identity (matched by usrpwd username), one policy each.
+
+    router_zids: the Zenoh ids of the run's routers when there are several. usrpwd
+    authenticates the side that connects only: a router that accepted another's link
+    knows it as user ROUTER, but the connecting router sees its peer without a user name
+    and would deny it everything; a subject by zid gives that link ROUTER's rights
+    (docs/SECURITY.md says what this does not protect against)."""
     all_subs = [s for g in by_name.values() for s in g.sub]
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
@@ -194,6 +201,10 @@ def access_control(by_name: dict[str, Grants]) -> dict[str, Any]:
         mine = identity_rules(name, g, all_subs)
         rules += mine
         subjects.append({"id": name, "usernames": [name]})
-        policies.append({"id": name, "rules": [r["id"] for r in mine], "subjects": [name]})
+        who = [name]
+        if name == ROUTER and router_zids:
+            subjects.append({"id": f"{ROUTER}-zids", "zids": list(router_zids)})
+            who.append(f"{ROUTER}-zids")
+        policies.append({"id": name, "rules": [r["id"] for r in mine], "subjects": who})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}

@@ -20,6 +20,10 @@ A robot subscribes to its own pose, to the state/consensus keys of its graph nei
 only, to its group's dissemination key, and (if leader) to the ellipse key of each other
 leader by exact name: no robot subscribes to a wildcard covering robots outside its
 neighbourhood. Only the recorder and the independent traffic check use ``fleet/<run>/**``.
+
+The router enforces this (docs/SECURITY.md): `fleet.net.acl` grants each process exactly
+these keys, so a new key, or a new use of one, needs its grant there too (tests/unit/
+test_acl.py fails otherwise; under the policy a put on an ungranted key is dropped silently).
 """
 
 from __future__ import annotations

@@ -178,3 +178,43 @@ def test_liveliness_tokens_are_per_identity(fleet_net) -> None:
     rogue.liveliness().declare_token(k.alive("robot-a2"))
     assert tokens.wait(k.alive("robot-a2"))
     assert not tokens.events[k.alive("robot-a1")].is_set()
+
+
+def test_two_routers_of_a_run_carry_its_traffic_under_its_policy(tmp_path: Path) -> None:
+    """Routers on two hosts (here two on loopback) started from the generated configs, the
+    second connected to the first: a1 on one, a2 and the plant on the other; a1's state
+    crosses, robot-a2's forgeries sent through the other router do not."""
+    sc = load_scenario(ROOT / "scenarios" / "paper_s2.toml")
+    k = Keys(RUN)
+    ea, eb = (f"tcp/127.0.0.1:{free_loopback_port()}" for _ in range(2))
+    access = write_access(sc, k, tmp_path, (ea,), routers=2)
+    first = zenoh.Config.from_file(str(access.dir / "router_config.json5"))
+    second = zenoh.Config.from_file(str(access.dir / "router_config-2.json5"))
+    second.insert_json5("listen/endpoints", json.dumps([eb]))
+    second.insert_json5("connect/endpoints", json.dumps([ea]))
+    sessions = [zenoh.open(first), zenoh.open(second)]
+    try:
+        def client(ep: str, name: str) -> zenoh.Session:
+            s = open_session(ZenohEndpoints(mode="client", connect=(ep,)),
+                             access.credentials(name))
+            sessions.append(s)
+            return s
+
+        a1, a2, rogue, plant = (client(eb, "robot-a1"), client(ea, "robot-a2"),
+                                client(eb, "robot-a2"), client(ea, "plant"))
+        got, forged = Inbox(), Inbox()
+        a2.declare_subscriber(k.state("g1", "a1"), got)
+        plant.declare_subscriber(k.command("g1", "a1"), forged)
+        for _ in range(20):
+            rogue.put(k.state("g1", "a1"), b"forged")
+            rogue.put(k.command("g1", "a1"), b"forged")
+            a1.put(k.state("g1", "a1"), b"real")
+            if got.wait(k.state("g1", "a1")):
+                break
+        assert got.has(k.state("g1", "a1"), b"real"), "nothing crossed the routers"
+        assert not got.has(k.state("g1", "a1"), b"forged")
+        with forged.lock:
+            assert dict(forged.got) == {}
+    finally:
+        for s in reversed(sessions):
+            s.close()

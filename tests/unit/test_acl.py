@@ -135,3 +135,22 @@ def test_control_only_from_its_senders() -> None:
     forged = Control(seq=0, stamp=0.0, sender="robot-a2", command="stop", payload={})
     assert check(ok) is None
     assert check(forged) == "sender"
+
+
+def test_silent_losses_of_a_secured_lockstep_run_are_pointed_out(tmp_path: Path) -> None:
+    from orchestration.security import silence_hint, write_access
+
+    sc = _scenario("paper_s2", ())
+    access = write_access(sc, Keys("test"), tmp_path)
+    clean = {"mode": "lockstep", "faults": {"per_fault": []}, "plant": {
+        "command_timeouts": {"a1": 0}}, "communication": {"by_category": {
+            "formation_state": {"messages": 10}}}}
+    lost = {**clean, "communication": {"by_category": {
+        "formation_state": {"messages": 10, "missing": 3}}}}
+    assert silence_hint(clean, access) is None
+    assert silence_hint(lost, None) is None  # --insecure: nothing to blame on a policy
+    assert silence_hint({**lost, "mode": "realtime"}, access) is None
+    hint = silence_hint(lost, access)
+    assert hint is not None and "3 expected message(s)" in hint and "access_control" in hint
+    timed_out = {**clean, "plant": {"command_timeouts": {"a1": 2}}}
+    assert silence_hint(timed_out, access) is not None
