@@ -81,6 +81,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="add a fault (repeatable), e.g. link_outage:edge=r1-r2,at=15,for=5 "
                    "(docs/FAULTS.md)")
+    r.add_argument("--start", choices=["fork", "exec"], default="fork",
+                   help="fork robots, plant and camera from a pre-imported zygote (default; "
+                   "exec where fork cannot work) or exec a fresh interpreter for each")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -163,7 +166,7 @@ def _run_config(args: argparse.Namespace) -> object:
         figures=not args.no_figures, extra_faults=tuple(args.faults), plant=args.plant,
         live=args.live,
         recorder_args=tuple(args.recorder_args), wall_budget_s=args.wall_budget,
-        insecure=args.insecure, identities=args.identities,
+        insecure=args.insecure, identities=args.identities, start=args.start,
     )
 
 

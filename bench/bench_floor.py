@@ -1,8 +1,10 @@
 """The floor under the runtime targets on this machine: a "null fleet" and a bare process.
 
-Null fleet: the same processes and the same lockstep message pattern as a one-group fleet of
-`--robots` robots on a complete graph (paper_s1 for 4), over the same embedded Zenoh router,
-but with no mathematics, no pydantic and no bookkeeping: raw bytes only.
+Null fleet: the same processes and the same lockstep message pattern as a fleet of
+`--robots` robots in groups of `--group` (default: one group) on complete graphs (paper_s1
+for 4; a generated c x 4 grid with --group 4, as bench_scale runs it), over the same
+embedded Zenoh router, but with no mathematics, no pydantic and no bookkeeping: raw bytes
+only. Each robot also measures the CPU time of its tick loop (time.process_time).
 Per tick: the plant publishes truth -> the camera publishes one pose per robot -> each robot
 publishes its state, waits for every neighbour's state of the tick, publishes its command ->
 the plant waits for every command, then publishes the next truth. Each robot measures
@@ -62,8 +64,9 @@ def _plant(ep: str, n: int, ticks: int) -> None:
                 cond.notify()
 
     subs = [s.declare_subscriber(f"null/r{i}/cmd", on_cmd) for i in range(n)]
-    # start once the camera and every robot have declared their subscribers (their tokens)
-    deadline = time.monotonic() + 60.0
+    # start once the camera and every robot have declared their subscribers (their tokens);
+    # 128 interpreters importing numpy and zenoh on 2 cores take about a minute
+    deadline = time.monotonic() + 60.0 + 1.0 * n
     while len(list(s.liveliness().get("null/ready/*", timeout=1.0))) < n + 1:
         if time.monotonic() > deadline:
             raise SystemExit("null plant: the others never became ready")
@@ -101,14 +104,17 @@ def _camera(ep: str, n: int, ticks: int) -> None:
     s.close()
 
 
-def _robot(ep: str, n: int, ticks: int, me: int) -> None:
+def _robot(ep: str, n: int, ticks: int, me: int, group: int) -> None:
+    """Robot `me` of `n` in groups of `group` consecutive ids (complete graph in each)."""
     s = _session(ep)
+    first = me - me % group
+    peers = [j for j in range(first, min(n, first + group)) if j != me]
     state = _publisher(s, f"null/r{me}/state", Category.STATE)
     cmd = _publisher(s, f"null/r{me}/cmd", Category.COMMAND)
     cond = threading.Condition()
     poses: list[tuple[int, float]] = []
     states: dict[int, int] = {}
-    need = n - 1
+    need = len(peers)
 
     def on_pose(sample: zenoh.Sample) -> None:
         t = time.perf_counter()
@@ -126,10 +132,13 @@ def _robot(ep: str, n: int, ticks: int, me: int) -> None:
                 cond.notify()
 
     subs = [s.declare_subscriber(f"null/r{me}/pose", on_pose)]
-    subs += [s.declare_subscriber(f"null/r{j}/state", on_state) for j in range(n) if j != me]
+    subs += [s.declare_subscriber(f"null/r{j}/state", on_state) for j in peers]
     token = s.liveliness().declare_token(f"null/ready/r{me}")
     lat: list[float] = []
+    cpu0 = time.process_time()
     for k in range(ticks):
+        if k == 1:  # from the first tick on: what a tick costs, not the wait for the start
+            cpu0 = time.process_time()
         with cond:
             cond.wait_for(lambda k=k: bool(poses) and poses[0][0] == k  # type: ignore[misc]
                           and states.get(k, 0) == need, timeout=30.0)
@@ -139,13 +148,17 @@ def _robot(ep: str, n: int, ticks: int, me: int) -> None:
             states.pop(k, None)
         cmd.put(b"%08d" % k + b"c" * 100)
         lat.append((time.perf_counter() - t_recv) * 1e3)
-    print(json.dumps({"latency_ms": lat}), flush=True)
+    cpu_s = time.process_time() - cpu0
+    print(json.dumps({"latency_ms": lat, "cpu_s": cpu_s, "cpu_ticks": max(1, ticks - 1)}),
+          flush=True)
     del subs, token
     s.close()
 
 
-def null_fleet(robots: int, ticks: int) -> dict[str, float]:
-    """Run the null fleet; returns ticks per second and the latency median/p99 [ms]."""
+def null_fleet(robots: int, ticks: int, group: int | None = None) -> dict[str, float]:
+    """Run the null fleet (groups of `group` robots, default one group); returns ticks per
+    second, the latency median/p99 [ms] and the median CPU per robot per tick [ms]."""
+    group = group or robots
     port = free_loopback_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
@@ -155,16 +168,19 @@ def null_fleet(robots: int, ticks: int) -> dict[str, float]:
         subprocess.Popen([*me, "camera", ep, str(robots), str(ticks)], env=env, cwd=ROOT,
                          text=True)
     ]
-    procs += [subprocess.Popen([*me, f"robot{i}", ep, str(robots), str(ticks)], env=env,
-                               cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    procs += [subprocess.Popen([*me, f"robot{i}:{group}", ep, str(robots), str(ticks)],
+                               env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True)
               for i in range(robots)]
     plant = subprocess.Popen([*me, "plant", ep, str(robots), str(ticks)], env=env, cwd=ROOT,
                              stdout=subprocess.PIPE, text=True)
     out_p, _ = plant.communicate(timeout=900)
     lat: list[float] = []
+    cpu_ms: list[float] = []
     for p in procs[1:]:
         out, _ = p.communicate(timeout=120)
-        lat += json.loads(out.strip().splitlines()[-1])["latency_ms"]
+        res = json.loads(out.strip().splitlines()[-1])
+        lat += res["latency_ms"]
+        cpu_ms.append(res["cpu_s"] * 1e3 / res["cpu_ticks"])
     procs[0].wait(timeout=60)
     router.close()
     pl = json.loads(out_p.strip().splitlines()[-1])
@@ -172,6 +188,7 @@ def null_fleet(robots: int, ticks: int) -> dict[str, float]:
         "ticks_per_s": pl["ticks"] / pl["wall_s"],
         "latency_median_ms": float(np.median(lat)),
         "latency_p99_ms": float(np.percentile(lat, 99)),
+        "cpu_ms_per_robot_tick": float(np.median(cpu_ms)),
     }
 
 
@@ -212,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
         elif role == "camera":
             _camera(ep, n, ticks)
         else:
-            _robot(ep, n, ticks, int(role.removeprefix("robot")))
+            me, _, group = role.removeprefix("robot").partition(":")
+            _robot(ep, n, ticks, int(me), int(group or n))
         return 0
     fleet = null_fleet(a.robots, a.ticks)
     rss = bare_process_rss_mib()

@@ -2,7 +2,10 @@
 and making sure none is left running at the end.
 
 One child per robot plus the plant, the camera and (optionally) the recorder. Each runs in its
-own process group with its output in `DIR/logs/<name>.log`.
+own process group with its output in `DIR/logs/<name>.log`. Robots, plant and camera are
+forked from a pre-imported zygote (orchestration.zygote: start "fork", the default of `run`)
+or exec'd as fresh interpreters (start "exec", and wherever fork is not possible); the
+recorder and any other argv are always exec'd.
 
 At the end (`reap`) the fleet gets SIGTERM, then SIGKILL 3 s later; the recorder, last, is
 first given the time it needs to finish run.mcap: it reports how far it has got in
@@ -23,10 +26,11 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, Literal
 
 from analysis.report_model import FailedProcess, ProcessEntry
 from fleet.scenario import Scenario
+from orchestration.zygote import ForkedProc, ForkServer, forkable
 from recorder.progress import PROGRESS_NAME, RecorderProgress, read_progress
 
 log = logging.getLogger(__name__)
@@ -43,6 +47,10 @@ RECORDER_STALL_S = 5.0
 RECORDER_WAIT_BASE_S = 30.0
 RECORDER_WAIT_S_PER_ROBOT_S = 0.05
 
+# How the robot, plant and camera processes start: "fork" from a pre-imported zygote
+# (orchestration.zygote; exec where that is not possible), "exec" a fresh interpreter each.
+StartMethod = Literal["fork", "exec"]
+
 
 @dataclass
 class Child:
@@ -53,7 +61,8 @@ class Child:
     role: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen[bytes] | None = None
+    # a Popen when exec'd; a ForkedProc (same methods) when forked by the zygote
+    proc: subprocess.Popen[bytes] | ForkedProc | None = None
     log: IO[bytes] | None = None
     exit_code: int | None = None
     why: str | None = None
@@ -95,9 +104,11 @@ def describe_exit(rc: int, log_path: Path) -> str:
 class Children:
     """The fleet's processes by name, in launch order."""
 
-    def __init__(self, logs: Path) -> None:
+    def __init__(self, logs: Path, start: StartMethod = "exec") -> None:
         self.logs = logs
         self._by_name: dict[str, Child] = {}
+        self.start = start
+        self._zygote: ForkServer | None = None
         self.progress_path = logs / PROGRESS_NAME
         self._duration_s = 0.0  # the scenario's simulated duration [s]
         self._robots = 0
@@ -144,7 +155,33 @@ class Children:
             role = "leader" if scenario.group_of(rid).leader == rid else "robot"
             add(f"robot-{rid}", role, [py, "-m", "agents", *common, "--id", rid])
 
+    def start_zygote(self) -> None:
+        """With start "fork": launch the fork server now, so that its imports overlap with
+        whatever the orchestrator does before `launch` (where fork is not possible, every
+        process is exec'd and a warning says so)."""
+        if self.start != "fork" or self._zygote is not None:
+            return
+        self.logs.mkdir(parents=True, exist_ok=True)
+        z = ForkServer(self.logs / "zygote.log", child_env(), PROJECT_ROOT)
+        if z.start():
+            self._zygote = z
+        else:
+            log.warning("fork start not available here (needs Linux and a child subreaper): "
+                        "every process is exec'd")
+            self.start = "exec"
+
+    def close_zygote(self) -> None:
+        """End the fork server (the processes it forked are not affected)."""
+        if self._zygote is not None:
+            self._zygote.close()
+            self._zygote = None
+
+    def threads_at_fork(self) -> list[int]:
+        """OS threads the zygote had at each fork (1 every time, or it would not fork)."""
+        return list(self._zygote.threads_at_fork) if self._zygote is not None else []
+
     def launch(self) -> None:
+        self.start_zygote()
         env = child_env()
         for ch in self._by_name.values():
             self._spawn(ch, env)
@@ -156,6 +193,15 @@ class Children:
         self._spawn(ch, child_env())
 
     def _spawn(self, ch: Child, env: dict[str, str]) -> None:
+        if self._zygote is not None and forkable(ch.argv):
+            try:
+                ch.proc = self._zygote.spawn(ch.argv, ch.log_path, env)
+                ch.log, ch.exit_code, ch.why = None, None, None
+                return
+            except OSError as exc:  # the zygote gone or refusing: exec from now on
+                log.warning("fork start of %s failed (%s): exec'ing it and the rest",
+                            ch.name, exc)
+                self.close_zygote()
         ch.log = open(ch.log_path, "ab")  # noqa: SIM115 (kept open for the child's life)
         ch.proc = subprocess.Popen(
             ch.argv, stdout=ch.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -193,6 +239,7 @@ class Children:
         TERM_GRACE_S, and record every exit code. The recorder goes last, once it has
         finished its file or stopped making progress (`wait_recorder`); SIGTERM also makes
         it finalise, so it is waited for again after that."""
+        self.close_zygote()  # no more starts; the forked processes are our children already
         rec = self._by_name.get("recorder")
         self._terminate([c for c in self._by_name.values() if c is not rec])
         if rec is None:

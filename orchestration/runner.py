@@ -47,7 +47,7 @@ from fleet.errors import (
 from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
-from orchestration.children import Children
+from orchestration.children import Children, StartMethod
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
@@ -85,6 +85,8 @@ class RunConfig:
     record: bool = True
     progress: bool = True
     lockstep_timeout_s: float = 10.0
+    # start-up fails when no further process has come up for this long [s] (a fleet of 128
+    # robots takes longer than that in all, but a new token arrives every fraction of a s)
     startup_timeout_s: float = 30.0
     run_id: str | None = None
     extra_faults: tuple[str, ...] = ()
@@ -106,6 +108,9 @@ class RunConfig:
     identities: str | None = None
     # `--live HOST:PORT`: stream the run to Foxglove (orchestration.live); None: no server
     live: str | None = None
+    # robots, plant and camera forked from a pre-imported zygote, or each exec'd
+    # (orchestration.children.StartMethod; fork falls back to exec where it cannot work)
+    start: StartMethod = "fork"
 
 
 def default_out_dir(scenario: Scenario) -> Path:
@@ -127,7 +132,7 @@ class Run:
         self.run_id = cfg.run_id or f"{_chunk(scenario.name)}-{secrets.token_hex(3)}"
         self.keys = Keys(self.run_id)
         self.interrupted = threading.Event()
-        self.children = Children(out / "logs")
+        self.children = Children(out / "logs", cfg.start)
         self.observer = Observer(scenario, self.keys, self._on_token)
         self.supervisor = Supervisor(scenario, RestartPolicy(cfg.restart, cfg.max_restarts),
                                      self.children, self.observer.sim_now)
@@ -190,13 +195,19 @@ class Run:
                               for ch in self.children})
 
     def wait_up(self) -> None:
-        """Block until every child's liveliness token is seen (or one dies / timeout)."""
+        """Block until every child's liveliness token is seen, or one dies, or none more
+        has come up for startup_timeout_s (the wait grows with the fleet: 128 robots on two
+        cores take longer than any fixed limit that still catches a hung process)."""
         deadline = time.monotonic() + self.cfg.startup_timeout_s
         want = self.children.names()
+        left = len(want) + 1
         while True:
             missing = self.observer.missing(want)
             if not missing:
                 return
+            if len(missing) < left:  # progress: the stall clock starts again
+                left = len(missing)
+                deadline = time.monotonic() + self.cfg.startup_timeout_s
             dead = self.children.newly_dead()
             if dead:
                 raise ProcessFailureError(
@@ -206,7 +217,8 @@ class Run:
                 raise KeyboardInterrupt
             if time.monotonic() > deadline:
                 raise ProcessFailureError(
-                    f"processes not up after {self.cfg.startup_timeout_s} s: {sorted(missing)}"
+                    f"processes not up ({len(missing)} of {len(want)}; none more came up in "
+                    f"{self.cfg.startup_timeout_s} s): {sorted(missing)[:20]}"
                     f" (logs in {self.out / 'logs'})"
                 )
             self.sample_memory()
@@ -404,6 +416,7 @@ def main(cfg: RunConfig) -> int:
     failed: list[FailedProcess] = []
     t0 = time.monotonic()
     try:
+        run.children.start_zygote()  # its imports overlap with opening the session
         endpoints = run.open()
         run.start_live()
         if cfg.listen:
