@@ -428,7 +428,7 @@ def main(cfg: RunConfig) -> int:
         try:
             run.wait_up()
         except ProcessFailureError as exc:
-            failure = str(exc) + startup_hint(run.access)
+            failure = str(exc) + startup_hint(run.access, str(exc))
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
     finally:

@@ -162,10 +162,11 @@ def load_access(directory: str | Path, run_id: str) -> RunAccess:
     return RunAccess(d, files, router)
 
 
-def startup_hint(access: RunAccess | None) -> str:
-    """What to add to a start-up failure under a policy: a liveliness token the policy
-    does not allow is dropped in silence, and the process then looks hung."""
-    if access is None:
+def startup_hint(access: RunAccess | None, failure: str) -> str:
+    """What to add to a start-up `failure` under a policy when processes did not come up
+    (not when one exited): a liveliness token the policy does not allow is dropped in
+    silence, and the process then looks hung."""
+    if access is None or "not up" not in failure:
         return ""
     return (f"; under the run's access policy ({access.dir / POLICY}) a process whose "
             "token or keys it does not allow never comes up: compare with --insecure")

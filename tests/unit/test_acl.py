@@ -138,7 +138,7 @@ def test_control_only_from_its_senders() -> None:
 
 
 def test_silent_losses_of_a_secured_lockstep_run_are_pointed_out(tmp_path: Path) -> None:
-    from orchestration.security import silence_hint, write_access
+    from orchestration.security import silence_hint, startup_hint, write_access
 
     sc = _scenario("paper_s2", ())
     access = write_access(sc, Keys("test"), tmp_path)
@@ -154,3 +154,6 @@ def test_silent_losses_of_a_secured_lockstep_run_are_pointed_out(tmp_path: Path)
     assert hint is not None and "3 expected message(s)" in hint and "access_control" in hint
     timed_out = {**clean, "plant": {"command_timeouts": {"a1": 2}}}
     assert silence_hint(timed_out, access) is not None
+    assert startup_hint(access, "processes not up (1 of 7 ...)").startswith("; under")
+    assert startup_hint(access, "robot-a1 exited during start-up: exit code 1") == ""
+    assert startup_hint(None, "processes not up (1 of 7 ...)") == ""
