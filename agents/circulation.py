@@ -38,8 +38,11 @@ from typing import Any, NamedTuple
 
 ArrayLike = Any  # a (2,) sequence or numpy array of floats [m]
 
+# project_out counts a post (a gated object) within this share of the range of contact
+CONTACT_SHARE = 0.2
+
 __all__ = ["Blocker", "CirculationRule", "GroupShape", "circle_blocker", "circulation",
-           "ellipse_blocker", "project_out", "strip_gate"]
+           "ellipse_blocker", "project_out", "side_spin", "strip_gate"]
 
 
 class Blocker(NamedTuple):
@@ -52,6 +55,18 @@ class Blocker(NamedTuple):
     nx: float
     ny: float
     gate: float = -1.0
+    spin: float = 1.0  # +1 clockwise about the object, -1 counter-clockwise (`side_spin`)
+
+
+def side_spin(c: ArrayLike, e: tuple[float, float], o: tuple[float, float],
+              bias: float = 0.02, soft: float = 0.05) -> float:
+    """Which way [-1, 1] to go round a post: +1 (clockwise, the post kept on the right)
+    when its centre o (2,) [m] lies to the right of the group's way (c (2,) [m], unit
+    direction e), -1 when it lies to the left, ramping over `soft` [m]; a post on the
+    line gets clockwise (`bias` [m]). A fixed clockwise vortex about a post the group
+    passes on its left pushes it backwards (paper_s1's gap under message loss, measured)."""
+    left = -(o[0] - float(c[0])) * e[1] + (o[1] - float(c[1])) * e[0]  # > 0: o on the left
+    return min(1.0, max(-1.0, (bias - left) / soft))
 
 
 def strip_gate(c: ArrayLike, e: tuple[float, float], dist: float, o: tuple[float, float],
@@ -170,12 +185,12 @@ def circulation(rule: CirculationRule, centroid: ArrayLike, goal: ArrayLike,
         return 0.0, 0.0
     ex, ey = ex / dist, ey / dist
     wx = wy = 0.0
-    for s, nx, ny, gate in blockers:
+    for s, nx, ny, gate, spin in blockers:
         ahead = -(nx * ex + ny * ey) if gate < 0.0 else gate
         near = 1.0 - s / rule.range_m
         if ahead <= 0.0 or near <= 0.0:
             continue
-        g = ahead * min(near, 1.0)
+        g = spin * ahead * min(near, 1.0)
         wx += g * ny
         wy -= g * nx
     cap = rule.gain * rule.speed_limit
@@ -203,9 +218,11 @@ def project_out(rule: CirculationRule, u: tuple[float, float],
     free members round the obstacle's end while the blocked ones stay behind (the
     formation then straddles the obstacle and cannot leave)."""
     ux, uy = float(u[0]), float(u[1])
-    for s, nx, ny, gate in blockers:
+    for s, nx, ny, gate, _ in blockers:
         into = ux * nx + uy * ny
-        share = min(1.0, 1.0 - s / rule.range_m)
+        # a post (gated) counts near contact only, a wall over the whole range
+        share = min(1.0, 1.0 - s / (rule.range_m if gate < 0.0 else
+                                    CONTACT_SHARE * rule.range_m))
         if gate >= 0.0:
             share *= gate
         if into < 0.0 and share > 0.0:

@@ -18,6 +18,7 @@ from agents.circulation import (
     circulation,
     ellipse_blocker,
     project_out,
+    side_spin,
     strip_gate,
 )
 from agents.params import EllipseSpec, RobotParams
@@ -60,7 +61,8 @@ def static_blockers(params: RobotParams, point: FloatArray, c: FloatArray) -> li
     for b, (centre, radius) in zip(out[:n], params.obstacles, strict=True):
         side = 1.0 if (centre[0] - cx) * px + (centre[1] - cy) * py >= 0.0 else -1.0
         reach = shape.reach(theta, -side * px, -side * py)
-        gated.append(b._replace(gate=strip_gate(c, e, dist, centre, radius, reach)))
+        gated.append(b._replace(gate=strip_gate(c, e, dist, centre, radius, reach),
+                                spin=side_spin(c, e, centre)))
     return gated + out[n:]
 
 
