@@ -83,6 +83,12 @@ def _outcome(g: dict[str, Any], s: dict[str, Any], q: dict[str, Any]) -> list[st
     ]
 
 
+def _ground_truth(plant: dict[str, Any]) -> list[str]:
+    """Where the safety figures come from when it is not the simulator (plant = "ros2")."""
+    src = plant.get("ground_truth")
+    return [f"Safety figures are computed on {src}.", ""] if isinstance(src, str) else []
+
+
 def _violations(viol: list[dict[str, Any]]) -> list[str]:
     """The first 20 violation episodes (none: no section)."""
     if not viol:
@@ -145,6 +151,7 @@ def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None
     lines = [
         *_header(report),
         *_outcome(report["goal"], s, report.get("qp", {})),
+        *_ground_truth(report.get("plant") or {}),
         *_violations(s.get("violations", [])),
         *_fault_windows(report),
         *_communication(report["communication"]),
