@@ -22,6 +22,9 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(420)]
 # r2 speaks Jazzy's TwistStamped; r3's pose is Odometry from a topic of its own namespace;
 # r4's pose comes from a motion-capture topic outside any robot namespace.
 OVERRIDES = (
+    # paper_s1 takes 36 s in lockstep; realtime robots on a loaded machine act on older
+    # data and need longer (at load 39 one run had not arrived after 120 s)
+    "duration_s=180",
     'groups.0.robots.1.ros2={cmd_type = "geometry_msgs/msg/TwistStamped"}',
     'groups.0.robots.2.ros2={pose_topic = "/odom", pose_type = "nav_msgs/msg/Odometry"}',
     'groups.0.robots.3.ros2={pose_namespace = "", pose_topic = "/vrpn_mocap/tb3_4/pose"}',
@@ -72,6 +75,7 @@ def test_paper_s1_through_the_ros2_bridge(tmp_path: Path) -> None:
     assert {"ros2_bridge", "robot-r1", "robot-r4"} <= set(r["metrics_from"])
     assert "camera" not in r["metrics_from"] and "plant" not in r["metrics_from"]
     assert "measured poses" in r["plant"]["ground_truth"]
+    assert "Safety figures are computed on measured poses" in (run.out / "report.md").read_text()
     keys = {rid: (v["cmd_key"], v["pose_key"]) for rid, v in r["plant"]["robots"].items()}
     assert keys["r3"] == ("r3/cmd_vel", "r3/odom")
     assert keys["r4"] == ("r4/cmd_vel", "vrpn_mocap/tb3_4/pose")
