@@ -17,6 +17,7 @@ from typing import Any, Protocol, TypeVar
 from agents.params import RobotParams
 from fleet.geometry import lookahead_point
 from fleet.net import Mailbox, Slot
+from fleet.net.mailbox import round_of
 from fleet.runtime import ProcessConfig
 from fleet.wire.checks import (
     Bounds,
@@ -235,10 +236,10 @@ class RobotPorts:
         mb = self.rt.mailbox
 
         def on_msg(msg: Message) -> None:
-            mb.put(slot, msg, getattr(msg, "round", 0))
+            mb.put(slot, msg, round_of(msg))
 
         def on_drop(msg: Message) -> None:
-            mb.settle(slot, msg.tick, getattr(msg, "round", 0))
+            mb.settle(slot, msg.tick, round_of(msg))
 
         self.rt.node.subscribe(key, slot.model, cat, peer, on_msg, on_drop=on_drop,
                                check=check)

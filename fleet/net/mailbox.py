@@ -32,9 +32,18 @@ class Slot(NamedTuple, Generic[M]):
     source: str = ""
 
 
+def round_of(msg: Message) -> int:
+    """The consensus round of a message, 0 for kinds that have none. Read from the model's
+    field values: `getattr(msg, "round", 0)` on a pydantic model without the field goes
+    through pydantic's __getattr__, which builds and raises an AttributeError: measured
+    here at 26 us a call (85 us at load 40) against under 1 us this way, and it ran three
+    times per neighbour message and tick."""
+    return int(msg.__dict__.get("round", 0))
+
+
 def _order(msg: Message) -> tuple[int, int]:
     """(tick, round) of a message: the order in which a slot's messages supersede."""
-    return msg.tick, getattr(msg, "round", 0)
+    return msg.tick, round_of(msg)
 
 
 @dataclass

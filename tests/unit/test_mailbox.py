@@ -6,7 +6,8 @@ import threading
 from typing import Any
 
 from fleet.net import Mailbox, Slot
-from fleet.wire.messages import State
+from fleet.net.mailbox import round_of
+from fleet.wire.messages import Consensus, State
 
 
 class CountingCondition(threading.Condition):
@@ -139,3 +140,19 @@ def test_forget_before_drops_old_ticks_but_keeps_the_latest() -> None:
     assert latest is not None and latest.tick == 4
     # an entry forgotten is no longer settled: a wait for it times out
     assert mb.wait_settled([slot], 1, timeout_s=0.01) == [slot]
+
+
+def test_round_of_reads_the_round_of_a_consensus_and_zero_otherwise() -> None:
+    """round_of gives what getattr(msg, "round", 0) gave (the mailbox's order and the
+    robots' (tick, round) entries), without pydantic's raising __getattr__."""
+    cons = Consensus(seq=1, stamp=0.0, tick=3, sender="r1", robot="r1", round=2,
+                     centroid=(0.0, 0.0))
+    state = _state(3, "r1")
+    assert round_of(cons) == getattr(cons, "round", 0) == 2
+    assert round_of(state) == getattr(state, "round", 0) == 0
+    mb = Mailbox()
+    slot = Slot(Consensus, "cons", "r1")
+    mb.put(slot, cons, round_of(cons))
+    mb.put(slot, cons.model_copy(update={"round": 1}), 1)  # an earlier round: not latest
+    latest = mb.latest(slot)
+    assert latest is not None and latest.round == 2
