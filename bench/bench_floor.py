@@ -140,8 +140,10 @@ def _robot(ep: str, n: int, ticks: int, me: int, group: int) -> None:
         if k == 1:  # from the first tick on: what a tick costs, not the wait for the start
             cpu0 = time.process_time()
         with cond:
+            # the first pose comes once every process is up (the plant's deadline)
             cond.wait_for(lambda k=k: bool(poses) and poses[0][0] == k  # type: ignore[misc]
-                          and states.get(k, 0) == need, timeout=30.0)
+                          and states.get(k, 0) == need,
+                          timeout=30.0 if k else 90.0 + 1.0 * n)
             if not poses:
                 raise SystemExit(f"null robot {me}: no pose for tick {k}")
             _, t_recv = poses.pop(0)

@@ -87,12 +87,16 @@ class Sample:
     cpu: dict[str, float] = field(default_factory=dict)  # robot -> CPU [s]
 
 
-def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample]) -> None:
-    """Read the orchestrator's progress lines; at each, sample every robot's CPU time."""
+def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
+           warnings: list[str]) -> None:
+    """Read the orchestrator's progress lines; at each, sample every robot's CPU time.
+    Other lines of its stderr (e.g. a fork that fell back to exec) go to `warnings`."""
     pids: dict[str, int] = {}
     if proc.stderr is None:
         return
     for line in proc.stderr:
+        if "fork start" in line or "error" in line:
+            warnings.append(line.strip())
         m = _PROGRESS.search(line)
         if not m:
             continue
@@ -112,9 +116,11 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
     cmd = [sys.executable, "orchestrator.py", "run", str(toml), "--out", str(out),
            "--no-figures", "--no-record", "--start", start, "--set", f"duration_s={duration_s}"]
     samples: list[Sample] = []
+    warnings: list[str] = []
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             text=True)
-    watcher = threading.Thread(target=_watch, args=(proc, robots, samples), daemon=True)
+    watcher = threading.Thread(target=_watch, args=(proc, robots, samples, warnings),
+                               daemon=True)
     watcher.start()
     code = proc.wait(timeout=3600)
     watcher.join(timeout=10)
@@ -123,7 +129,8 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
     row: dict[str, Any] = {"start": start, "exit": code, "startup_s": rep["startup_s"],
                            "pss_median_mib": rm["pss_median_mib"], "pss_max_mib": rm["pss_max_mib"],
                            "uss_median_mib": rm["uss_median_mib"], "uss_max_mib": rm["uss_max_mib"],
-                           "realtime_factor": rep["realtime_factor"]}
+                           "realtime_factor": rep["realtime_factor"],
+                           "exec_fallbacks": sum("fork start of" in w for w in warnings)}
     if len(samples) >= 2:
         a, b = samples[0], samples[-1]
         ticks = (b.sim - a.sim) * control_hz
