@@ -33,6 +33,8 @@ def _add_suite(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     su.add_argument("--jobs", type=int, default=1, metavar="J",
                     help="fleets run at once (default 1; more only with spare cores)")
     su.add_argument("--no-figures", action="store_true", help="no trajectory panels")
+    su.add_argument("--resume", action="store_true",
+                    help="keep the complete runs an interrupted suite left in --out")
 
 
 def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -222,7 +224,7 @@ def cli(argv: Sequence[str] | None = None) -> int:
             return suite_main(SuiteConfig(
                 directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
                 rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
-                figures=not args.no_figures))
+                figures=not args.no_figures, resume=args.resume))
         if args.command == "inspect":
             from analysis.inspect import InspectConfig
             from analysis.inspect import main as inspect_main

@@ -46,7 +46,9 @@ class SuiteConfig:
     """directory: the scenario folder (every *.toml in it, sorted); seeds: seeds 1..seeds
     per scenario and rule; overrides: `PATH=VALUE` for every run (seed and
     controller.group_avoidance are set by the suite); rules: group-avoidance rules; out_dir:
-    default runs/suite-<time>; jobs: fleets run at once; figures: draw suite_<rule>.png."""
+    default runs/suite-<time>; jobs: fleets run at once; figures: draw suite_<rule>.png;
+    resume: keep the runs of an earlier (interrupted) suite into the same out_dir that left
+    a report.json and a complete recording, run only the others."""
 
     directory: str = "scenarios/suite"
     seeds: int = 1
@@ -55,6 +57,7 @@ class SuiteConfig:
     out_dir: str | None = None
     jobs: int = 1
     figures: bool = True
+    resume: bool = False
 
 
 @dataclass(frozen=True)
@@ -111,6 +114,30 @@ def what_it_tests(path: str) -> str:
             break
         lines.append(text)
     return " ".join(x for x in lines if x)
+
+
+def finished(job: Job) -> int | None:
+    """The exit code of a run an earlier suite left complete in job.out (report.json with
+    its exit code, and a recording the report calls complete), else None."""
+    rp = job.out / "report.json"
+    if not rp.exists() or not (job.out / "run.mcap").exists():
+        return None
+    try:
+        rep = json.loads(rp.read_text())
+        code = int(rep["exit"]["code"])
+        complete = bool((rep.get("recording") or {}).get("complete", True))
+    except (ValueError, KeyError, TypeError):
+        return None
+    return code if complete else None
+
+
+def run_guarded(job: Job, overrides: tuple[str, ...]) -> int | str:
+    """run_one, with a crash of the run's own code turned into the entry's error (the rest
+    of the suite goes on, as with --jobs > 1)."""
+    try:
+        return run_one(job, overrides)
+    except Exception as exc:  # a runner crash must not lose the suite's other runs
+        return f"run failed: {exc!r}"
 
 
 def run_one(job: Job, overrides: tuple[str, ...]) -> int:
@@ -172,18 +199,27 @@ def run_matrix(cfg: SuiteConfig, out: Path,
     scen = {sc.name: sc for _, sc in suite}
     entries: dict[int, dict[str, Any]] = {}
     t0 = time.monotonic()
+    done = {i: code for i, job in enumerate(jobs)
+            if cfg.resume and (code := finished(job)) is not None}
+    for k, (i, code) in enumerate(sorted(done.items()), start=1):
+        entries[i] = _entry(jobs[i], scen[jobs[i].name], code)
+        _progress(k, len(jobs), entries[i], t0)
+    todo = [i for i in range(len(jobs)) if i not in done]
     if cfg.jobs == 1:
-        for i, job in enumerate(jobs):
-            entries[i] = _entry(job, scen[job.name], run_one(job, cfg.overrides))
-            _progress(i + 1, len(jobs), entries[i], t0)
+        for k, i in enumerate(todo, start=len(done) + 1):
+            got = run_guarded(jobs[i], cfg.overrides)
+            entries[i] = _entry(jobs[i], scen[jobs[i].name], got) if isinstance(got, int) \
+                else {"scenario": jobs[i].name, "rule": jobs[i].rule, "seed": jobs[i].seed,
+                      "exit_code": None, "dir": str(jobs[i].out), "error": got}
+            _progress(k, len(jobs), entries[i], t0)
         return [entries[i] for i in range(len(jobs))]
     # separate processes: the runner installs signal handlers, which only a main thread may
     with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=get_context("spawn")) as pool:
-        futs: dict[Future[int], int] = {pool.submit(run_one, job, cfg.overrides): i
-                                        for i, job in enumerate(jobs)}
+        futs: dict[Future[int], int] = {pool.submit(run_one, jobs[i], cfg.overrides): i
+                                        for i in todo}
         from concurrent.futures import as_completed
 
-        for done, fut in enumerate(as_completed(futs), start=1):
+        for n_done, fut in enumerate(as_completed(futs), start=len(done) + 1):
             i = futs[fut]
             try:
                 code = fut.result()
@@ -193,7 +229,7 @@ def run_matrix(cfg: SuiteConfig, out: Path,
                               "dir": str(jobs[i].out), "error": f"worker failed: {exc!r}"}
             else:
                 entries[i] = _entry(jobs[i], scen[jobs[i].name], code)
-            _progress(done, len(jobs), entries[i], t0)
+            _progress(n_done, len(jobs), entries[i], t0)
     return [entries[i] for i in range(len(jobs))]
 
 
