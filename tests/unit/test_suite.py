@@ -234,3 +234,20 @@ def test_formation_folds_finds_a_reflected_triangle() -> None:
     assert folds == [{"group": "g", "triangle": ["a", "b", "c"], "start_s": 2.0,
                       "end_s": 2.0}]
     assert formation_folds(sc, t, np.stack([start, start, start])) == []
+
+
+def test_resume_keeps_only_complete_runs(tmp_path: Path) -> None:
+    import json as _json
+
+    from orchestration.suite import Job, finished
+
+    job = Job("s", "s.toml", "moving", 1, tmp_path)
+    assert finished(job) is None  # nothing there
+    (tmp_path / "report.json").write_text(_json.dumps(
+        {"exit": {"code": 3, "meaning": "safety violation"}, "recording": {"complete": True}}))
+    assert finished(job) is None  # no recording
+    (tmp_path / "run.mcap").write_bytes(b"x")
+    assert finished(job) == 3
+    (tmp_path / "report.json").write_text(_json.dumps(
+        {"exit": {"code": 0}, "recording": {"complete": False}}))
+    assert finished(job) is None  # an incomplete recording is run again
