@@ -1,5 +1,5 @@
 """formation-fleet's command line: check, run, compare, sweep, suite, inspect, report, inject,
-access.
+access, router.
 
 Argument parsing lives only in `cli`; each subcommand builds a config object and calls the
 `main(config) -> int` of the module that implements it.
@@ -83,6 +83,9 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     r.add_argument("--fault", dest="faults", action="append", default=[], metavar="SPEC",
                    help="add a fault (repeatable), e.g. link_outage:edge=r1-r2,at=15,for=5 "
                    "(docs/FAULTS.md)")
+    r.add_argument("--external", action="append", default=[], metavar="NAME",
+                   help="a fleet process started elsewhere (another host): not launched, "
+                   "but waited for like the others, e.g. robot-r3 (repeatable)")
     r.add_argument("--start", choices=["fork", "exec"], default="fork",
                    help="fork robots, plant and camera from a pre-imported zygote (default; "
                    "exec where fork cannot work) or exec a fresh interpreter for each")
@@ -102,6 +105,16 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
 
     _add_run(sub)
+
+    ro = sub.add_parser("router", help="run a standalone Zenoh router (one per host of a "
+                        "fleet that spans hosts; README 'Past one machine')")
+    ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
+                    help="where the router listens, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    ro.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                    help="another host's router, e.g. tcp/10.0.0.2:7447 (repeatable)")
+    ro.add_argument("--config", default=None, metavar="FILE",
+                    help="start from this Zenoh JSON5 configuration, e.g. a generated "
+                    "router.json5 (mode forced to router)")
 
     ij = sub.add_parser("inject", help="apply a fault to a running fleet (docs/FAULTS.md)")
     ij.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
@@ -169,6 +182,7 @@ def _run_config(args: argparse.Namespace) -> object:
         live=args.live,
         recorder_args=tuple(args.recorder_args), wall_budget_s=args.wall_budget,
         insecure=args.insecure, identities=args.identities, start=args.start,
+        external=tuple(args.external),
     )
 
 
@@ -188,6 +202,13 @@ def cli(argv: Sequence[str] | None = None) -> int:
             from orchestration.runner import main as run_main
 
             return run_main(_run_config(args))  # type: ignore[arg-type]
+        if args.command == "router":
+            from orchestration.router import RouterConfig
+            from orchestration.router import main as router_main
+
+            return router_main(RouterConfig(listen=tuple(args.listen),
+                                            connect=tuple(args.connect),
+                                            config_file=args.config))
         if args.command == "inject":
             from orchestration.inject import InjectConfig
             from orchestration.inject import main as inject_main

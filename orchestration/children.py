@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import IO, Literal
 
 from analysis.report_model import FailedProcess, ProcessEntry
+from fleet.errors import ConfigError
 from fleet.scenario import Scenario
 from orchestration.zygote import ForkedProc, ForkServer, forkable
 from recorder.progress import PROGRESS_NAME, RecorderProgress, read_progress
@@ -109,6 +110,8 @@ class Children:
         self._by_name: dict[str, Child] = {}
         self.start = start
         self._zygote: ForkServer | None = None
+        # processes of the run started elsewhere (another host): name -> role
+        self.external: dict[str, str] = {}
         self.progress_path = logs / PROGRESS_NAME
         self._duration_s = 0.0  # the scenario's simulated duration [s]
         self._robots = 0
@@ -122,7 +125,19 @@ class Children:
         return len(self._by_name)
 
     def names(self) -> set[str]:
-        return set(self._by_name)
+        """Every process of the run: those launched here and the external ones."""
+        return set(self._by_name) | set(self.external)
+
+    def set_external(self, names: Sequence[str]) -> None:
+        """Processes planned here that run elsewhere (another host, started by hand): they
+        are not launched, only waited for (liveliness) and heard from (metrics).
+        ConfigError for a name that is not a process of the run."""
+        unknown = [n for n in names if n not in self._by_name]
+        if unknown:
+            raise ConfigError(f"--external {unknown[0]}: not a process of this run "
+                              f"(processes: {', '.join(self._by_name)})")
+        for n in names:
+            self.external[n] = self._by_name.pop(n).role
 
     def plan(self, scenario: Scenario, common: Sequence[str],
              recorder_args: Sequence[str] | None,
@@ -305,4 +320,6 @@ class Children:
     def entries(self) -> list[ProcessEntry]:
         """report.json's processes."""
         return [ProcessEntry(name=c.name, role=c.role, pid=c.proc.pid if c.proc else None,
-                             exit_code=c.exit_code) for c in self._by_name.values()]
+                             exit_code=c.exit_code) for c in self._by_name.values()] + [
+            ProcessEntry(name=n, role=r, pid=None, exit_code=None)
+            for n, r in self.external.items()]

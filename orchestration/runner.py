@@ -85,8 +85,9 @@ class RunConfig:
     record: bool = True
     progress: bool = True
     lockstep_timeout_s: float = 10.0
-    # start-up fails when no further process has come up for this long [s] (a fleet of 128
-    # robots takes longer than that in all, but a new token arrives every fraction of a s)
+    # start-up fails when no further process has come up for this long [s], plus
+    # STARTUP_S_PER_PROCESS per process still missing (128 robots take longer than any
+    # fixed limit in all, but their tokens keep arriving)
     startup_timeout_s: float = 30.0
     run_id: str | None = None
     extra_faults: tuple[str, ...] = ()
@@ -111,6 +112,9 @@ class RunConfig:
     # robots, plant and camera forked from a pre-imported zygote, or each exec'd
     # (orchestration.children.StartMethod; fork falls back to exec where it cannot work)
     start: StartMethod = "fork"
+    # fleet processes started elsewhere (`--external`, e.g. robot-r3 on another host):
+    # waited for and heard from, not launched
+    external: tuple[str, ...] = ()
 
 
 def default_out_dir(scenario: Scenario) -> Path:
@@ -190,24 +194,27 @@ class Run:
         recorder = ["--out", str(self.out), *cfg.recorder_args] if cfg.record else None
         self.children.plan(self.sc, common, recorder,
                            self.access.identities if self.access is not None else None)
+        self.children.set_external(cfg.external)
         # metrics are accepted from these processes only, each on its own key
-        self.observer.expect({ch.name: _metrics_role(ch.name, ch.role)
-                              for ch in self.children})
+        self.observer.expect({**{ch.name: _metrics_role(ch.name, ch.role)
+                                 for ch in self.children},
+                              **{n: _metrics_role(n, r)  # --external: started elsewhere
+                                 for n, r in self.children.external.items()}})
 
     def wait_up(self) -> None:
         """Block until every child's liveliness token is seen, or one dies, or none more
         has come up for startup_timeout_s (the wait grows with the fleet: 128 robots on two
         cores take longer than any fixed limit that still catches a hung process)."""
-        deadline = time.monotonic() + self.cfg.startup_timeout_s
         want = self.children.names()
         left = len(want) + 1
+        deadline = 0.0
         while True:
             missing = self.observer.missing(want)
             if not missing:
                 return
             if len(missing) < left:  # progress: the stall clock starts again
                 left = len(missing)
-                deadline = time.monotonic() + self.cfg.startup_timeout_s
+                deadline = time.monotonic() + self._startup_window_s(left)
             dead = self.children.newly_dead()
             if dead:
                 raise ProcessFailureError(
@@ -218,11 +225,18 @@ class Run:
             if time.monotonic() > deadline:
                 raise ProcessFailureError(
                     f"processes not up ({len(missing)} of {len(want)}; none more came up in "
-                    f"{self.cfg.startup_timeout_s} s): {sorted(missing)[:20]}"
+                    f"{self._startup_window_s(left):.0f} s): {sorted(missing)[:20]}"
                     f" (logs in {self.out / 'logs'})"
                 )
             self.sample_memory()
             self.observer.wait(0.1)
+
+    def _startup_window_s(self, missing: int) -> float:
+        """How long start-up may go without a further process coming up [s]:
+        startup_timeout_s plus STARTUP_S_PER_PROCESS for each process still missing (they
+        share the cores: 131 exec'd interpreters importing at once give their first token
+        only after about a minute)."""
+        return self.cfg.startup_timeout_s + STARTUP_S_PER_PROCESS * missing
 
     def supervise(self, progress: Progress) -> tuple[str | None, list[FailedProcess]]:
         """Start the run and watch it until the final ground truth, an interrupt, a death
@@ -270,7 +284,10 @@ class Run:
             obs.control("stop")
         except Exception:  # no session (it never opened): the children are reaped below
             log.debug("Control(stop) not sent", exc_info=True)
-        deadline = time.monotonic() + grace_s
+        # processes on other hosts: their metrics take two router hops, and their exit is
+        # not seen here; the loop still ends as soon as every account is in
+        deadline = time.monotonic() + grace_s + (EXTERNAL_GRACE_S if self.children.external
+                                                 else 0.0)
         self.memory.shutting_down()
         acked: set[str] = set()
         while time.monotonic() < deadline:
@@ -281,7 +298,7 @@ class Run:
                 except Exception:  # the process then waits out its own ack time-out
                     log.debug("ack of %s not sent", fresh, exc_info=True)
                 acked.update(fresh)
-            if not self.children.any_running():
+            if not self.children.any_running() and set(self.children.external) <= acked:
                 break
             # the exit work (metrics, closing the session) raises a process's VmHWM: read it
             # until the process is gone, its last reading then stands
@@ -289,7 +306,7 @@ class Run:
             time.sleep(0.02)  # supervision of OS processes: poll(), no event to wait on
         self.children.reap()
         # metrics published just before exit may still be in flight through the router
-        want = self.children.exited_cleanly()
+        want = self.children.exited_cleanly() | set(self.children.external)
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
             if want <= set(obs.metrics()):
@@ -464,6 +481,12 @@ def _warn_fault_clock(obs: Observer) -> None:
               f"message(s) (first: {clock.first_error}); kill/freeze faults may have fired "
               "late or not at all", file=sys.stderr)
 
+
+# wall-clock seconds of start-up allowed per process still to come up (an exec'd 32x4 fleet,
+# 131 processes, was measured to take 73 s to start on this 2-core machine: 0.56 s each)
+STARTUP_S_PER_PROCESS = 0.5
+# extra wall-clock seconds the stop waits for the metrics of `--external` processes
+EXTERNAL_GRACE_S = 15.0
 
 # wall-clock seconds allowed per simulated second and per fleet process in lockstep: every
 # process does its share of each control tick on the same cores (a 16-robot fleet, 20
