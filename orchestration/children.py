@@ -279,7 +279,12 @@ class Children:
                 log.info("%s did not exit within %.0f s of SIGTERM: killing it", c.name,
                          TERM_GRACE_S)
                 c.proc.kill()
-                c.proc.wait(timeout=TERM_GRACE_S)
+                try:
+                    c.proc.wait(timeout=TERM_GRACE_S)
+                except subprocess.TimeoutExpired:
+                    # SIGKILL cannot be refused, but on a machine at load average 160 the
+                    # reaping can take longer: say so and go on (the run's data is written)
+                    log.warning("%s not reaped within %.0f s of SIGKILL", c.name, TERM_GRACE_S)
             if c.exit_code is None:
                 c.exit_code = c.proc.returncode
             if c.log is not None:
