@@ -14,13 +14,18 @@ S2 = str(SCENARIOS / "paper_s2.toml")
 SIX = str(SCENARIOS / "six_robot.toml")
 
 
-def test_paper_s1_lockstep_reaches_goal_safely(run_fleet) -> None:  # type: ignore[no-untyped-def]
-    run = run_fleet("run", S1, "--mode", "lockstep")
+@pytest.mark.parametrize("profile", ["paper", "project"])
+def test_paper_s1_lockstep_reaches_goal_safely(run_fleet, profile: str) -> None:  # type: ignore[no-untyped-def]
+    run = run_fleet("run", S1, "--mode", "lockstep", "--set", f"controller.profile={profile}")
     assert run.code == 0, run.stderr[-2000:]
     r = run.report
     assert r["goal"]["reached"] is True
-    # scenario-facts: a faithful reproduction reaches the goal in roughly 45-60 s
-    assert 35.0 <= r["goal"]["time_s"] <= 70.0
+    if profile == "paper":
+        # scenario-facts: a faithful reproduction reaches the goal in roughly 45-60 s
+        assert 35.0 <= r["goal"]["time_s"] <= 70.0
+    else:
+        # the project's circulation passes the obstacles sooner (README, "Scenario suite")
+        assert r["goal"]["time_s"] <= 70.0
     eps = 0.05
     assert r["safety"]["formation_max_abs_error_m"] <= eps + 0.01
     assert r["safety"]["min_h_obstacle"] > 0.0
@@ -56,8 +61,11 @@ def test_paper_s2_both_rules(run_fleet, rule: str) -> None:  # type: ignore[no-u
 def test_paper_rule_goes_negative_where_moving_rule_holds(run_fleet) -> None:  # type: ignore[no-untyped-def]
     """scenario-facts: treating the other ellipse as static can let h_avf go negative while
     both formations move; accounting for its motion keeps it positive. With a livelier group
-    gain (gamma = 1) this run shows exactly that, on ground truth."""
-    common = ("--no-record", "--set", "gains.group.gamma=1.0")
+    gain (gamma = 1) this run shows exactly that, on ground truth. The paper's algorithm
+    (controller.profile = "paper"): the project's circulation steers the groups apart
+    before either rule is tested."""
+    common = ("--no-record", "--set", "gains.group.gamma=1.0", "--set",
+              "controller.profile=paper")
     paper = run_fleet("run", S2, *common, "--set", "controller.group_avoidance=paper").report
     moving = run_fleet("run", S2, *common, "--set", "controller.group_avoidance=moving").report
     assert paper["safety"]["min_h_group"] < 0.0
