@@ -63,6 +63,9 @@ from leader.role import unpack
 
 FloatArray = NDArray[np.float64]
 Rate = tuple[tuple[float, float], float]  # centre velocity [m/s], theta rate [rad/s]
+# With shared rows a robot holds while a neighbour's newest State is older than this many
+# control ticks (a link down rather than a lost message).
+OUTAGE_TICKS = 3
 
 
 def scale_to_limits(v: float, omega: float, v_max: float, omega_max: float) -> tuple[float, float]:
@@ -253,6 +256,8 @@ class Robot:
         self.motion = Motion()
         self.known: dict[str, EllipseState] = {}
         self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
+        self._stale_tick = -1  # the last tick some neighbour's State of the tick was missing
+        self._outage_tick = -1  # ... and some neighbour's newest State was older than that
         self._now_s = 0.0  # simulated time of the tick being processed [s]
         # Telemetry only feeds observers (the recorder): decided once, at start, from whether
         # any subscriber matches (declarations reach us before Control(start), so the same
@@ -382,8 +387,16 @@ class Robot:
                 m = self.ports.read(state_slot(nid), k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
-                    vels.append(m.velocity)
+                    # an older State (this tick's is missing) stands for a neighbour that
+                    # stands still: its old velocity, extrapolated tick after tick, moved
+                    # the row with a phantom neighbour (an edge down for 5 s broke the band
+                    # by 0.15 m on paper_s1, measured)
+                    vels.append(m.velocity if m.tick == k else (0.0, 0.0))
                     self.peers.ages.seen(neighbour_source(nid), m.stamp)
+                if m is None or m.tick != k:
+                    self._stale_tick = k
+                if m is None or m.tick < k - OUTAGE_TICKS:
+                    self._outage_tick = k
         return neighbours, vels
 
     def _inter_group(self, k: int, deadline: float) -> tuple[list[EllipseSpec], list[Rate]]:
@@ -449,8 +462,20 @@ class Robot:
         # trust policy (agents/trust.py): hold on stale data, enlarge aged ellipses
         decision = self.peers.trust(now)
         ellipses, rates = self._inter_group(k, deadline)
-        return TickInputs(point=p, phi=pose.phi, hold=decision.hold, neighbours=neighbours,
-                          ellipses=ellipses, rates=rates, centroid=centroid, velocities=vels)
+        # A neighbour's State of this tick missing (a link down, loss): this tick runs the
+        # paper's rows and no circulation. The rest of the graph is rigid but flexes within
+        # the band; moving on with the others' velocities and the group's w used that flex
+        # (an edge down for 5 s broke paper_s1's band by 0.15 m, measured), the paper's
+        # still neighbours do not.
+        # A neighbour silent for longer (a link down): hold, so that the group waits for
+        # the link instead of moving on round a formation that is not held together.
+        fresh = self._stale_tick != k
+        outage = prm.shared_rows and self._outage_tick == k
+        return TickInputs(point=p, phi=pose.phi, hold=decision.hold or outage,
+                          neighbours=neighbours,
+                          ellipses=ellipses, rates=rates,
+                          centroid=centroid if fresh else None,
+                          velocities=vels if fresh else None)
 
     def step(self, pose: Pose, t_recv: float) -> None:
         """One control tick for `pose` (received at perf_counter time t_recv [s]): gather
