@@ -59,7 +59,8 @@ def test_killed_robot_is_detected_neighbours_hold_it_restarts(tmp_path: Path) ->
     assert rec.sim_end_s == pytest.approx(r["sim_time_s"])
     ticks = _ticks(rec, "r2", "cmd")
     gap = max(b - a for a, b in itertools.pairwise(ticks))
-    assert gap > 20 and ticks[-1] >= round(r["sim_time_s"] * 20) - 2
+    # gone for detection (<= 0.5 s) plus the restart: a forked restart takes a few ticks
+    assert gap > 5 and ticks[-1] >= round(r["sim_time_s"] * 20) - 2
     # the others held while r2 was gone, and moved again afterwards
     held = [m["tick"] for _, m in rec.iter_json(
         next(t for t in rec.channels if t.endswith("/r/r1/telemetry"))) if m["holding"]]
