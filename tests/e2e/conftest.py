@@ -48,6 +48,10 @@ WALL_CLOCK_PAYLOADS = ("telemetry", "metrics")
 # The shutdown handshake (acks of final metrics) happens after the run; how many acks reach
 # each process before it exits depends on timing, so it is left out of comparisons.
 AFTER_THE_RUN = ("shutdown",)
+# The plant's final Truth races with the camera's stop: whether the camera receives it is
+# timing (seen: 121 vs 120 deliveries between two identical lockstep runs), so only the
+# sender's count of this category is compared.
+LAST_TICK_RACES = ("ground_truth",)
 
 
 def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
@@ -57,14 +61,17 @@ def strip_wall_clock(obj: Any, _top: bool = True) -> Any:
         comm = dict(obj["communication"])
         comm["by_category"] = {
             c: ({k: v for k, v in d.items() if "bytes" not in k}
-                if c in WALL_CLOCK_PAYLOADS else d)
+                if c in WALL_CLOCK_PAYLOADS else
+                {k: v for k, v in d.items() if "delivered" not in k}
+                if c in LAST_TICK_RACES else d)
             for c, d in comm["by_category"].items() if c not in AFTER_THE_RUN
         }
         # totals include the handshake: compare the per-category figures instead
         comm.pop("total", None)
         comm.pop("per_second", None)
         comm["by_edge"] = {e: {k: v for k, v in d.items()
-                               if k != "bytes" and not any(a in k for a in AFTER_THE_RUN)}
+                               if k != "bytes" and not any(a in k for a in AFTER_THE_RUN)
+                               and k not in LAST_TICK_RACES}
                            for e, d in comm.get("by_edge", {}).items()}
         obj["communication"] = comm
     if isinstance(obj, dict):
