@@ -26,31 +26,34 @@ from agents.params import EllipseSpec, RobotParams
 FloatArray = NDArray[np.float64]
 
 
-def _reached(raw: list[Blocker], params: RobotParams, point: FloatArray,
-             c: FloatArray) -> list[Blocker]:
-    """Objects seen from the centroid c (2,) [m], their clearance reduced by how far the
-    group reaches towards each (its rotated start shape's support, plus the body)."""
+def _raw(params: RobotParams, x: float, y: float) -> list[Blocker]:
+    """The static obstacles (circles, then ellipses) seen from (x, y) [m], not grown."""
+    out = [circle_blocker(x, y, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
+    out += [ellipse_blocker(x, y, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
+            for e in params.obstacle_ellipses]
+    return out
+
+
+def _reached(raw: list[Blocker], params: RobotParams, theta: float) -> list[Blocker]:
+    """Objects seen from the centroid, their clearance reduced by how far the group,
+    rotated by theta [rad], reaches towards each (its start shape's support, plus the
+    body)."""
     shape = params.group_shape
-    theta = shape.orientation(point, c)
     return [Blocker(b.clearance - shape.reach(theta, b.nx, b.ny), b.nx, b.ny) for b in raw]
 
 
-def static_blockers(params: RobotParams, point: FloatArray, c: FloatArray) -> list[Blocker]:
-    """The static obstacles as they block the group at centroid c (2,) [m] (circles, then
-    ellipses); circles gated by how much they lie across the group's straight way to the
-    goal (`strip_gate`)."""
+def static_blockers(params: RobotParams, c: FloatArray, theta: float) -> list[Blocker]:
+    """The static obstacles as they block the group at centroid c (2,) [m], rotated by
+    theta [rad] (circles, then ellipses); circles gated by how much they lie across the
+    group's straight way to the goal (`strip_gate`)."""
     cx, cy = float(c[0]), float(c[1])
-    raw = [circle_blocker(cx, cy, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
-    raw += [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-            for e in params.obstacle_ellipses]
-    out = _reached(raw, params, point, c)
+    out = _reached(_raw(params, cx, cy), params, theta)
     gx, gy = params.goal_centroid[0] - cx, params.goal_centroid[1] - cy
     dist = math.hypot(gx, gy)
     if dist < 1e-9:
         return out
     e = (gx / dist, gy / dist)
     shape = params.group_shape
-    theta = shape.orientation(point, c)
     # Circles are posts a group may fit between: gated by the strip. Ellipses (walls) keep
     # the normal's test: a group goes round a wall as a body (measured on ellipse_wall:
     # with the strip gate its centroid passed the wall's end and pulled the rear members
@@ -66,39 +69,25 @@ def static_blockers(params: RobotParams, point: FloatArray, c: FloatArray) -> li
     return gated + out[n:]
 
 
-def blockers(params: RobotParams, point: FloatArray, c: FloatArray,
-             ellipses: Sequence[EllipseSpec]) -> list[Blocker]:
-    """What may block the group at centroid c (2,) [m]: the static obstacles and the other
-    groups' ellipses (as the filter sees them)."""
-    cx, cy = float(c[0]), float(c[1])
-    raw = [ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-           for e in ellipses]
-    return static_blockers(params, point, c) + _reached(raw, params, point, c)
-
-
-def own_blockers(params: RobotParams, p: FloatArray) -> list[Blocker]:
-    """The static obstacles seen from the robot's own point p (2,) [m], not grown."""
-    px, py = float(p[0]), float(p[1])
-    out = [circle_blocker(px, py, o[0][0], o[0][1], o[1], 0.0) for o in params.obstacles]
-    out += [ellipse_blocker(px, py, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-            for e in params.obstacle_ellipses]
-    return out
-
-
-def group_velocity(params: RobotParams, point: FloatArray, centroid: FloatArray | None,
+def group_velocity(params: RobotParams, point: FloatArray, centroid: FloatArray,
+                   theta: float, static: list[Blocker],
                    ellipses: Sequence[EllipseSpec]) -> tuple[float, float]:
     """The circulation w [m/s] (agents/circulation.py) added to the nominal input: the
-    group's (from its centroid, every object grown by the group radius) plus, with
-    `own_circulation`, the robot's own about the static obstacles (a member hooked on an
-    obstacle's end that the centroid has already passed); (0, 0) when it is off."""
+    group's (from its centroid, about `static`, the `static_blockers`, and the other
+    groups' ellipses as the filter sees them) plus, with `own_circulation`, the robot's own
+    about the static obstacles from its point (a member hooked on an obstacle's end that
+    the centroid has already passed)."""
     rule = params.circulation
-    if rule is None or centroid is None:
+    if rule is None:
         return 0.0, 0.0
-    wx, wy = circulation(rule, centroid, params.goal_centroid,
-                         blockers(params, point, centroid, ellipses))
+    cx, cy = float(centroid[0]), float(centroid[1])
+    others = _reached([ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
+                       for e in ellipses], params, theta)
+    wx, wy = circulation(rule, centroid, params.goal_centroid, static + others)
     own = params.own_circulation
     if own is not None and (params.obstacles or params.obstacle_ellipses):
-        ox, oy = circulation(own, point, params.goal, own_blockers(params, point))
+        ox, oy = circulation(own, point, params.goal,
+                             _raw(params, float(point[0]), float(point[1])))
         wx, wy = wx + ox, wy + oy
     return wx, wy
 
@@ -112,7 +101,8 @@ def group_nominal(params: RobotParams, u_nom: FloatArray, point: FloatArray,
     (2,) [m] the consensus estimate (None: nothing changes); ellipses: the other groups."""
     if params.circulation is None or centroid is None:
         return u_nom, (0.0, 0.0)
-    ux, uy = project_out(params.circulation, (float(u_nom[0]), float(u_nom[1])),
-                         static_blockers(params, point, centroid))
-    w = group_velocity(params, point, centroid, ellipses)
+    theta = params.group_shape.orientation(point, centroid)
+    static = static_blockers(params, centroid, theta)  # once: the slide and the circulation
+    ux, uy = project_out(params.circulation, (float(u_nom[0]), float(u_nom[1])), static)
+    w = group_velocity(params, point, centroid, theta, static, ellipses)
     return np.array([ux + w[0], uy + w[1]]), w

@@ -147,7 +147,6 @@ class TickPlan:
     omega: float
     hold: bool
     u_applied: tuple[float, float] = (0.0, 0.0)
-    w: tuple[float, float] = (0.0, 0.0)
 
 
 def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
@@ -159,7 +158,7 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
     ctl = sc.controller
     p = inputs.point
     u_nom = nominal_input(p, params.goal, ctl.kp, ctl.speed_limit)
-    u_nom, w = group_nominal(params, u_nom, inputs.point, inputs.centroid, inputs.ellipses)
+    u_nom, _ = group_nominal(params, u_nom, inputs.point, inputs.centroid, inputs.ellipses)
     nudged = False
     if params.deadlock is not None:
         u_nom2 = params.deadlock.nudge(u_nom, p, params.goal, speed=motion.speed,
@@ -184,7 +183,7 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
     v, om = scale_to_limits(v, om, sc.robot.v_max, sc.robot.omega_max)
     ua = point_velocity_from_unicycle(v, om, inputs.phi, ell)
     return TickPlan(point=p, u_nominal=u_nom, nudged=nudged, result=res, u=u, v=v, omega=om,
-                    hold=inputs.hold, u_applied=(float(ua[0]), float(ua[1])), w=w)
+                    hold=inputs.hold, u_applied=(float(ua[0]), float(ua[1])))
 
 
 def next_motion(motion: Motion, plan: TickPlan, params: RobotParams) -> Motion:
@@ -256,8 +255,6 @@ class Robot:
         self.motion = Motion()
         self.known: dict[str, EllipseState] = {}
         self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
-        self._stale_tick = -1  # the last tick some neighbour's State of the tick was missing
-        self._outage_tick = -1  # ... and some neighbour's newest State was older than that
         self._now_s = 0.0  # simulated time of the tick being processed [s]
         # Telemetry only feeds observers (the recorder): decided once, at start, from whether
         # any subscriber matches (declarations reach us before Control(start), so the same
@@ -373,12 +370,15 @@ class Robot:
                 self.known[g.id] = e
                 self.peers.ages.seen(ellipse_source(g.id), e.stamp or 0.0)
 
-    def _neighbour_points(self, k: int, deadline: float
-                          ) -> tuple[list[tuple[FloatArray, float]], list[tuple[float, float]]]:
+    def _neighbour_points(self, k: int, deadline: float) -> tuple[
+            list[tuple[FloatArray, float]], list[tuple[float, float]], bool, bool]:
         """(point (2,) [m], desired distance [m]) and reported velocity (2,) [m/s] of every
-        neighbour whose State of tick k arrived."""
+        neighbour heard from (its newest State up to tick k); fresh: every neighbour's
+        State of tick k arrived; outage: some neighbour's newest State is more than
+        OUTAGE_TICKS old (or none arrived)."""
         neighbours: list[tuple[FloatArray, float]] = []
         vels: list[tuple[float, float]] = []
+        fresh, outage = True, False
         prm = self.params
         if prm.neigh_ids:
             self._wait({state_slot(n): n for n in prm.neigh_ids}, k, 0, deadline,
@@ -393,11 +393,9 @@ class Robot:
                     # by 0.15 m on paper_s1, measured)
                     vels.append(m.velocity if m.tick == k else (0.0, 0.0))
                     self.peers.ages.seen(neighbour_source(nid), m.stamp)
-                if m is None or m.tick != k:
-                    self._stale_tick = k
-                if m is None or m.tick < k - OUTAGE_TICKS:
-                    self._outage_tick = k
-        return neighbours, vels
+                fresh = fresh and m is not None and m.tick == k
+                outage = outage or m is None or m.tick < k - OUTAGE_TICKS
+        return neighbours, vels, fresh, outage
 
     def _inter_group(self, k: int, deadline: float) -> tuple[list[EllipseSpec], list[Rate]]:
         """The other groups as ellipses (leader scheme) or every other robot as a circle
@@ -454,7 +452,7 @@ class Robot:
         centroid = self._consensus(k, p, hdr, deadline)
         if lead.path == "consensus" and not lead.is_leader and not prm.all_pairs:
             self._disseminated()
-        neighbours, vels = self._neighbour_points(k, deadline)
+        neighbours, vels, fresh, outage = self._neighbour_points(k, deadline)
         ep = self.ports.ell
         if lead.role is not None and ep is not None:
             own = lead.role.own_ellipse(t, p, centroid)
@@ -469,9 +467,8 @@ class Robot:
         # still neighbours do not.
         # A neighbour silent for longer (a link down): hold, so that the group waits for
         # the link instead of moving on round a formation that is not held together.
-        fresh = self._stale_tick != k
-        outage = prm.shared_rows and self._outage_tick == k
-        return TickInputs(point=p, phi=pose.phi, hold=decision.hold or outage,
+        return TickInputs(point=p, phi=pose.phi,
+                          hold=decision.hold or (prm.shared_rows and outage),
                           neighbours=neighbours,
                           ellipses=ellipses, rates=rates,
                           centroid=centroid if fresh else None,
