@@ -1,151 +1,252 @@
-"""What the recorder adds to the wall time of a lockstep run: paired runs with and without it.
+"""What the recorder adds to a lockstep run: paired runs with and without it, CPU and wall.
 
-Each repetition runs the same scenario (`orchestrator.py run ... --no-figures`) once with
-`--no-record` and once recording run.mcap, in alternating order (so a load change on the
-shared machine hits both arms alike), and keeps from each run's report.json:
-- run phase = wall_time_s - startup_s: from the first ground truth to the end of the stop
-  (every process, the recorder included, has exited; its file is finalised);
-- total = the whole `orchestrator.py run` command (start-up included).
-Medians over the repetitions and the overhead (recorder / none - 1) are printed as a markdown
-section; `--write BENCHMARKS.md` replaces the section "Recording overhead".
-`--baseline-rev REV` adds a third arm: the recorder of an older git revision (a temporary
-`git worktree`), to show the change.
+Each repetition runs the same scenario (`orchestrator.py run ... --no-figures`) once per arm
+(`--no-record`, recording run.mcap, and any `--arm NAME=ARGS` given), in alternating order
+(ABBA: a load change on the shared machine hits every arm alike), and keeps from each run:
+- sim phase = report.json run_wall_s (Control(start) to the final ground truth: the lockstep
+  simulation itself) [s, wall];
+- CPU per control tick [ms] of every process of the run (the orchestrator with its embedded
+  router, plant, camera, each robot, the recorder), utime + stime from /proc/PID/stat read
+  at the orchestrator's progress lines (one per tenth of the scenario): the window runs from
+  the second progress line to the last one before the end of the scenario (start-up, the
+  first tenth and shutdown left out), ticks = its simulated span x control_hz;
+- wall per tick in that window [ms].
+Processes are told apart by the log file their stdout goes to (DIR/logs/<name>.log: the
+same for a forked and an exec'd child). Medians over the repetitions and each arm's change
+against "no recorder" are printed as a markdown section; `--write BENCHMARKS.md` replaces
+the section "Recording overhead".
 
 Usage: .venv/bin/python -m bench.bench_recorder [--scenario scenarios/paper_s1.toml]
-       [--duration 20] [--reps 5] [--baseline-rev REV] [--write BENCHMARKS.md]
+       [--duration 20] [--reps 6] [--arm 'discard=--recorder-arg=--intake=discard']
+       [--write BENCHMARKS.md]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
+import shlex
 import subprocess
 import sys
 import tempfile
 import time
+from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from analysis.report_model import Report
-from bench._md import replace_section
+from bench._md import machine, replace_section
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Recording overhead"
-DISCARD = "subscriber only (discard)"
+NONE = "no recorder"
+RECORDER = "recorder"
+_PROGRESS = re.compile(r"t=\s*([0-9.]+)/")
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+ROLES = ("orchestrator", "plant", "camera", "robots", "recorder")
 
 
-def _one(root: Path, scenario: str, duration: float, record: bool, out: Path,
-         figures_flag: bool, extra: tuple[str, ...]) -> tuple[float, float, float]:
-    """(sim phase, run phase, total) [s, wall] of one `orchestrator.py run`."""
-    cmd = [sys.executable, str(root / "orchestrator.py"), "run", scenario,
-           "--set", f"duration_s={duration}", "--no-progress", "--out", str(out), *extra]
-    if figures_flag:
-        cmd.append("--no-figures")
-    if not record:
-        cmd.append("--no-record")
-    t0 = time.monotonic()
-    proc = subprocess.run(cmd, cwd=root, capture_output=True, text=True, timeout=600)
-    total = time.monotonic() - t0
+def _children(pid: int) -> list[int]:
+    out: list[int] = []
+    try:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                out += [int(x) for x in f.read().split()]
+    except OSError:
+        pass
+    return out
+
+
+def _cpu_s(pid: int) -> float | None:
+    """utime + stime of `pid` [s], None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
+
+
+def _role_of(pid: int) -> str | None:
+    """Role of a child of the orchestrator by its stdout's log file (None: not a fleet
+    process, e.g. the zygote)."""
+    try:
+        name = Path(os.readlink(f"/proc/{pid}/fd/1")).stem
+    except OSError:
+        return None
+    if name.startswith("robot-"):
+        return "robots"
+    return name if name in ("plant", "camera", "recorder") else None
+
+
+@dataclass
+class Run:
+    """One run's figures: sim phase [s], window wall per tick [ms], CPU per tick [ms] by
+    role (robots summed), the window's ticks."""
+
+    sim_s: float
+    wall_ms: float
+    cpu_ms: dict[str, float] = field(default_factory=dict)
+    ticks: float = 0.0
+    total_s: float = 0.0  # the whole command [s, wall]
+    whole_cpu_s: float = 0.0  # CPU of the whole command and every process it reaped [s]
+
+    @property
+    def total_ms(self) -> float:
+        return sum(self.cpu_ms.values())
+
+
+def _sample(orch: int, roles: dict[int, str]) -> dict[int, float]:
+    """CPU [s] of the orchestrator and every fleet child; `roles` learns new children."""
+    for pid in _children(orch):
+        if pid not in roles:
+            r = _role_of(pid)
+            if r is not None:
+                roles[pid] = r
+    out: dict[int, float] = {}
+    for pid in (orch, *roles):
+        c = _cpu_s(pid)
+        if c is not None:
+            out[pid] = c
+    return out
+
+
+def one_run(scenario: str, duration: float, hz: float, out: Path,
+            extra: list[str]) -> Run:
+    """One `orchestrator.py run` with its CPU sampled at each progress line."""
+    cmd = [sys.executable, str(ROOT / "orchestrator.py"), "run", scenario, "--set",
+           f"duration_s={duration}", "--out", str(out), "--no-figures", *extra]
+    t_start = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                            text=True)
+    roles: dict[int, str] = {proc.pid: "orchestrator"}
+    snaps: list[tuple[float, float, dict[int, float]]] = []
+    tail: list[str] = []
+    if proc.stderr is None:
+        raise RuntimeError("Popen without stderr")
+    for line in proc.stderr:
+        tail = [*tail[-29:], line]
+        m = _PROGRESS.search(line)
+        if m and float(m.group(1)) < duration - 1e-6:
+            snaps.append((float(m.group(1)), time.monotonic(), _sample(proc.pid, roles)))
+    # wait4: the rusage of the orchestrator and of every process it reaped (the fleet's
+    # processes, forked or exec'd, are its children: it is their subreaper)
+    _pid, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    total = time.monotonic() - t_start
     rp = out / "report.json"
     if not rp.exists():
-        raise SystemExit(f"run failed ({proc.returncode}): {proc.stderr[-2000:]}")
+        raise SystemExit(f"run failed ({proc.returncode}): {''.join(tail)}")
     r = Report.model_validate(json.loads(rp.read_text()))
-    if r.failure:
-        raise SystemExit(f"run failed: {r.failure}")
-    if r.run_wall_s is None:
-        raise SystemExit(f"run failed: no final ground truth in {rp}")
-    return (float(r.run_wall_s), float(r.wall_time_s) - float(r.startup_s or 0.0), total)
+    if r.failure or r.run_wall_s is None:
+        raise SystemExit(f"run failed: {r.failure or 'no final ground truth'} ({rp})")
+    if len(snaps) < 3:
+        raise SystemExit(f"run {out}: fewer than 3 progress lines, no CPU window")
+    # from the second line: the first comes with the first ground truth, while processes
+    # still finish their start-up (first messages of each kind, channel registration)
+    (t0, w0, a), (t1, w1, b) = snaps[1], snaps[-1]
+    ticks = (t1 - t0) * hz
+    cpu: dict[str, float] = defaultdict(float)
+    for pid, c in b.items():
+        if pid in a:
+            cpu[roles[pid]] += (c - a[pid]) / ticks * 1e3
+    return Run(float(r.run_wall_s), (w1 - w0) / ticks * 1e3, dict(cpu), ticks, total,
+               usage.ru_utime + usage.ru_stime)
+
+
+def _med(xs: list[float]) -> float:
+    return float(np.median(xs))
+
+
+def _pct(a: float, b: float) -> str:
+    return f"{100 * (a / b - 1):+.1f} %"
+
+
+def table(results: dict[str, list[Run]]) -> list[str]:
+    """Markdown rows: medians per arm and each arm against 'no recorder' (paired: the
+    median of the per-repetition ratios)."""
+    base = results[NONE]
+    rows = ["| arm | sim phase [s] | vs none (paired) | CPU/tick all [ms] | vs none (paired) "
+            "| wall/tick [ms] | " + " | ".join(f"{r} [ms]" for r in ROLES)
+            + " | command [s] | vs none | whole-run CPU [s] | vs none |",
+            "|---|---:|---:|---:|---:|---:|" + "---:|" * len(ROLES) + "---:|---:|---:|---:|"]
+    for name, runs in results.items():
+        sim_r = _med([r.sim_s / b.sim_s for r, b in zip(runs, base, strict=True)])
+        cpu_r = _med([r.total_ms / b.total_ms for r, b in zip(runs, base, strict=True)])
+        roles = " | ".join(f"{_med([r.cpu_ms.get(k, 0.0) for r in runs]):.2f}" for k in ROLES)
+        tot_r = _med([r.total_s / b.total_s for r, b in zip(runs, base, strict=True)])
+        whole_r = _med([r.whole_cpu_s / b.whole_cpu_s for r, b in zip(runs, base, strict=True)])
+        rows.append(f"| {name} | {_med([r.sim_s for r in runs]):.2f} | "
+                    f"{100 * (sim_r - 1):+.1f} % | {_med([r.total_ms for r in runs]):.2f} | "
+                    f"{100 * (cpu_r - 1):+.1f} % | {_med([r.wall_ms for r in runs]):.2f} | "
+                    f"{roles} | {_med([r.total_s for r in runs]):.2f} | "
+                    f"{100 * (tot_r - 1):+.1f} % | "
+                    f"{_med([r.whole_cpu_s for r in runs]):.2f} | {100 * (whole_r - 1):+.1f} % |")
+    return rows
+
+
+def _parse_arm(text: str) -> tuple[str, list[str]]:
+    name, sep, args = text.partition("=")
+    if not sep or not name:
+        raise SystemExit(f"--arm {text!r}: expected NAME=ARGS")
+    return name, shlex.split(args)
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--scenario", default="scenarios/paper_s1.toml")
     ap.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
-    ap.add_argument("--reps", type=int, default=5)
-    ap.add_argument("--baseline-rev", default=None, help="also time this revision's recorder")
+    ap.add_argument("--hz", type=float, default=20.0, help="the scenario's control rate [Hz]")
+    ap.add_argument("--reps", type=int, default=6)
+    ap.add_argument("--arm", action="append", default=[], metavar="NAME=ARGS",
+                    help="another arm: extra `orchestrator.py run` arguments (recording on)")
+    ap.add_argument("--no-default-recorder", action="store_true",
+                    help="leave out the plain 'recorder' arm (only 'no recorder' and --arm)")
     ap.add_argument("--write", type=Path, default=None, help="markdown file to update")
     a = ap.parse_args(argv)
-    scenario = str((ROOT / a.scenario).resolve()) if not Path(a.scenario).is_absolute() \
-        else a.scenario
+    scenario = str((ROOT / a.scenario).resolve())
+    arms: list[tuple[str, list[str]]] = [(NONE, ["--no-record"])]
+    if not a.no_default_recorder:
+        arms.append((RECORDER, []))
+    arms += [_parse_arm(t) for t in a.arm]
+    load0 = Path("/proc/loadavg").read_text().split()[:3]
+    head = machine()
     tmp = Path(tempfile.mkdtemp(prefix="bench_recorder-"))
-    arms: list[tuple[str, Path, bool, bool, tuple[str, ...]]] = [
-        ("no recorder", ROOT, False, True, ()),
-        ("recorder (this revision)", ROOT, True, True, ()),
-        (DISCARD, ROOT, True, True, ("--recorder-arg=--intake=discard",)),
-    ]
-    if a.baseline_rev:
-        wt = tmp / "baseline"
-        subprocess.run(["git", "worktree", "add", "--detach", str(wt), a.baseline_rev],
-                       cwd=ROOT, check=True, capture_output=True)
-        arms.append((f"recorder at {a.baseline_rev}", wt, True, False, ()))
-    results: dict[str, list[tuple[float, float, float]]] = {name: [] for name, *_ in arms}
-    try:
-        for rep in range(a.reps):
-            order = arms if rep % 2 == 0 else list(reversed(arms))
-            for name, root, record, fig, extra in order:
-                out = tmp / f"{re.sub(r'[^a-z0-9]+', '_', name)}-{rep}"
-                results[name].append(_one(root, scenario, a.duration, record, out, fig, extra))
-                sim, run, tot = results[name][-1]
-                print(f"rep {rep} {name}: sim phase {sim:.2f} s, run phase {run:.2f} s, "
-                      f"total {tot:.2f} s", file=sys.stderr, flush=True)
-    finally:
-        if a.baseline_rev:
-            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "baseline")],
-                           cwd=ROOT, capture_output=True)
-    def med(name: str, i: int) -> float:
-        return float(np.median([r[i] for r in results[name]]))
-
-    rows = ["| arm | sim phase median [s] | overhead | run phase median [s] | overhead | "
-            "total median [s] | overhead |",
-            "|---|---:|---:|---:|---:|---:|---:|"]
-    for name, *_ in arms:
-        cells = [f"{med(name, i):.2f} | {100 * (med(name, i) / med('no recorder', i) - 1):+.1f} %"
-                 for i in range(3)]
-        rows.append(f"| {name} | {' | '.join(cells)} |")
-    rec_over = 100 * (med("recorder (this revision)", 0) / med("no recorder", 0) - 1)
-    disc_over = 100 * (med(DISCARD, 0) / med("no recorder", 0) - 1)
-    share = 100 * disc_over / rec_over if rec_over > 0 else float("nan")
-    verdict = "met" if rec_over < 5 else "NOT met"
-    per_rep = "; ".join(
-        f"{name}: {', '.join(f'{r[0]:.2f}' for r in results[name])}" for name, *_ in arms)
-    rel = a.scenario if not Path(a.scenario).is_absolute() else scenario
+    results: dict[str, list[Run]] = {name: [] for name, _ in arms}
+    for rep in range(a.reps):
+        for name, extra in (arms if rep % 2 == 0 else arms[::-1]):
+            out = tmp / f"{re.sub(r'[^a-z0-9]+', '_', name)}-{rep}"
+            r = one_run(scenario, a.duration, a.hz, out, extra)
+            results[name].append(r)
+            print(f"rep {rep} {name}: sim {r.sim_s:.2f} s, CPU/tick {r.total_ms:.2f} ms, "
+                  + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r.cpu_ms.items())),
+                  file=sys.stderr, flush=True)
+    load1 = Path("/proc/loadavg").read_text().split()[:3]
+    rel = a.scenario
     cmd = (f".venv/bin/python -m bench.bench_recorder --scenario {rel} --duration "
-           f"{a.duration:g} --reps {a.reps}"
-           + (f" --baseline-rev {a.baseline_rev}" if a.baseline_rev else "")
-           + " --write BENCHMARKS.md")
-    section = "\n".join([
+           f"{a.duration:g} --reps {a.reps}" + "".join(f" --arm {shlex.quote(t)}" for t in a.arm)
+           + (" --no-default-recorder" if a.no_default_recorder else "") + " --write BENCHMARKS.md")
+    per_rep = "; ".join(f"{n}: " + ", ".join(f"{r.sim_s:.2f}/{r.total_ms:.1f}" for r in rs)
+                        for n, rs in results.items())
+    body = "\n".join([
         f"Command: `{cmd}`", "",
-        f"{time.strftime('%Y-%m-%d')}, lockstep, {Path(rel).name} with {a.duration:g} s of "
-        f"simulated time, {a.reps} paired repetitions (alternating order), 2-core shared "
-        "machine. Sim phase = report.json run_wall_s (Control(start) to the final ground "
-        "truth: the lockstep simulation itself); run phase = wall_time_s - startup_s (first "
-        "ground truth to the end of the stop, recorder finalised); total = the whole "
-        "command.", "",
-        *rows, "",
-        f"Sim phase of every repetition [s]: {per_rep}.", "",
-        f"'{DISCARD}' is the recorder with `--intake discard`: it subscribes to the whole key "
-        "space like the recorder, so the router sends it every message, but Zenoh drops "
-        "each one in its own threads (a one-slot ring never read): no Python work, nothing "
-        "written. Its sim-phase overhead is what the subscription alone costs the fleet, "
-        "the floor under any recorder that receives every message. (Its run phase also "
-        "skips the wait for the other processes' final metrics, which it never sees.)", "",
-        f"Verdict (target: the recorder adds under 5 % to a lockstep run): {verdict}. "
-        f"The recorder adds {rec_over:+.1f} % to the sim phase; the subscription alone "
-        f"adds {disc_over:+.1f} %, i.e. {share:.0f} % of the recorder's overhead comes before "
-        "any Python of the recorder runs: the embedded router sends every message once more "
-        "(to a 7th process), that process's Zenoh threads receive it, and every robot "
-        "publishes one Telemetry per control tick that exists only for the recorder; on 2 "
-        "shared cores that competes with the lockstep critical path. The rest is the "
-        "recorder's own work (MCAP writing, the Foxglove views), under SCHED_IDLE (--sched "
-        "idle, the default), drained in batches from Zenoh's FIFO channel. A baseline arm's "
-        "'total' includes its first run from a fresh git worktree (bytecode compilation).",
-        "",
+        f"Machine: {head}; load average (1, 5, 15 min) {' '.join(load0)} at start, "
+        f"{' '.join(load1)} at the end. Lockstep {Path(rel).name}, {a.duration:g} s of "
+        f"simulated time, {a.reps} repetitions of every arm in alternating order (ABBA).", "",
+        *table(results), "",
+        "Medians over the repetitions; 'vs none' is the median of the per-repetition ratios "
+        "to the 'no recorder' run of the same repetition. CPU/tick: all processes of the "
+        "run in the steady window (start-up and shutdown left out), per control tick; the "
+        "role columns are medians of their own (robots: the four summed).", "",
+        f"Every repetition (sim phase s / CPU per tick ms): {per_rep}.", "",
     ])
-    print(f"## {HEADING}\n\n{section}")
+    print(f"## {HEADING}\n\n{body}")
     if a.write is not None:
-        replace_section(a.write, HEADING, section)
+        replace_section(a.write, HEADING, body)
         print(f"updated {a.write}", file=sys.stderr)
     return 0
 

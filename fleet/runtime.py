@@ -48,6 +48,7 @@ from fleet.net import (
     wait_matching,
 )
 from fleet.net.acl import INJECT
+from fleet.net.publog import PublishLog
 from fleet.scenario import Scenario, scenario_from_resolved_json, validate_fault
 from fleet.wire.checks import control_check
 from fleet.wire.keys import ORCHESTRATOR, Category, Keys
@@ -85,6 +86,9 @@ class ProcessConfig:
     lockstep_timeout_s: float = 10.0
     extra: dict[str, Any] = field(default_factory=dict)
     identity: str | None = None
+    # directory of the publish logs the recording is made from (fleet.net.publog): every
+    # message this process puts is appended to its own file there; None: no log
+    publish_log: str | None = None
 
     def load_scenario(self) -> Scenario:
         """The resolved scenario; ConfigError if the file cannot be read or `ident` names no
@@ -126,6 +130,9 @@ def add_process_arguments(p: argparse.ArgumentParser, *, with_ident: bool = Fals
     p.add_argument("--log-level", choices=LOG_LEVELS, default="WARNING", type=str.upper,
                    help="threshold of this process's log (stderr) [default WARNING]; "
                    "Zenoh's own log follows RUST_LOG")
+    p.add_argument("--publish-log", default=None, metavar="DIR",
+                   help="append every message this process publishes to its own file in "
+                   "DIR (fleet.net.publog; the recorder reads them)")
     if with_ident:
         p.add_argument("--id", required=True, dest="ident")
 
@@ -157,6 +164,7 @@ def config_from_args(args: argparse.Namespace) -> ProcessConfig:
         ident=getattr(args, "ident", None),
         lockstep_timeout_s=args.lockstep_timeout,
         identity=getattr(args, "identity", None),
+        publish_log=getattr(args, "publish_log", None),
     )
 
 
@@ -252,6 +260,8 @@ class ProcessRuntime:
                               f"this process ({self.name!r})")
         session = open_session(self.config.endpoints, cred)
         self.node = Node(self.name, self.role, session, self.keys)
+        if self.config.publish_log is not None:
+            self.node.publish_log = PublishLog(self.config.publish_log, self.name)
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old_handlers[sig] = signal.signal(sig, self._on_signal)
@@ -284,6 +294,8 @@ class ProcessRuntime:
         for sig, old in self._old_handlers.items():
             signal.signal(sig, old)
         self.node.close()
+        if self.node.publish_log is not None:
+            self.node.publish_log.close()
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self._stop.set()

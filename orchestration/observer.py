@@ -16,6 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
@@ -25,10 +26,11 @@ from fleet.errors import FleetError
 from fleet.faults import AnyFault, format_spec
 from fleet.net import Credentials, Node, ZenohEndpoints, free_loopback_port, open_session
 from fleet.net.acl import INJECT
+from fleet.net.publog import PublishLog
 from fleet.scenario import Scenario, validate_fault
 from fleet.wire.checks import Bounds, TickClock, control_check, metrics_check, truth_check
 from fleet.wire.keys import ORCHESTRATOR, Category, Keys
-from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth
+from fleet.wire.messages import Control, ProcessMetrics, TrafficCount, Truth, encode
 from orchestration.security import RunAccess
 
 log = logging.getLogger(__name__)
@@ -158,6 +160,14 @@ class Observer:
         node.declare_alive()
         return endpoints
 
+    def log_publishes(self, directory: Path) -> None:
+        """Log what this node publishes (Control, acks) for the recording, and the faults
+        injected at run time that it receives (fleet.net.publog): the recorder reads the
+        logs instead of subscribing (recorder.logs_intake). After `open`."""
+        if self._node is None:
+            raise RuntimeError("Observer.log_publishes before open")
+        self._node.publish_log = PublishLog(directory, ORCHESTRATOR)
+
     def expect(self, processes: dict[str, str | None]) -> None:
         """Accept the final metrics of these processes (name -> role, None: any role),
         each only on its own key and naming itself (fleet.wire.checks.metrics_check):
@@ -222,6 +232,11 @@ class Observer:
         """Record a fault injected at run time, from the latest simulated time (report)."""
         if msg.command != "fault":
             return
+        plog = self._node.publish_log if self._node is not None else None
+        if plog is not None and msg.sender != ORCHESTRATOR:
+            # `orchestrator.py inject` is no fleet process: its fault is recorded where it
+            # is received
+            plog.append(self.keys.control(), encode(msg), msg.stamp)
         try:
             fault = validate_fault(self.sc, msg.payload)
         except FleetError as exc:
@@ -307,4 +322,6 @@ class Observer:
             except Exception:  # closing at exit: nothing left to lose but the message
                 log.debug("liveliness subscriber did not undeclare cleanly", exc_info=True)
             self._node.close()
+            if self._node.publish_log is not None:
+                self._node.publish_log.close()
             self._node = None

@@ -180,6 +180,20 @@ class Run:
             self.observer.open_fault_clock(endpoints, pf.on_truth)
         return endpoints
 
+    def publish_log_dir(self) -> Path | None:
+        """Where the processes log what they publish for the recording (fleet.net.publog,
+        recorder.logs_intake), or None when the recorder subscribes instead: no recording,
+        a recorder intake chosen with --recorder-arg, or processes that may be on other
+        hosts (--connect, --external), whose files the recorder could not read."""
+        cfg = self.cfg
+        if not cfg.record or cfg.connect or cfg.external:
+            return None
+        from recorder.cli import intake_of
+
+        if intake_of(cfg.recorder_args) not in (None, "logs"):
+            return None
+        return self.out / "logs" / "publish"
+
     def plan(self, endpoints: ZenohEndpoints) -> None:
         """Decide every child process and its command line."""
         scen_json = self.out / "scenario.resolved.json"
@@ -191,7 +205,14 @@ class Run:
             "--lockstep-timeout", str(cfg.lockstep_timeout_s),
             *endpoints.to_args(),
         ]
-        recorder = ["--out", str(self.out), *cfg.recorder_args] if cfg.record else None
+        plog = self.publish_log_dir()
+        recorder = None
+        if cfg.record:
+            via = ["--intake", "logs", "--logs", str(plog)] if plog is not None else []
+            recorder = ["--out", str(self.out), *via, *cfg.recorder_args]
+        if plog is not None:  # every fleet process logs what it publishes, and so do we
+            common += ["--publish-log", str(plog)]
+            self.observer.log_publishes(plog)
         self.children.plan(self.sc, common, recorder,
                            self.access.identities if self.access is not None else None)
         self.children.set_external(cfg.external)
@@ -406,7 +427,7 @@ def _load(cfg: RunConfig) -> Scenario:
     if cfg.recorder_args:
         if not cfg.record:
             raise ConfigError("--recorder-arg given with --no-record: there is no recorder")
-        from recorder.process import check_recorder_args
+        from recorder.cli import check_recorder_args
 
         check_recorder_args(cfg.recorder_args)
     return scenario

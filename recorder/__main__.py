@@ -2,6 +2,6 @@
 
 import sys
 
-from recorder.process import cli
+from recorder.cli import cli
 
 sys.exit(cli())

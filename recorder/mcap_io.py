@@ -40,7 +40,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 from pydantic import BaseModel, ValidationError
 
 from fleet.errors import RecordingError, ScenarioError
@@ -60,6 +60,7 @@ from fleet.wire.messages import (
     Telemetry,
     Truth,
 )
+from recorder.mcap_fast import FastWriter
 
 # Which pydantic model travels on the keys of each category.
 MODEL_OF: dict[Category, type[Message]] = {
@@ -123,10 +124,16 @@ class RecordingWriter:
             self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         except OSError as exc:
             raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer = FastWriter(self._stream, chunk_size=chunk_size,
+                                  compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="formation-fleet recorder")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
+        self._key_channels: dict[str, tuple[int, str]] = {}
+        # every fleet model's JSON schema, made now (pydantic takes milliseconds per model:
+        # at the first message of each kind, that was in the middle of the run)
+        self._schema_bytes = {SCHEMA_PREFIX + m.__name__: json.dumps(m.model_json_schema())
+                              .encode() for m in MODEL_OF.values()}
         self._seq: dict[int, int] = {}
         self.counts: dict[str, list[int]] = {}  # category -> [messages, bytes]
         self.sim_range: list[float] = [math.inf, -math.inf]  # [s] of simulated time
@@ -168,19 +175,20 @@ class RecordingWriter:
         return cid
 
     def _key_channel(self, key: str) -> tuple[int, str]:
-        cid = self._channels.get(key)
+        """(channel id, category name) of a fleet key, registered on first use."""
+        known = self._key_channels.get(key)
+        if known is not None:
+            return known
         cat = category_of(self.keys, key)
         name = str(cat) if cat is not None else UNKNOWN_CATEGORY
-        if cid is None:
-            sid = 0
-            if cat is not None:
-                model = MODEL_OF[cat]
-                sid = self.schema(
-                    SCHEMA_PREFIX + model.__name__,
-                    json.dumps(model.model_json_schema()).encode(),
-                )
-            cid = self.channel(key, sid, {"key": key, "category": name})
-        return cid, name
+        sid = 0
+        if cat is not None:
+            model = MODEL_OF[cat]
+            name_s = SCHEMA_PREFIX + model.__name__
+            sid = self._schemas.get(name_s) or self.schema(name_s, self._schema_bytes[name_s])
+        known = self._key_channels[key] = (self.channel(key, sid, {"key": key,
+                                                                   "category": name}), name)
+        return known
 
     # -- writing ---------------------------------------------------------------------------
     def write_sample(self, key: str, payload: bytes, log_ns: int, stamp_s: float | None) -> str:

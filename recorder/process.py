@@ -22,14 +22,12 @@ it would terminate it.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import math
 import queue
 import re
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -37,18 +35,12 @@ from typing import Any, Literal
 import zenoh
 
 from fleet.errors import ConfigError, RecordingError, TransportError
-from fleet.runtime import (
-    CliParser,
-    ProcessConfig,
-    ProcessRuntime,
-    add_process_arguments,
-    config_from_args,
-    run_parsed,
-)
+from fleet.runtime import ProcessConfig, ProcessRuntime
 from fleet.scenario import Scenario
 from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove, frames
+from recorder.logs_intake import LogIntake
 from recorder.mcap_io import RecordingWriter, sim_ns
 from recorder.priority import lower_priority, raise_priority
 from recorder.progress import ProgressFile, State
@@ -63,6 +55,8 @@ _POLL_S = 0.02
 # `"stamp":<number>` in a fleet message: read without parsing the whole JSON.
 _STAMP_RE = re.compile(rb'"stamp":(-?[0-9.eE+-]+)')
 _SENTINEL = None
+Intake = Literal["fifo", "callback", "discard", "logs"]
+INTAKES: tuple[Intake, ...] = ("fifo", "callback", "discard", "logs")
 
 
 @dataclass(frozen=True)
@@ -85,7 +79,9 @@ class RecorderConfig:
     in batches), "callback" (a Python callback per message into a queue; for comparison) or
     "discard" (subscribe to the whole key space into a one-slot Zenoh ring that is never
     read: every message is routed to this process and dropped in Zenoh's own threads, none
-    is written; it measures what the subscription alone costs a run, bench/bench_recorder);
+    is written; it measures what the subscription alone costs a run, bench/bench_recorder)
+    or "logs" (read the fleet's publish logs in directory `logs`: recorder.logs_intake;
+    once run.mcap is finalised without error they are deleted, unless `keep_logs`);
     progress: path of the progress file (recorder.progress; None: none); flush_s: the
     longest a message waits before its chunk goes to the file [s, wall]."""
 
@@ -99,9 +95,11 @@ class RecorderConfig:
     nice: int = 10
     defer_views: bool = False
     poll_s: float = _POLL_S
-    intake: Literal["fifo", "callback", "discard"] = "fifo"
+    intake: Intake = "fifo"
     progress: str | None = None
     flush_s: float = 1.0
+    logs: str | None = None
+    keep_logs: bool = False
 
     @property
     def path(self) -> Path:
@@ -163,6 +161,7 @@ class Recorder:
         self._deferred: list[tuple[str, bytes, int, float | None]] = []
         self._channel: Any = None
         self._subscriber: Any = None
+        self._logs: LogIntake | None = None
         self._closing = threading.Event()
         self.metrics_seen: set[str] = set()
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
@@ -185,10 +184,36 @@ class Recorder:
         # the handler outlives the subscriber: after undeclare it still yields what was queued
         self._channel = subscriber.handler
 
+    def attach_logs(self, logs: LogIntake) -> None:
+        """Read the fleet's publish logs instead of a Zenoh intake. Call before `start`."""
+        self._logs = logs
+
+    @property
+    def logs(self) -> LogIntake | None:
+        return self._logs
+
+    def _drain_logs(self, final: bool = False) -> int:
+        """Handle what the publish logs completed since the last call (`final`: to the end
+        of every file); returns how many."""
+        if self._logs is None:
+            return 0
+        batch = self._logs.final() if final else self._logs.poll()
+        for i, m in enumerate(batch):
+            self.handle(m.key, m.payload, m.log_ns, m.stamp)
+            if i % 256 == 255:
+                self.report()
+        if batch:
+            self.last_rx = time.monotonic()
+            self.max_queue = max(self.max_queue, len(batch))
+        self.report()
+        return len(batch)
+
     def _drain(self, max_n: int | None = 2000, *, yield_on_close: bool = False) -> int:
         """Handle what is queued in the attached channel (at most `max_n`, so that a
         saturated channel still lets the loop see a close; with `yield_on_close`, none after
         `close` began: the closing thread takes over); returns how many."""
+        if self._logs is not None:
+            return 0 if yield_on_close and self._closing.is_set() else self._drain_logs()
         n = 0
         ch = self._channel
         while max_n is None or n < max_n:
@@ -230,12 +255,13 @@ class Recorder:
     def _run(self) -> None:
         if self._lower is not None:  # this thread only: policy and niceness are per thread
             self.priority = lower_priority(*self._lower)
-        if self._channel is not None:
+        if self._channel is not None or self._logs is not None:
             try:
                 # The final drain is the closing thread's (`close`): it runs at a priority
                 # this one may not get back (recorder.priority).
                 while not self._closing.is_set():
-                    if not self._drain(yield_on_close=True):
+                    # a log poll costs a read of every file: polled at the period only
+                    if not self._drain(yield_on_close=True) or self._logs is not None:
                         self.writer.maybe_flush()
                         self._closing.wait(self._poll_s)
             except BaseException as exc:  # recorded; the main thread still finalises the file
@@ -255,9 +281,12 @@ class Recorder:
         except BaseException as exc:  # recorded; the main thread still finalises the file
             self.error = exc
 
-    def handle(self, key: str, payload: bytes, log_ns: int) -> None:
-        """Record one received message and whatever views it triggers (writer thread)."""
-        stamp = stamp_of(payload)
+    def handle(self, key: str, payload: bytes, log_ns: int,
+               stamp: float | None = None) -> None:
+        """Record one received message and whatever views it triggers (writer thread).
+        `stamp`: its simulated stamp [s] when known (publish logs), else read from it."""
+        if stamp is None:
+            stamp = stamp_of(payload)
         cat = self.writer.write_sample(key, payload, log_ns, stamp)
         self.received += 1
         if cat == Category.METRICS:
@@ -361,7 +390,12 @@ class Recorder:
         """Stop accepting, write what is queued, finalise the file (always closes it)."""
         self._accepting = False
         try:
-            if self._channel is not None:
+            if self._logs is not None:
+                self._closing.set()
+                if self._thread.is_alive():
+                    self._thread.join()
+                self._drain_logs(final=True)
+            elif self._channel is not None:
                 # no new samples from here on; the thread drains what is queued, then ends
                 with contextlib.suppress(Exception):
                     self._subscriber.undeclare()
@@ -407,6 +441,8 @@ class Recorder:
             "max_queue": self.max_queue,
             "error": repr(self.error) if self.error else None,
             "cpu_s": time.process_time(),
+            **({"logs": {"files": self._logs.files, "errors": self._logs.errors}}
+               if self._logs is not None else {}),
         }
 
 
@@ -457,6 +493,9 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
         if config.intake == "callback":
             rec.start()
             rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)
+        elif config.intake == "logs":
+            _attach_logs(config, scenario, rt, rec)
+            rec.start()
         else:
             handler: Any = (zenoh.handlers.FifoChannel(config.queue_max) if writing
                             else zenoh.handlers.RingChannel(1))  # one slot, never read
@@ -477,6 +516,8 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
     finally:
         ended = ("orchestrator gone" if rt.orphaned else "stop") if rt.stopping else "error"
         rec.close({"dropped": str(rec.dropped), "ended_by": ended, "intake": config.intake})
+    if rec.logs is not None and rec.error is None and not config.keep_logs:
+        rec.logs.remove()
     writer = rec.writer
     info = {**rec.summary(), "priority": rec.priority, "priority_at_stop": at_stop}
     counters = {
@@ -488,72 +529,28 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
     rt.publish_metrics(counters=counters, extra=info, stamp=_last_stamp(writer))
 
 
+def _attach_logs(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
+                 rec: Recorder) -> None:
+    """The logs intake (recorder.logs_intake): the publish logs of `config.logs`, and a
+    subscriber on every robot's telemetry key whose samples are dropped in a one-slot ring:
+    a robot builds its Telemetry only while something subscribes to it."""
+    if config.logs is None:
+        raise ConfigError("--intake logs needs --logs DIR (the fleet's publish logs)")
+    own = rt.node.publish_log
+    if own is not None:  # its own puts (the final metrics) come after the file is closed
+        own.close()
+        own.path.unlink(missing_ok=True)
+        rt.node.publish_log = None
+    for g in scenario.groups:
+        for r in g.robots:
+            rt.node.subscribe_channel(rt.keys.telemetry(g.id, r.id),
+                                      zenoh.handlers.RingChannel(1))
+    rec.attach_logs(LogIntake(config.logs))
+
+
 def _last_stamp(writer: RecordingWriter) -> float:
     hi = writer.sim_range[1]
     return hi if math.isfinite(hi) else 0.0
-
-
-def build_recorder_parser() -> CliParser:
-    """The recorder's command line: the process options and its own; errors raise
-    ConfigError."""
-    p = CliParser(prog="recorder")
-    add_process_arguments(p)
-    p.add_argument("--out", required=True, metavar="DIR", help="directory of run.mcap")
-    p.add_argument("--scene-hz", type=float, default=10.0, help="/scene rate [Hz sim time]")
-    p.add_argument("--linger", type=float, default=1.0, help="max wait for late messages [s]")
-    p.add_argument("--quiet", type=float, default=0.2, help="quiet period ending the wait [s]")
-    p.add_argument("--sched", choices=["idle", "nice"], default="idle",
-                   help="idle: Linux SCHED_IDLE (run only on spare CPU); nice: add --nice")
-    p.add_argument("--nice", type=int, default=10,
-                   help="niceness increment with --sched nice or without SCHED_IDLE (0 = none)")
-    p.add_argument("--defer-views", action="store_true",
-                   help="derive /scene and plots at finalisation (default: during the run)")
-    p.add_argument("--intake", choices=["fifo", "callback", "discard"], default="fifo",
-                   help="fifo: Zenoh FIFO channel drained in batches; callback: one Python "
-                   "callback per message; discard: subscribe but drop everything (measures "
-                   "the subscription's own cost; no message is recorded)")
-    p.add_argument("--poll", type=float, default=_POLL_S, help="batch drain period [s]")
-    p.add_argument("--flush", type=float, default=1.0,
-                   help="longest a message waits before its chunk goes to the file [s]")
-    p.add_argument("--progress", metavar="FILE", default=None,
-                   help="keep FILE up to date with how far the writing has got (JSON)")
-    return p
-
-
-# Set by the orchestrator for every process; `--recorder-arg` may not change them.
-_OWNED_BY_ORCHESTRATOR = ("--run", "--scenario-json", "--out", "--mode", "--rate-factor",
-                          "--lockstep-timeout", "--zenoh-mode", "--connect", "--listen",
-                          "--progress")
-
-
-def check_recorder_args(extra: Sequence[str]) -> None:
-    """Validate arguments the orchestrator will pass on to the recorder (`run
-    --recorder-arg`), before anything is launched; raises ConfigError naming the bad one."""
-    parser = build_recorder_parser()
-    # Every option the orchestrator owns starts as a marker compared by identity: one that
-    # `extra` sets, even to its default value or through an abbreviation (`--ou`), shows.
-    unset = object()
-    owned = {opt: opt[2:].replace("-", "_") for opt in _OWNED_BY_ORCHESTRATOR}
-    marks: dict[str, object] = {}
-    required: list[str] = []
-    for opt, dest in owned.items():
-        if opt in ("--run", "--scenario-json", "--out"):
-            marks[dest] = mark = f"<{dest}>"
-            required += [opt, mark]
-        else:
-            marks[dest] = None if opt in ("--connect", "--listen") else unset
-    parser.set_defaults(**{d: m for d, m in marks.items() if not isinstance(m, str)})
-    try:
-        args = parser.parse_args([*required, *extra])
-    except ConfigError as exc:
-        raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: {exc}") from None
-    for opt, dest in owned.items():
-        if getattr(args, dest) is not marks[dest]:
-            raise ConfigError(f"--recorder-arg {' '.join(extra)!r}: sets {opt}, which the "
-                              "orchestrator sets itself (not one of the recorder's own "
-                              "options)")
-    check_settings(scene_hz=args.scene_hz, linger=args.linger, quiet=args.quiet,
-                   poll=args.poll, flush=args.flush, prefix="--recorder-arg: ")
 
 
 def check_settings(*, prefix: str = "", **values: float) -> None:
@@ -566,28 +563,5 @@ def check_settings(*, prefix: str = "", **values: float) -> None:
                               "and >= 0")
 
 
-def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
-    return RecorderConfig(
-        process=config_from_args(args),
-        out_dir=args.out,
-        scene_hz=args.scene_hz,
-        linger_s=args.linger,
-        quiet_s=args.quiet,
-        sched=args.sched,
-        nice=args.nice,
-        defer_views=args.defer_views,
-        intake=args.intake,
-        poll_s=args.poll,
-        progress=args.progress,
-        flush_s=args.flush,
-    )
-
-
-def cli(argv: Sequence[str] | None = None) -> int:
-    """Parse arguments (the only place that does) and run `main`; a FleetError is one line
-    on stderr and its exit code (see fleet.runtime.run_parsed)."""
-    return run_parsed("recorder", build_recorder_parser(), config_from_recorder_args, main, argv)
-
-
-__all__ = ["RECORDING_NAME", "Recorder", "RecorderConfig", "check_recorder_args",
-           "check_settings", "cli", "lower_priority", "main", "stamp_of"]
+__all__ = ["INTAKES", "RECORDING_NAME", "Recorder", "RecorderConfig", "check_settings",
+           "lower_priority", "main", "stamp_of"]

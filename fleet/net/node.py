@@ -18,6 +18,7 @@ import zenoh
 from pydantic import BaseModel
 
 from fleet.faults import DelayLine
+from fleet.net.publog import PublishLog
 from fleet.wire.checks import DEFAULT_MAX_BYTES
 from fleet.wire.keys import Category, Keys, qos
 from fleet.wire.messages import Message, TrafficCount, decode_or_reason, encode
@@ -157,6 +158,9 @@ class Publisher:
         payload = encode(msg)
         self._pub.put(payload)
         self._node.counters.add("sent", self.category, self.peer, len(payload))
+        plog = self._node.publish_log
+        if plog is not None:  # the recording's copy (fleet.net.publog)
+            plog.append(self.key, payload, msg.stamp if isinstance(msg, Message) else None)
         return len(payload)
 
     def has_subscribers(self) -> bool:
@@ -192,6 +196,8 @@ class Node:
         self.delays = DelayLine()
         self._entities: list[Any] = []
         self._token: Any = None
+        # every put is also appended here when the run is recorded from publish logs
+        self.publish_log: PublishLog | None = None
 
     def publisher(self, key: str, category: Category, peer: str = "*") -> Publisher:
         pub = Publisher(self, key, category, peer)

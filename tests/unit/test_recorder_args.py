@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from fleet.errors import ConfigError
-from recorder.process import check_recorder_args
+from recorder.cli import check_recorder_args
 
 
 def test_accepts_the_recorders_own_options() -> None:
