@@ -29,6 +29,8 @@ T = TypeVar("T")
 log = logging.getLogger(__name__)
 
 Direction = Literal["sent", "received", "dropped", "missing"]
+# roles whose callbacks keep a Python thread per subscriber (Node's docstring says why)
+_INDIRECT_ROLES = frozenset({"orchestrator", "recorder"})
 
 
 class Counters:
@@ -174,7 +176,24 @@ class Publisher:
 
 class Node:
     """One process's view of the fleet network: its session, counters, fault filter and the
-    publishers/subscribers it declared. Callbacks run in Zenoh threads and must be short."""
+    publishers/subscribers it declared. Callbacks run in Zenoh threads and must be short.
+
+    Where callbacks run (`direct_callbacks`): True (every fleet process) runs them on the
+    Zenoh thread that received the sample (`zenoh.handlers.Callback(fn, indirect=False)`);
+    False keeps zenoh-python's default, one Python thread per subscriber fed by a queue.
+    Why direct: a robot declares one subscriber per key it follows, and it follows the
+    liveliness of every robot of the other groups (any of them may come to lead), so with
+    a thread each a member of a 32x4 fleet had 139 Python threads and a leader 169 (27 at
+    4x4); direct, a robot has 7 OS threads at any fleet size and its private memory at
+    32x4 fell from 16.9 to 13.7 MiB (USS median; BENCHMARKS.md "Fleet size").
+    What it asks of a callback: it must not wait for another message (nothing else is
+    received on that link while it runs); it may publish (a put only queues for Zenoh's tx
+    thread, which does not need the rx thread). The orchestrator's node stays indirect
+    (its default, by role): its session is the run's router, and a callback that waited
+    there for the GIL would hold up the routing of every fleet message on that link. The
+    recorder's stays indirect too: its callback intake waits (bounded) for room in its
+    write queue, and it is one process, whose few threads cost nothing at scale.
+    """
 
     def __init__(
         self,
@@ -184,6 +203,7 @@ class Node:
         keys: Keys,
         *,
         fault_filter: FaultFilter | None = None,
+        direct_callbacks: bool | None = None,
     ) -> None:
         self.name = name
         self.role = role
@@ -196,6 +216,15 @@ class Node:
         self.delays = DelayLine()
         self._entities: list[Any] = []
         self._token: Any = None
+        self.direct_callbacks = (role not in _INDIRECT_ROLES if direct_callbacks is None
+                                 else direct_callbacks)
+
+    def _handler(self, fn: Callable[[T], None]) -> Any:
+        """`fn` as the handler of a declaration: run on Zenoh's receiving thread when
+        `direct_callbacks` (class docstring), else on a Python thread of its own."""
+        if self.direct_callbacks:
+            return zenoh.handlers.Callback(fn, indirect=False)
+        return fn
         # every put is also appended here when the run is recorded from publish logs
         self.publish_log: PublishLog | None = None
 
@@ -258,7 +287,8 @@ class Node:
             else:
                 on_message(msg)
 
-        self._entities.append(self.session.declare_subscriber(key, self._guarded(key, _cb)))
+        self._entities.append(
+            self.session.declare_subscriber(key, self._handler(self._guarded(key, _cb))))
 
     def _reject(self, key: str, reason: str, check: Check[Any] | None) -> None:
         """Count a rejected message (and book it with `check`, when `screen` has not); the
@@ -303,7 +333,8 @@ class Node:
     def subscribe_raw(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
         """A plain subscriber (recorder, traffic check): no decoding, no counting; the
         callback runs through the node's guard."""
-        self._entities.append(self.session.declare_subscriber(key, self._guarded(key, callback)))
+        self._entities.append(
+            self.session.declare_subscriber(key, self._handler(self._guarded(key, callback))))
 
     def subscribe_channel(self, key: str, handler: Any) -> zenoh.Subscriber[Any]:
         """A plain subscriber whose samples queue in a Zenoh `handler` (e.g.
@@ -318,7 +349,7 @@ class Node:
         """Liveliness samples of the tokens matching `key` (PUT when one appears, DELETE when
         it goes); `history` also reports tokens declared before this call."""
         sub = self.session.liveliness().declare_subscriber(
-            key, self._guarded(key, callback), history=history)
+            key, self._handler(self._guarded(key, callback)), history=history)
         self._entities.append(sub)
 
     def declare_alive(self) -> None:

@@ -102,6 +102,13 @@ def zenoh_config(ep: ZenohEndpoints, credentials: Credentials | None = None,
     conf.insert_json5("mode", json.dumps(ep.mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/delay", "0")
+    # No shared memory: with it on (Zenoh's default), a put above 3 KiB goes through a
+    # 16 MiB SHM pool of the sender, and a receiver of one starts two watchdog threads and
+    # maps the segments. At 32x4 a leader's dissemination is 7.6 KiB (every group's
+    # ellipse), so every robot paid for it: USS median 13.7 MiB with it, 9.7 without (a
+    # leader 19 and 10; BENCHMARKS.md "Fleet size"). Without it such a message goes
+    # through the TCP link like any other.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     if ep.connect:
         conf.insert_json5("connect/endpoints", json.dumps(list(ep.connect)))
         # A client started by the orchestrator must not give up while the router comes up.
