@@ -1,19 +1,32 @@
-"""Fleet-size benchmark: generated c x n grids run in lockstep by the stock orchestrator, each
-with robots forked from the zygote and (paired, in the same session) exec'd, next to a null
-fleet of the same size (bench_floor, groups of n) as the reference.
+"""Fleet-size benchmark: generated c x n grids run by the stock orchestrator, in lockstep
+(memory, start-up, CPU, throughput) and in realtime at a given control rate (late
+commands, control latency), optionally next to a null fleet of the same size (bench_floor,
+groups of n) as the reference.
 
-Per size and start method: start-up (report.json `startup_s`: launch to the first ground
-truth), PSS and USS per robot process (median and max over the robots, read from
-/proc/PID/smaps_rollup by the orchestrator: report.json `memory`), CPU per robot per tick
-and lockstep robot-ticks per second. CPU is read here from /proc/PID/stat (utime + stime)
-of every robot process each time the orchestrator prints a progress line; the window runs
-from the first progress line to the last, so start-up and shutdown are left out, and
-ticks = simulated seconds in the window x control_hz. Robot-ticks/s = robots x ticks /
-wall seconds of the window. The fleet runs without a recorder (--no-record), as the null
-fleet has none; robots then build no Telemetry.
+Lockstep figures per size and start method: start-up (report.json `startup_s`: launch to
+the first ground truth), PSS and USS per robot process (median and max over the robots,
+and the medians of leaders and of members apart; read from /proc/PID/smaps_rollup by the
+orchestrator: report.json `memory`, the largest sample of each process over its life),
+CPU per robot per tick and lockstep robot-ticks per second. CPU is read here from
+/proc/PID/stat (utime + stime) of every robot process each time the orchestrator prints a
+progress line; the window runs from the first progress line to the last, so start-up and
+shutdown are left out, and ticks = simulated seconds in the window x control_hz.
+Robot-ticks/s = robots x ticks / wall seconds of the window. The fleet runs without a
+recorder (--no-record), as the null fleet has none; robots then build no Telemetry.
+
+Realtime figures (`--realtime-sizes`, `--realtime-hz`): the same grid with
+rates.control_hz set (camera and plant rates unchanged), `--mode realtime`. A robot's
+control latency is what it measures itself per command (agents.robot: from the arrival of
+its camera pose to the publication of its command, wall clock [ms]); it sends the samples
+in its final ProcessMetrics, which this benchmark receives on its own Zenoh client session
+(the orchestrator listens on a loopback port for it; the run is `--insecure` so that this
+client needs no identity). A command is late when its latency exceeds one control period
+(1000 / control_hz ms): the next camera pose has been taken by then. Percentiles are over
+every command of every robot.
 
 Usage: .venv/bin/python -m bench.bench_scale [--sizes 4x4,8x4,16x4,32x4] [--duration 3]
-       [--starts fork,exec] [--null-ticks 200] [--write BENCHMARKS.md]
+       [--starts fork] [--repeat 1] [--null-ticks 0] [--realtime-sizes 16x4,32x4]
+       [--realtime-hz 10] [--realtime-duration 10] [--write BENCHMARKS.md]
 """
 
 from __future__ import annotations
@@ -27,20 +40,26 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from bench._md import machine, replace_section
 from bench.bench_floor import null_fleet
+from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
+from fleet.wire.keys import Keys
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Fleet size (bench_scale)"
 _PROGRESS = re.compile(r"t=\s*([0-9.]+)/")
 _CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+# How long the metrics tap keeps trying to reach the orchestrator's router [s]
+_TAP_CONNECT_S = 120.0
 
 
 def _children(pid: int) -> list[int]:
@@ -110,25 +129,98 @@ def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
         samples.append(s)
 
 
+class MetricsTap:
+    """The robots' final ProcessMetrics of one run, received on a Zenoh client session to
+    the orchestrator's router (module docstring): control latency samples [ms] by robot."""
+
+    def __init__(self, endpoint: str, run_id: str) -> None:
+        self._endpoint = endpoint
+        self._key = Keys(run_id).metrics("*")
+        self._lock = threading.Lock()
+        self.latency_ms: dict[str, list[float]] = {}
+        self.error: str | None = None
+        self._session: zenoh.Session | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._connect, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            m = json.loads(sample.payload.to_bytes())
+            if m.get("role") == "robot":
+                with self._lock:
+                    self.latency_ms[m["name"]] = [
+                        float(x) for x in m["samples"].get("control_latency_ms", [])]
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            self.error = f"metrics not read: {exc!r}"
+
+    def _connect(self) -> None:
+        """Retry until the router listens (it comes up after the orchestrator's imports)."""
+        deadline = time.monotonic() + _TAP_CONNECT_S
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            try:
+                s = open_session(ZenohEndpoints(mode="client", connect=(self._endpoint,)))
+            except Exception:  # not listening yet (TransportError)
+                time.sleep(0.2)
+                continue
+            s.declare_subscriber(self._key, self._on_sample)
+            self._session = s
+            return
+        self.error = f"could not reach {self._endpoint}"
+
+    def close(self) -> dict[str, list[float]]:
+        self._stop.set()
+        self._thread.join(timeout=_TAP_CONNECT_S)
+        if self._session is not None:
+            self._session.close()
+        with self._lock:
+            return dict(self.latency_ms)
+
+
+def _memory_rows(out: Path, rep: dict[str, Any]) -> dict[str, Any]:
+    """PSS/USS per robot [MiB]: median and max over all robots, medians of leaders and of
+    members (a group's first robot leads at the start: fleet.scenario)."""
+    from fleet.scenario import scenario_from_resolved_json
+
+    sc = scenario_from_resolved_json((out / "scenario.resolved.json").read_text())
+    leaders = {f"robot-{g.leader}" for g in sc.groups}
+    mem = rep["memory"]
+    row: dict[str, Any] = {}
+    for kind in ("pss", "uss"):
+        by = {n: v for n, v in mem[f"{kind}_mib"].items() if n.startswith("robot-")}
+        lead = [v for n, v in by.items() if n in leaders]
+        memb = [v for n, v in by.items() if n not in leaders]
+        row[f"{kind}_median_mib"] = float(np.median(list(by.values())))
+        row[f"{kind}_max_mib"] = max(by.values())
+        row[f"{kind}_leader_median_mib"] = float(np.median(lead)) if lead else None
+        row[f"{kind}_member_median_mib"] = float(np.median(memb)) if memb else None
+    return row
+
+
+def _orchestrator(toml: Path, out: Path, start: str, duration_s: float,
+                  extra: Sequence[str]) -> list[str]:
+    return [sys.executable, "orchestrator.py", "run", str(toml), "--out", str(out),
+            "--no-figures", "--no-record", "--start", start, "--set",
+            f"duration_s={duration_s}", *extra]
+
+
 def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
               duration_s: float) -> dict[str, Any]:
     """One lockstep run of the stock orchestrator; its figures (module docstring)."""
-    cmd = [sys.executable, "orchestrator.py", "run", str(toml), "--out", str(out),
-           "--no-figures", "--no-record", "--start", start, "--set", f"duration_s={duration_s}"]
     samples: list[Sample] = []
     warnings: list[str] = []
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    proc = subprocess.Popen(_orchestrator(toml, out, start, duration_s, ()), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     watcher = threading.Thread(target=_watch, args=(proc, robots, samples, warnings),
                                daemon=True)
     watcher.start()
     code = proc.wait(timeout=3600)
     watcher.join(timeout=10)
     rep = json.loads((out / "report.json").read_text())
-    rm = rep["memory"]["by_role"]["robot"]
-    row: dict[str, Any] = {"start": start, "exit": code, "startup_s": rep["startup_s"],
-                           "pss_median_mib": rm["pss_median_mib"], "pss_max_mib": rm["pss_max_mib"],
-                           "uss_median_mib": rm["uss_median_mib"], "uss_max_mib": rm["uss_max_mib"],
+    row: dict[str, Any] = {"mode": "lockstep", "start": start, "exit": code,
+                           "startup_s": rep["startup_s"], **_memory_rows(out, rep),
                            "realtime_factor": rep["realtime_factor"],
                            "exec_fallbacks": sum("fork start of" in w for w in warnings)}
     if len(samples) >= 2:
@@ -141,73 +233,157 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
     return row
 
 
+def run_realtime(toml: Path, out: Path, start: str, control_hz: float,
+                 duration_s: float) -> dict[str, Any]:
+    """One realtime run at `control_hz`; late commands and latency (module docstring)."""
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+    run_id = f"benchscale{os.getpid()}{int(time.monotonic() * 1e3) % 100000}"
+    tap = MetricsTap(ep, run_id)
+    tap.start()
+    extra = ["--mode", "realtime", "--set", f"rates.control_hz={control_hz:g}",
+             "--insecure", "--listen", ep, "--run-id", run_id, "--no-progress"]
+    code = subprocess.run(_orchestrator(toml, out, start, duration_s, extra), cwd=ROOT,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                          timeout=3600).returncode
+    lat = tap.close()
+    rep = json.loads((out / "report.json").read_text())
+    allv = np.array([x for v in lat.values() for x in v], dtype=float)
+    period_ms = 1e3 / control_hz
+    row: dict[str, Any] = {"mode": "realtime", "start": start, "exit": code,
+                           "control_hz": control_hz, "startup_s": rep["startup_s"],
+                           "robots_heard": len(lat), "commands": int(allv.size),
+                           "tap_error": tap.error,
+                           "report_latency_ms": rep["control_latency_ms"]}
+    if allv.size:
+        row["late_share"] = float(np.mean(allv > period_ms))
+        row["late_commands"] = int(np.sum(allv > period_ms))
+        for q in (50, 90, 99):
+            row[f"latency_p{q}_ms"] = float(np.percentile(allv, q))
+        row["latency_max_ms"] = float(allv.max())
+    return row
+
+
 def _parse_sizes(text: str) -> list[tuple[int, int]]:
     out = []
     for part in text.split(","):
-        c, _, n = part.strip().partition("x")
-        out.append((int(c), int(n)))
+        if part.strip():
+            c, _, n = part.strip().partition("x")
+            out.append((int(c), int(n)))
     return out
 
 
+def _f(x: Any, fmt: str = ".1f") -> str:
+    return "-" if x is None else format(x, fmt)
+
+
 def _table(rows: list[dict[str, Any]]) -> str:
-    head = ("| fleet | start | start-up [s] | PSS/robot median (max) [MiB] | USS/robot median "
-            "(max) [MiB] | CPU/robot/tick [ms] | robot-ticks/s | exit |\n"
-            "|---|---|---:|---:|---:|---:|---:|---:|")
+    head = ("| fleet | start | start-up [s] | PSS/robot median (max) [MiB] | PSS leaders / "
+            "members [MiB] | USS/robot median (max) [MiB] | USS leaders / members [MiB] | "
+            "CPU/robot/tick [ms] | robot-ticks/s | load |\n"
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
-        if r["start"] == "null":
-            lines.append(f"| {r['size']} | null fleet | - | - | - | "
-                         f"{r['cpu_ms_per_robot_tick']:.2f} | {r['robot_ticks_per_s']:.0f} | - |")
-            continue
-        cpu = r.get("cpu_ms_per_robot_tick")
-        rts = r.get("robot_ticks_per_s")
-        lines.append(
-            f"| {r['size']} | {r['start']} | {r['startup_s']} | {r['pss_median_mib']} "
-            f"({r['pss_max_mib']}) | {r['uss_median_mib']} ({r['uss_max_mib']}) | "
-            f"{'-' if cpu is None else f'{cpu:.2f}'} | {'-' if rts is None else f'{rts:.0f}'} "
-            f"| {r['exit']} |")
+        if r["mode"] == "null":
+            lines.append(f"| {r['size']} | null fleet | - | - | - | - | - | "
+                         f"{r['cpu_ms_per_robot_tick']:.2f} | {r['robot_ticks_per_s']:.0f} | "
+                         f"{r['load']:.1f} |")
+        elif r["mode"] == "lockstep":
+            lines.append(
+                f"| {r['size']} | {r['start']} | {r['startup_s']} | {_f(r['pss_median_mib'])} "
+                f"({_f(r['pss_max_mib'])}) | {_f(r['pss_leader_median_mib'])} / "
+                f"{_f(r['pss_member_median_mib'])} | {_f(r['uss_median_mib'])} "
+                f"({_f(r['uss_max_mib'])}) | {_f(r['uss_leader_median_mib'])} / "
+                f"{_f(r['uss_member_median_mib'])} | {_f(r.get('cpu_ms_per_robot_tick'), '.2f')}"
+                f" | {_f(r.get('robot_ticks_per_s'), '.0f')} | {r['load']:.1f} |")
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def _rt_table(rows: list[dict[str, Any]]) -> str:
+    head = ("| fleet | control_hz | start-up [s] | commands | late (> 1 period) | latency "
+            "p50 / p90 / p99 / max [ms] | load |\n|---|---:|---:|---:|---:|---:|---:|")
+    lines = [head]
+    for r in rows:
+        if r["mode"] != "realtime":
+            continue
+        late = (f"{100 * r['late_share']:.2f} % ({r['late_commands']})"
+                if "late_share" in r else "-")
+        lines.append(
+            f"| {r['size']} | {r['control_hz']:g} | {r['startup_s']} | {r['commands']} | "
+            f"{late} | {_f(r.get('latency_p50_ms'))} / {_f(r.get('latency_p90_ms'))} / "
+            f"{_f(r.get('latency_p99_ms'))} / {_f(r.get('latency_max_ms'))} | "
+            f"{r['load']:.1f} |")
+    return "\n".join(lines)
+
+
+def _args(argv: list[str] | None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("--sizes", default="4x4,8x4,16x4,32x4")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated seconds per run")
-    ap.add_argument("--starts", default="fork,exec")
-    ap.add_argument("--null-ticks", type=int, default=200)
+    ap.add_argument("--starts", default="fork")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="passes over the sizes; every second pass in reverse order")
+    ap.add_argument("--null-ticks", type=int, default=0, help="0: no null fleet")
+    ap.add_argument("--realtime-sizes", default="")
+    ap.add_argument("--realtime-hz", type=float, default=10.0)
+    ap.add_argument("--realtime-duration", type=float, default=10.0,
+                    help="simulated (= wall) seconds per realtime run")
+    ap.add_argument("--pause", type=float, default=0.0,
+                    help="wall seconds to wait between runs (heavy runs, shared machine)")
     ap.add_argument("--write", default=None, metavar="BENCHMARKS.md")
-    a = ap.parse_args(argv)
-    info = machine()
+    return ap.parse_args(argv)
+
+
+def _runs(a: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
-    with tempfile.TemporaryDirectory(prefix="bench_scale-") as tmp:
-        for c, n in _parse_sizes(a.sizes):
-            data = generate_grid_scenario(c, n)
-            toml = write_scenario_toml(data, Path(tmp) / f"grid_{c}x{n}.toml")
-            hz = float(data.get("rates", {}).get("control_hz", 20.0))
-            for start in a.starts.split(","):
-                r = run_fleet(toml, Path(tmp) / f"{c}x{n}-{start}", start, c * n, hz,
-                              a.duration)
-                rows.append({"size": f"{c}x{n}", "load": os.getloadavg()[0], **r})
-                print(json.dumps(rows[-1]), flush=True)
+    sizes = _parse_sizes(a.sizes)
+    plan = [(s, "lockstep") for p in range(a.repeat)
+            for s in (sizes if p % 2 == 0 else sizes[::-1])]
+    plan += [(s, "realtime") for s in _parse_sizes(a.realtime_sizes)]
+    for i, ((c, n), mode) in enumerate(plan):
+        data = generate_grid_scenario(c, n)
+        toml = write_scenario_toml(data, tmp / f"grid_{c}x{n}.toml")
+        hz = float(data.get("rates", {}).get("control_hz", 20.0))
+        for start in a.starts.split(","):
+            if i and a.pause:
+                time.sleep(a.pause)
+            out = tmp / f"{c}x{n}-{start}-{mode}-{i}"
+            r = (run_fleet(toml, out, start, c * n, hz, a.duration) if mode == "lockstep"
+                 else run_realtime(toml, out, start, a.realtime_hz, a.realtime_duration))
+            rows.append({"size": f"{c}x{n}", "load": os.getloadavg()[0], **r})
+            print(json.dumps(rows[-1]), flush=True)
+        if mode == "lockstep" and a.null_ticks > 0 and i < len(sizes):
             nf = null_fleet(c * n, a.null_ticks, n)
-            rows.append({"size": f"{c}x{n}", "start": "null", "load": os.getloadavg()[0],
+            rows.append({"size": f"{c}x{n}", "mode": "null", "start": "null",
+                         "load": os.getloadavg()[0],
                          "cpu_ms_per_robot_tick": nf["cpu_ms_per_robot_tick"],
                          "robot_ticks_per_s": c * n * nf["ticks_per_s"]})
             print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = _args(argv)
+    info = machine()
+    with tempfile.TemporaryDirectory(prefix="bench_scale-") as tmp:
+        rows = _runs(a, Path(tmp))
+    rt_sizes = a.realtime_sizes or "''"
     cmd = (f".venv/bin/python -m bench.bench_scale --sizes {a.sizes} --duration {a.duration:g} "
-           f"--starts {a.starts} --null-ticks {a.null_ticks} --write BENCHMARKS.md")
-    loads = ", ".join(f"{r['size']} {r['start']}: {r['load']:.1f}" for r in rows)
+           f"--starts {a.starts} --repeat {a.repeat} --null-ticks {a.null_ticks} "
+           f"--realtime-sizes {rt_sizes} --realtime-hz {a.realtime_hz:g} "
+           f"--realtime-duration {a.realtime_duration:g} --pause {a.pause:g} "
+           "--write BENCHMARKS.md")
     text = f"""Command: `{cmd}`
 
-Machine: {info}; load average after each run: {loads}.
+Machine: {info}; the load column is the 1-minute load average right after each run.
 
-Generated grids (fleet.scenario.generate, groups of {_parse_sizes(a.sizes)[0][1]}), lockstep,
-{a.duration:g} s simulated, no recorder, stock orchestrator (`orchestrator.py run --start
-fork|exec`); the null fleet (bench_floor, same robots in groups of the same size, raw bytes,
-{a.null_ticks} ticks) ran in the same session right after each size. How each figure is
-read: bench/bench_scale.py's docstring.
+Generated grids (fleet.scenario.generate), stock orchestrator (`orchestrator.py run`), no
+recorder. Lockstep: {a.duration:g} s simulated per run; realtime: {a.realtime_duration:g} s
+at control_hz = {a.realtime_hz:g}. How each figure is read: bench/bench_scale.py's
+docstring.
 
 {_table(rows)}
+
+{_rt_table(rows)}
 """
     print(f"## {HEADING}\n\n{text}")
     if a.write:
