@@ -216,6 +216,8 @@ class Node:
         self.delays = DelayLine()
         self._entities: list[Any] = []
         self._token: Any = None
+        # every put is also appended here when the run is recorded from publish logs
+        self.publish_log: PublishLog | None = None
         self.direct_callbacks = (role not in _INDIRECT_ROLES if direct_callbacks is None
                                  else direct_callbacks)
 
@@ -225,8 +227,6 @@ class Node:
         if self.direct_callbacks:
             return zenoh.handlers.Callback(fn, indirect=False)
         return fn
-        # every put is also appended here when the run is recorded from publish logs
-        self.publish_log: PublishLog | None = None
 
     def publisher(self, key: str, category: Category, peer: str = "*") -> Publisher:
         pub = Publisher(self, key, category, peer)
