@@ -68,6 +68,9 @@ class NodePort(Protocol):
                   on_drop: Callable[[M], None] | None = None,
                   check: WireCheck[M] | None = None) -> None: ...
 
+    def admit_part(self, category: Category, peer: str, msg: M,
+                   on_message: Callable[[M], None], on_drop: Callable[[M], None]) -> None: ...
+
     def release_due(self, now_s: float) -> int: ...
 
     def count_missing(self, category: Category, peer: str, n: int = 1) -> None: ...
@@ -170,8 +173,7 @@ class RobotPorts:
                        on_drop=poses.on_pose_lost, check=pose_check(b, clock, rid))
         for nid in prm.neigh_ids:
             checks = self.neighbour_checks.setdefault(nid, [state_check(b, clock, nid)])
-            self.sub_slot(keys.state(gid, nid), state_slot(nid), Category.STATE, nid,
-                          checks[0])
+            self._sub_state(keys.state(gid, nid), nid, checks[0])
             if prm.needs_consensus:
                 checks.append(consensus_check(b, clock, nid))
                 self.sub_slot(keys.consensus(gid, nid), cons_slot(nid), Category.CONSENSUS,
@@ -244,6 +246,46 @@ class RobotPorts:
         self.rt.node.subscribe(key, slot.model, cat, peer, on_msg, on_drop=on_drop,
                                check=check)
 
+    def _sub_state(self, key: str, nid: str, check: WireCheck[State]) -> None:
+        """Neighbour nid's States into its state slot, and the round-0 Consensus a State
+        may carry into its consensus slot, as if it had come on its own: through the
+        fault filter's verdict for the consensus category once the State is delivered. A
+        State dropped or delayed takes its consensus with it (settled now; a delayed one
+        reaches both slots at its release)."""
+        mb, node = self.rt.mailbox, self.rt.node
+        s_slot, c_slot = state_slot(nid), cons_slot(nid)
+        held: set[int] = set()  # ticks whose State the fault filter dropped or delayed
+        lock = threading.Lock()  # on_drop runs in Zenoh's thread, a release in ours
+
+        def put_cons(m: Consensus) -> None:
+            mb.put(c_slot, m, 0)
+
+        def settle_cons(m: Consensus) -> None:
+            mb.settle(c_slot, m.tick, 0)
+
+        def on_msg(msg: State) -> None:
+            carried = msg.carried_consensus()
+            if carried is not None:
+                with lock:
+                    released = msg.tick in held
+                    held.discard(msg.tick)
+                if released:  # after a delay: its verdict is spent
+                    put_cons(carried)
+                else:
+                    node.admit_part(Category.CONSENSUS, nid, carried, put_cons, settle_cons)
+            mb.put(s_slot, msg)
+
+        def on_drop(msg: State) -> None:
+            carried = msg.carried_consensus()
+            if carried is not None:
+                with lock:
+                    held.difference_update([t for t in held if t < msg.tick - 100])
+                    held.add(msg.tick)
+                settle_cons(carried)
+            mb.settle(s_slot, msg.tick)
+
+        node.subscribe(key, State, Category.STATE, nid, on_msg, on_drop=on_drop, check=check)
+
     def read(self, slot: Slot[M], tick: int, rnd: int = 10**9) -> M | None:
         """The newest message of `slot` with (tick, round) <= (tick, rnd), or None."""
         return self.rt.mailbox.latest_at_most(slot, tick, rnd)
@@ -271,6 +313,10 @@ class PoseInbox:
         # the point velocity [m/s] applied at the last tick, for the next State (set by the
         # control thread before it sends the tick's command; a tuple: replaced atomically)
         self.velocity: tuple[float, float] = (0.0, 0.0)
+        # the State of the next tick carries the round-0 consensus: then the control
+        # thread sends it once that round's values are known, not this callback (set by
+        # the control thread for the next tick)
+        self.carry_consensus = False
 
     def on_pose(self, msg: Pose) -> None:
         t_recv = time.perf_counter()
@@ -280,7 +326,7 @@ class PoseInbox:
         # The neighbours wait for our state of this tick: publish it right here, in the
         # Zenoh callback thread, instead of after waking the control thread (one context
         # switch less on the lockstep critical path).
-        if self.state_open:
+        if self.state_open and not self.carry_consensus:
             self.publish_state(msg)
         self.rt.mailbox.push_event((msg, t_recv))
 
@@ -293,24 +339,28 @@ class PoseInbox:
         with self._lock:
             return self.last_pose.model_copy(update={"tick": tick})
 
-    def publish_state(self, pose: Pose) -> None:
+    def publish_state(self, pose: Pose, centroid: tuple[float, float] | None = None,
+                      zeta: dict[str, list[float]] | None = None) -> bool:
         """Publish State (and, in the all_pairs baseline, AllPairsState) for pose.tick once:
-        from the pose callback, or from the control thread when the pose of the tick was
-        lost (then `pose` is the newest one held, re-ticked). Older ticks are never sent."""
+        from the pose callback, or from the control thread (when the pose of the tick was
+        lost, `pose` is the newest one held, re-ticked; with `centroid` and `zeta`, the
+        State carries the tick's round-0 consensus). Older ticks are never sent. Returns
+        whether this call sent it."""
         with self._lock:
             k = pose.tick
             if k <= self._state_tick or self._state_closed:
-                return
+                return False
             self._state_tick = k
             p = lookahead_point((pose.x, pose.y, pose.phi), self.params.lookahead_m)
             hdr = Header(stamp=pose.stamp, tick=k, sender=self.rt.name)
             st = self.ports.state
             st.put(State(seq=st.next_seq(), robot=self.params.id, point=(p[0], p[1]),
-                         velocity=self.velocity, **hdr))
+                         velocity=self.velocity, centroid=centroid, zeta=zeta or {}, **hdr))
             ap = self.ports.ap
             if self.params.all_pairs and ap is not None:
                 ap.put(AllPairsState(seq=ap.next_seq(), robot=self.params.id,
                                      group=self.params.group.id, point=(p[0], p[1]), **hdr))
+            return True
 
     def close(self) -> None:
         """No State from the pose callback after this (waits for one in flight), so the

@@ -254,6 +254,10 @@ class Robot:
         self.stats = Stats()
         self.motion = Motion()
         self.known: dict[str, EllipseState] = {}
+        self.poses.carry_consensus = self._carries_consensus()
+        # the mailbox slots of the neighbours' States and Consensus, in prm.neigh order
+        self._state_slots: dict[Hashable, str] = {state_slot(n): n for n in self.params.neigh_ids}
+        self._cons_slots: dict[Hashable, str] = {cons_slot(n): n for n in self.params.neigh_ids}
         self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
         self._now_s = 0.0  # simulated time of the tick being processed [s]
         # Telemetry only feeds observers (the recorder): decided once, at start, from whether
@@ -336,9 +340,22 @@ class Robot:
                 self.peers.ages.seen(ellipse_source(es.group),
                                      es.stamp if es.stamp is not None else m.stamp)
 
-    def _consensus(self, k: int, p: FloatArray, hdr: Header, deadline: float) -> FloatArray:
+    def _carries_consensus(self) -> bool:
+        """Whether this tick's State carries its round-0 consensus: whenever that round's
+        values are known before any wait of the tick, i.e. unless they include the
+        dissemination references of the consensus path, which the leader learns during
+        the tick (measured: one Consensus per neighbour and tick less cuts a robot's CPU
+        per tick; BENCHMARKS.md "Robot tick")."""
+        prm = self.params
+        return (prm.needs_consensus and bool(prm.neigh_ids) and prm.rounds >= 1
+                and not (self.lead.path == "consensus" and bool(prm.others)))
+
+    def _consensus(self, k: int, p: FloatArray, hdr: Header, deadline: float,
+                   pose: Pose | None = None) -> FloatArray:
         """Dynamic average consensus of the centroid (and, on the consensus dissemination
-        path, of the other groups' packed ellipses): reference step, then R rounds."""
+        path, of the other groups' packed ellipses): reference step, then R rounds. With
+        `pose`, round 0 goes out in the tick's State for that pose (unless it went
+        already)."""
         prm = self.params
         r_z: dict[str, FloatArray] = {}
         if self.lead.path == "consensus" and not prm.all_pairs:
@@ -348,14 +365,16 @@ class Robot:
         if not prm.neigh_ids or not prm.needs_consensus:
             return x_c
         cp = self.ports.cons
-        slots: dict[Hashable, str] = {cons_slot(n): n for n in prm.neigh_ids}
+        slots = self._cons_slots
         for rnd in range(prm.rounds):
             centroid, zeta = self.cons.message_fields()
-            cp.put(Consensus(seq=cp.next_seq(), robot=self.id, round=rnd, centroid=centroid,
-                             zeta=zeta, **hdr))
+            if not (rnd == 0 and pose is not None
+                    and self.poses.publish_state(pose, centroid, zeta)):
+                cp.put(Consensus(seq=cp.next_seq(), robot=self.id, round=rnd,
+                                 centroid=centroid, zeta=zeta, **hdr))
             self._wait(slots, k, rnd, deadline, Category.CONSENSUS)
-            heard = [(self.ports.read(cons_slot(nid), k, rnd), nid in self.peers.dead)
-                     for nid in prm.neigh_ids]
+            heard = [(self.ports.read(slot, k, rnd), nid in self.peers.dead)
+                     for slot, nid in slots.items()]
             xs_c, xs_z = self.cons.neighbour_values(heard)
             x_c = self.cons.mix(xs_c, xs_z, prm.weights)
         return x_c
@@ -381,10 +400,10 @@ class Robot:
         fresh, outage = True, False
         prm = self.params
         if prm.neigh_ids:
-            self._wait({state_slot(n): n for n in prm.neigh_ids}, k, 0, deadline,
-                       Category.STATE)
-            for nid, dist in prm.neigh:
-                m = self.ports.read(state_slot(nid), k)
+            slots = self._state_slots
+            self._wait(slots, k, 0, deadline, Category.STATE)
+            for (slot, nid), (_, dist) in zip(slots.items(), prm.neigh, strict=True):
+                m = self.ports.read(slot, k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
                     # an older State (this tick's is missing) stands for a neighbour that
@@ -443,13 +462,16 @@ class Robot:
         deadline = self._deadline()
         p = lookahead_point((pose.x, pose.y, pose.phi), self.sc.robot.lookahead_m)
         hdr = Header(stamp=t, tick=k, sender=self.rt.name)
-        self.poses.publish_state(pose)  # no-op when the pose callback already sent it
         prm, lead = self.params, self.lead
+        carry = self._carries_consensus()
+        if not carry:
+            self.poses.publish_state(pose)  # no-op when the pose callback already sent it
         if lead.role is not None:
             self._leader_knowledge(k, hdr, deadline)
         elif lead.path == "direct" and prm.others and not prm.all_pairs:
             self._member_knowledge(k, deadline)
-        centroid = self._consensus(k, p, hdr, deadline)
+        centroid = self._consensus(k, p, hdr, deadline, pose if carry else None)
+        self.poses.carry_consensus = self._carries_consensus()  # for the next tick
         if lead.path == "consensus" and not lead.is_leader and not prm.all_pairs:
             self._disseminated()
         neighbours, vels, fresh, outage = self._neighbour_points(k, deadline)

@@ -130,6 +130,10 @@ class FakeNode:
         self.subscriptions.setdefault(key, []).append(
             Subscription(key, model, category, peer, on_message, on_drop, check))
 
+    def admit_part(self, category: Category, peer: str, msg: Any,
+                   on_message: Callable[[Any], None], on_drop: Callable[[Any], None]) -> None:
+        on_message(msg)  # no fault filter here
+
     def release_due(self, now_s: float) -> int:
         self.released.append(now_s)
         return 0

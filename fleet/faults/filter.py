@@ -191,6 +191,8 @@ class DelayLine:
     def due(self, now_s: float) -> list[tuple[Callable[[Any], None], Any]]:
         """Remove and return (deliver, msg) of everything released at or before now_s."""
         with self._lock:
+            if not self._held:  # the usual case, three times per robot and tick
+                return []
             out = sorted((h for h in self._held if h[0] <= now_s + 1e-9),
                          key=lambda h: (h[0], h[1]))
             if out:

@@ -59,7 +59,9 @@ class Mailbox:
 
     _cond: threading.Condition = field(default_factory=threading.Condition)
     _latest: dict[Hashable, Message] = field(default_factory=dict)
-    _by_tick: dict[_Entry, Message] = field(default_factory=dict)
+    # slot -> (tick, round) -> message: a read looks at one slot's few entries only (a
+    # scan of every slot's entries ran 6 times per neighbour and tick)
+    _by_slot: dict[Hashable, dict[tuple[int, int], Message]] = field(default_factory=dict)
     _settled: set[_Entry] = field(default_factory=set)
     _events: list[object] = field(default_factory=list)
     # what each current wait_settled still misses (one set per waiting thread)
@@ -80,7 +82,10 @@ class Mailbox:
             prev = self._latest.get(slot)
             if prev is None or _order(prev) <= _order(msg):
                 self._latest[slot] = msg
-            self._by_tick[(slot, msg.tick, rnd)] = msg
+            entries = self._by_slot.get(slot)
+            if entries is None:
+                entries = self._by_slot[slot] = {}
+            entries[(msg.tick, rnd)] = msg
             self._settle_locked((slot, msg.tick, rnd))
 
     def settle(self, slot: Hashable, tick: int, rnd: int = 0) -> None:
@@ -109,7 +114,8 @@ class Mailbox:
     def get(self, slot: Hashable, tick: int, rnd: int = 0) -> Any:
         """The message of `slot` for exactly (tick, rnd), or None."""
         with self._cond:
-            return self._by_tick.get((slot, tick, rnd))
+            entries = self._by_slot.get(slot)
+            return None if entries is None else entries.get((tick, rnd))
 
     @overload
     def latest_at_most(self, slot: Slot[M], tick: int, rnd: int = 10**9) -> M | None: ...
@@ -122,13 +128,18 @@ class Mailbox:
         (e.g. another leader's ellipse of tick k while we need k-1), so lockstep runs stay
         deterministic even when the exact (tick, round) message was lost."""
         with self._cond:
-            best: Message | None = None
-            best_key = (-(10**9), -1)
-            for (s, t, r), msg in self._by_tick.items():
-                if s == slot and (t, r) <= (tick, rnd) and (t, r) > best_key:
-                    best, best_key = msg, (t, r)
-            if best is not None:
-                return best
+            entries = self._by_slot.get(slot)
+            if entries:
+                exact = entries.get((tick, rnd))
+                if exact is not None:
+                    return exact
+                best: Message | None = None
+                best_key = (-(10**9), -1)
+                for key, msg in entries.items():
+                    if best_key < key <= (tick, rnd):
+                        best, best_key = msg, key
+                if best is not None:
+                    return best
             m = self._latest.get(slot)
             if m is not None and _order(m) <= (tick, rnd):
                 return m
@@ -183,8 +194,9 @@ class Mailbox:
     def forget_before(self, tick: int) -> None:
         """Drop tick-specific entries older than `tick` (bounded memory over long runs)."""
         with self._cond:
-            for k in [k for k in self._by_tick if k[1] < tick]:
-                del self._by_tick[k]
+            for entries in self._by_slot.values():
+                for key in [key for key in entries if key[0] < tick]:
+                    del entries[key]
             self._settled = {k for k in self._settled if k[1] >= tick}
 
     def notify(self) -> None:

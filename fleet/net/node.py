@@ -364,6 +364,24 @@ class Node:
     def traffic(self) -> list[TrafficCount]:
         return self.counters.snapshot()
 
+    def admit_part(self, category: Category, peer: str, msg: M,
+                   on_message: Callable[[M], None], on_drop: Callable[[M], None]) -> None:
+        """The fault filter's own verdict on a part of a received message that belongs to
+        another category (the round-0 Consensus a State carries), once the message that
+        carried it was delivered: dropped -> `on_drop`; delayed -> `on_drop` now and
+        `on_message` at release (`release_due`); else `on_message`. Not counted as received
+        traffic (the message that carried it was); a dropped part is counted as dropped
+        (0 bytes), so the drop counters agree with the fault filter's own."""
+        verdict = self.fault_filter.admit(category, peer, self.name, msg)
+        if verdict is None:
+            self.counters.add("dropped", category, peer, 0)
+            on_drop(msg)
+        elif verdict > 0.0:
+            self.delays.hold(msg.stamp + verdict, on_message, msg)
+            on_drop(msg)
+        else:
+            on_message(msg)
+
     def close(self) -> None:
         """Undeclare everything and close the session (idempotent)."""
         # Undeclaring after the session closed raises; there is nothing to lose then.

@@ -351,8 +351,17 @@ def _peer_tick(b: Bounds, clock: TickClock) -> Callable[[int], str | None]:
 
 
 def state_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[State]:
+    """A neighbour's State, and the round-0 consensus it may carry (the ranges of a
+    Consensus: `consensus_check`)."""
+    big = zeta_bound(b)
+
+    def values(m: State) -> str | None:
+        carried = m.carried_consensus()
+        return point_values(b, m) or (None if carried is None
+                                       else consensus_values(b, carried, big))
+
     return WireCheck(senders=(f"robot-{robot}",), robot=robot, clock=clock,
-                     values=lambda m: point_values(b, m), tick=_peer_tick(b, clock))
+                     values=values, tick=_peer_tick(b, clock))
 
 
 def all_pairs_check(b: Bounds, clock: TickClock, group: str,

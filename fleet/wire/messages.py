@@ -97,6 +97,18 @@ class State(Message):
     robot: str
     point: Vec2
     velocity: Vec2 = (0.0, 0.0)
+    # Round 0 of the tick's consensus (Consensus' centroid and zeta), carried here instead
+    # of in a Consensus of its own when the sender knows it as the State goes out: one
+    # message per neighbour and tick less (agents/robot.py). None: not carried.
+    centroid: Vec2 | None = None
+    zeta: dict[str, list[float]] = {}
+
+    def carried_consensus(self) -> Consensus | None:
+        """The round-0 Consensus this State carries (same header and seq), or None."""
+        if self.centroid is None:
+            return None
+        return Consensus(seq=self.seq, stamp=self.stamp, tick=self.tick, sender=self.sender,
+                         robot=self.robot, round=0, centroid=self.centroid, zeta=self.zeta)
 
 
 class EllipseState(BaseModel):

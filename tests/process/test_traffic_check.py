@@ -84,8 +84,10 @@ def test_report_counts_match_a_plain_subscriber(tmp_path: Path, scheme: str) -> 
     assert not unknown
     expected_cats = {Category.TRUTH, Category.POSE, Category.STATE, Category.COMMAND,
                      Category.TELEMETRY, Category.CONTROL, Category.SHUTDOWN}
+    # paper_s2's groups disseminate directly: round 0 of their centroid consensus rides in
+    # the State (agents/robot.py), so no Consensus message of its own goes out
     expected_cats |= ({Category.ALL_PAIRS} if scheme == "all_pairs"
-                      else {Category.ELLIPSE, Category.DISSEMINATION, Category.CONSENSUS})
+                      else {Category.ELLIPSE, Category.DISSEMINATION})
     assert set(observed) == expected_cats
     assert observed == published
     # every message reached at least its receivers' counters or was counted missing/dropped

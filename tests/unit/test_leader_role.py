@@ -85,14 +85,17 @@ def _point(sc: Scenario, rid: str) -> np.ndarray:
     return lookahead_point(sc.robot_by_id(rid).start, sc.robot.lookahead_m)
 
 
-def _member_messages(rt: FakeRuntime, sc: Scenario, tick: int) -> None:
-    """a2's State and Consensus (round 0, its estimate = its point) of `tick`."""
+def _member_messages(rt: FakeRuntime, sc: Scenario, tick: int, carried: bool = False) -> None:
+    """a2's State and Consensus (round 0, its estimate = its point) of `tick`: two
+    messages, or (carried) one State carrying the round-0 consensus."""
     c = _point(sc, "a2")
     hdr = Header(stamp=tick * DT, tick=tick, sender="robot-a2")
+    xy = (float(c[0]), float(c[1]))
     rt.node.deliver(rt.keys.state("g1", "a2"), State(
-        seq=tick, robot="a2", point=(float(c[0]), float(c[1])), **hdr))
-    rt.node.deliver(rt.keys.consensus("g1", "a2"), Consensus(
-        seq=tick, robot="a2", round=0, centroid=(float(c[0]), float(c[1])), **hdr))
+        seq=tick, robot="a2", point=xy, centroid=xy if carried else None, **hdr))
+    if not carried:
+        rt.node.deliver(rt.keys.consensus("g1", "a2"), Consensus(
+            seq=tick, robot="a2", round=0, centroid=xy, **hdr))
 
 
 def _pose(sc: Scenario, tick: int) -> Pose:
@@ -101,7 +104,8 @@ def _pose(sc: Scenario, tick: int) -> Pose:
                 phi=phi)
 
 
-def test_leading_robot_publishes_its_ellipse_and_the_dissemination() -> None:
+@pytest.mark.parametrize("carried", [False, True])
+def test_leading_robot_publishes_its_ellipse_and_the_dissemination(carried: bool) -> None:
     sc = load_scenario("scenarios/paper_s2.toml")
     rt = FakeRuntime(ident="a1")
     robot = Robot(rt, sc, "a1")
@@ -114,24 +118,25 @@ def test_leading_robot_publishes_its_ellipse_and_the_dissemination() -> None:
     p1, c2 = _point(sc, "a1"), _point(sc, "a2")
     w = np.array([0.5])  # Metropolis weight of the one-edge graph
 
-    _member_messages(rt, sc, 0)
+    _member_messages(rt, sc, 0, carried)
     robot.step(_pose(sc, 0), time.perf_counter())
+    # the State carries round 0 of the consensus, after the dissemination
     assert [p.category for p in rt.node.published] == [
-        Category.STATE, Category.DISSEMINATION, Category.CONSENSUS, Category.ELLIPSE,
+        Category.DISSEMINATION, Category.STATE, Category.ELLIPSE,
         Category.COMMAND, Category.TELEMETRY]
     dis0 = rt.node.sent(Category.DISSEMINATION)[0]
     assert isinstance(dis0, Dissemination) and dis0.ellipses == []  # nothing known at tick 0
     ell0 = rt.node.sent(Category.ELLIPSE)[0]
     x_c = consensus_step(p1, [c2], w)
     assert isinstance(ell0, Ellipse) and ell0.ellipse == role.own_ellipse(0.0, p1, x_c)
-    assert rt.node.published[3].key == rt.keys.ellipse("g1")
+    assert rt.node.published[2].key == rt.keys.ellipse("g1")
 
     # tick 1: the other leader's ellipse of tick 0 is read and passed on to the group
     g2 = EllipseState(group="g2", centre=(-1.02, -1.0), a=0.6, b=0.4, theta=1.5708,
                       stamp=0.0)
     rt.node.deliver(rt.keys.ellipse("g2"), Ellipse(seq=0, stamp=0.0, tick=0,
                                                    sender="robot-b1", ellipse=g2))
-    _member_messages(rt, sc, 1)
+    _member_messages(rt, sc, 1, carried)
     rt.node.clear()
     robot.step(_pose(sc, 1), time.perf_counter())
     dis1 = rt.node.sent(Category.DISSEMINATION)[0]

@@ -219,8 +219,14 @@ def test_leader_change_when_the_leaders_liveliness_goes_away() -> None:
     g2 = EllipseState(group="g2", centre=(-1.02, -1.0), a=0.6, b=0.4, theta=1.5708,
                       stamp=0.0)
     _s2_member_tick0(robot, rt, sc, g2)
+    # round 0 of the consensus goes out in the State (no Consensus of its own)
     assert [p.category for p in rt.node.published] == [
-        Category.STATE, Category.CONSENSUS, Category.COMMAND, Category.TELEMETRY]
+        Category.STATE, Category.COMMAND, Category.TELEMETRY]
+    st0 = rt.node.sent(Category.STATE)[0]
+    p2 = _point(sc, "a2")
+    assert isinstance(st0, State) and st0.centroid == (float(p2[0]), float(p2[1]))
+    carried = st0.carried_consensus()
+    assert carried is not None and carried.round == 0 and carried.robot == "a2"
     assert rt.keys.ellipse("g2") not in rt.node.subscriptions
     tel0 = rt.node.sent(Category.TELEMETRY)[0]
     assert isinstance(tel0, Telemetry) and len(tel0.h["group"]) == 1  # g2's ellipse
@@ -236,13 +242,14 @@ def test_leader_change_when_the_leaders_liveliness_goes_away() -> None:
     # dissemination of what it knows (g2's ellipse, from the member days)
     assert rt.keys.ellipse("g2") in rt.node.subscriptions
     cats = [p.category for p in rt.node.published]
-    assert cats == [Category.STATE, Category.DISSEMINATION, Category.CONSENSUS,
-                    Category.ELLIPSE, Category.COMMAND, Category.TELEMETRY]
+    # the State (carrying round 0) waits for what the leader learns first
+    assert cats == [Category.DISSEMINATION, Category.STATE, Category.ELLIPSE,
+                    Category.COMMAND, Category.TELEMETRY]
     dis = rt.node.sent(Category.DISSEMINATION)[0]
     assert isinstance(dis, Dissemination) and dis.ellipses == [g2]
     ell = rt.node.sent(Category.ELLIPSE)[0]
     assert isinstance(ell, Ellipse) and ell.tick == 1
-    assert rt.node.published[3].key == rt.keys.ellipse("g1")
+    assert rt.node.published[2].key == rt.keys.ellipse("g1")
     # its ellipse: LeaderRole on its point and its centroid estimate, which mixed a1's
     # last (tick 0) estimate in each tick's round
     p2, c1 = _point(sc, "a2"), _point(sc, "a1")
