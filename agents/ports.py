@@ -248,13 +248,12 @@ class RobotPorts:
 
     def _sub_state(self, key: str, nid: str, check: WireCheck[State]) -> None:
         """Neighbour nid's States into its state slot, and the round-0 Consensus a State
-        may carry into its consensus slot, as if it had come on its own: through the
-        fault filter's verdict for the consensus category once the State is delivered. A
-        State dropped or delayed takes its consensus with it (settled now; a delayed one
-        reaches both slots at its release)."""
+        may carry into its consensus slot, as if it had come on its own: the fault filter
+        judges it by itself, for the consensus category, when the State arrives (a fault
+        on states only leaves it be; one on the edge drops both)."""
         mb, node = self.rt.mailbox, self.rt.node
         s_slot, c_slot = state_slot(nid), cons_slot(nid)
-        held: set[int] = set()  # ticks whose State the fault filter dropped or delayed
+        judged: set[int] = set()  # ticks whose State was held back, its part judged
         lock = threading.Lock()  # on_drop runs in Zenoh's thread, a release in ours
 
         def put_cons(m: Consensus) -> None:
@@ -267,21 +266,20 @@ class RobotPorts:
             carried = msg.carried_consensus()
             if carried is not None:
                 with lock:
-                    released = msg.tick in held
-                    held.discard(msg.tick)
-                if released:  # after a delay: its verdict is spent
-                    put_cons(carried)
-                else:
+                    released = msg.tick in judged  # a delayed State: its part went
+                    judged.discard(msg.tick)
+                if not released:
                     node.admit_part(Category.CONSENSUS, nid, carried, put_cons, settle_cons)
             mb.put(s_slot, msg)
 
         def on_drop(msg: State) -> None:
+            # the State was dropped, or delayed (then on_msg follows at its release)
             carried = msg.carried_consensus()
             if carried is not None:
                 with lock:
-                    held.difference_update([t for t in held if t < msg.tick - 100])
-                    held.add(msg.tick)
-                settle_cons(carried)
+                    judged.difference_update([t for t in judged if t < msg.tick - 100])
+                    judged.add(msg.tick)
+                node.admit_part(Category.CONSENSUS, nid, carried, put_cons, settle_cons)
             mb.settle(s_slot, msg.tick)
 
         node.subscribe(key, State, Category.STATE, nid, on_msg, on_drop=on_drop, check=check)

@@ -367,9 +367,9 @@ class Node:
     def admit_part(self, category: Category, peer: str, msg: M,
                    on_message: Callable[[M], None], on_drop: Callable[[M], None]) -> None:
         """The fault filter's own verdict on a part of a received message that belongs to
-        another category (the round-0 Consensus a State carries), once the message that
-        carried it was delivered: dropped -> `on_drop`; delayed -> `on_drop` now and
-        `on_message` at release (`release_due`); else `on_message`. Not counted as received
+        another category (the round-0 Consensus a State carries), judged as if it had come
+        on its own: dropped -> `on_drop`; delayed -> `on_drop` now and `on_message` at
+        release (`release_due`); else `on_message`. Not counted as received
         traffic (the message that carried it was); a dropped part is counted as dropped
         (0 bytes), so the drop counters agree with the fault filter's own."""
         verdict = self.fault_filter.admit(category, peer, self.name, msg)

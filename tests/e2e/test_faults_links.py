@@ -23,12 +23,12 @@ def test_formation_edge_down_for_5_s(run_fleet) -> None:  # type: ignore[no-unty
                              "spec": "link_outage:at_s=15,duration_s=5,edge=r1-r2",
                              "start_s": 15.0, "end_s": 20.0}]
     # lockstep: states stamped in [15, 20) s are ticks 300..399, 100 each way, all lost,
-    # with the centroid consensus they carry (one round per tick: the group's circulation
-    # reads the centroid; it rides in the State)
+    # and the centroid consensus on the edge (one round per tick: the group's circulation
+    # reads the centroid; it rides in the State and the fault filter judges it on its own)
     assert f["dropped_by_link"] == {
-        "r2->robot-r1": {"formation_state": 100},
-        "r1->robot-r2": {"formation_state": 100}}
-    assert f["per_fault"][0]["dropped"] == f["per_fault"][0]["considered"] == 200
+        "r2->robot-r1": {"formation_state": 100, "consensus": 100},
+        "r1->robot-r2": {"formation_state": 100, "consensus": 100}}
+    assert f["per_fault"][0]["dropped"] == f["per_fault"][0]["considered"] == 400
     inside = f["margins"]["inside"]
     assert inside["samples"] > 0 and inside["min_h"]["formation"] is not None
     assert f["margins"]["outside"]["samples"] > inside["samples"]
