@@ -58,17 +58,18 @@ def consensus_step(
     w = np.asarray(weights, dtype=np.float64)
     if w.shape != (len(x_neighbours),):
         raise ValueError(f"weights must have shape ({len(x_neighbours)},), got {w.shape}")
-    if not x_neighbours:
-        return x
-    try:
-        xs = np.asarray(x_neighbours, dtype=np.float64)
-    except ValueError as exc:  # ragged: neighbour values of different lengths
-        raise ValueError(f"neighbour values differ in shape from x_self {x.shape}") from exc
-    if xs.shape != (len(x_neighbours), x.shape[0]):
-        raise ValueError(f"neighbour values of shape {xs.shape[1:]} differ from x_self {x.shape}")
-    # one array operation per step instead of three per neighbour; the sum over axis 0
-    # adds the neighbours' terms in order, so the result is the same to the last bit
-    return x + (w[:, None] * (xs - x)).sum(axis=0)
+    xl = x.tolist()
+    acc = [0.0] * len(xl)
+    # plain floats, neighbour by neighbour, in order: the operations of x + sum_j w_j (x_j
+    # - x) on float64 to the last bit, without the numpy calls that cost more than the
+    # arithmetic on these 2- to 8-vectors (every round, estimate and tick of a robot)
+    for wj, xj in zip(w.tolist(), x_neighbours, strict=True):
+        xa = np.asarray(xj, dtype=np.float64)
+        if xa.shape != x.shape:
+            raise ValueError(f"neighbour value shape {xa.shape} differs from x_self {x.shape}")
+        for i, v in enumerate(xa.tolist()):
+            acc[i] += wj * (v - xl[i])
+    return np.array([a + b for a, b in zip(xl, acc, strict=True)], dtype=np.float64)
 
 
 def apply_reference_increment(x: ArrayLike, r_new: ArrayLike, r_old: ArrayLike) -> FloatArray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
 from agents.params import RobotParams
-from fleet.geometry import lookahead_point
+from fleet.geometry import FloatArray, lookahead_point
 from fleet.net import Mailbox, Slot
 from fleet.net.mailbox import round_of
 from fleet.runtime import ProcessConfig
@@ -338,18 +338,21 @@ class PoseInbox:
             return self.last_pose.model_copy(update={"tick": tick})
 
     def publish_state(self, pose: Pose, centroid: tuple[float, float] | None = None,
-                      zeta: dict[str, list[float]] | None = None) -> bool:
+                      zeta: dict[str, list[float]] | None = None,
+                      point: FloatArray | None = None) -> bool:
         """Publish State (and, in the all_pairs baseline, AllPairsState) for pose.tick once:
         from the pose callback, or from the control thread (when the pose of the tick was
         lost, `pose` is the newest one held, re-ticked; with `centroid` and `zeta`, the
-        State carries the tick's round-0 consensus). Older ticks are never sent. Returns
-        whether this call sent it."""
+        State carries the tick's round-0 consensus; `point`: the pose's look-ahead point
+        (2,) [m], when the caller has it). Older ticks are never sent. Returns whether this
+        call sent it."""
         with self._lock:
             k = pose.tick
             if k <= self._state_tick or self._state_closed:
                 return False
             self._state_tick = k
-            p = lookahead_point((pose.x, pose.y, pose.phi), self.params.lookahead_m)
+            p = (lookahead_point((pose.x, pose.y, pose.phi), self.params.lookahead_m)
+                 if point is None else point)
             hdr = Header(stamp=pose.stamp, tick=k, sender=self.rt.name)
             st = self.ports.state
             st.put(State(seq=st.next_seq(), robot=self.params.id, point=(p[0], p[1]),

@@ -13,7 +13,7 @@ import math
 import time
 from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,6 +46,7 @@ from agents.ports import (
 )
 from agents.trust import POSE, ellipse_source, enlarge_ellipse, neighbour_source
 from fleet.geometry import lookahead_point
+from fleet.net import Slot
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import (
@@ -57,6 +58,7 @@ from fleet.wire.messages import (
     EllipseState,
     Header,
     Pose,
+    State,
     Telemetry,
 )
 from leader.role import unpack
@@ -369,12 +371,12 @@ class Robot:
         for rnd in range(prm.rounds):
             centroid, zeta = self.cons.message_fields()
             if not (rnd == 0 and pose is not None
-                    and self.poses.publish_state(pose, centroid, zeta)):
+                    and self.poses.publish_state(pose, centroid, zeta, p)):
                 cp.put(Consensus(seq=cp.next_seq(), robot=self.id, round=rnd,
                                  centroid=centroid, zeta=zeta, **hdr))
             self._wait(slots, k, rnd, deadline, Category.CONSENSUS)
-            heard = [(self.ports.read(slot, k, rnd), nid in self.peers.dead)
-                     for slot, nid in slots.items()]
+            heard = [(self.ports.read(cast("Slot[Consensus]", slot), k, rnd),
+                      nid in self.peers.dead) for slot, nid in slots.items()]
             xs_c, xs_z = self.cons.neighbour_values(heard)
             x_c = self.cons.mix(xs_c, xs_z, prm.weights)
         return x_c
@@ -403,7 +405,7 @@ class Robot:
             slots = self._state_slots
             self._wait(slots, k, 0, deadline, Category.STATE)
             for (slot, nid), (_, dist) in zip(slots.items(), prm.neigh, strict=True):
-                m = self.ports.read(slot, k)
+                m = self.ports.read(cast("Slot[State]", slot), k)
                 if m is not None:
                     neighbours.append((np.asarray(m.point), dist))
                     # an older State (this tick's is missing) stands for a neighbour that
@@ -519,9 +521,14 @@ class Robot:
         self.motion = next_motion(self.motion, plan, self.params)
         k = hdr["tick"]
         if self.telemetry_on:
+            # imported here: this block is the recorder's (issue 15), the rest of the robot
+            # does not depend on it; a cached module, about half a microsecond per tick
+            from agents import telemetry
+
             u, u_nom = plan.u, plan.u_nominal
             tp = self.ports.tel
-            tp.put(Telemetry(
+            # into the publish log only when the orchestrator says nothing else reads it
+            telemetry.send(self.rt, tp, Telemetry(
                 seq=tp.next_seq(), robot=self.id, status=res.status,
                 u=(float(u[0]), float(u[1])),
                 u_nominal=(float(u_nom[0]), float(u_nom[1])),

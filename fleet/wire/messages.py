@@ -107,8 +107,10 @@ class State(Message):
         """The round-0 Consensus this State carries (same header and seq), or None."""
         if self.centroid is None:
             return None
-        return Consensus(seq=self.seq, stamp=self.stamp, tick=self.tick, sender=self.sender,
-                         robot=self.robot, round=0, centroid=self.centroid, zeta=self.zeta)
+        # every field was validated with this State: no second validation
+        return Consensus.model_construct(
+            seq=self.seq, stamp=self.stamp, tick=self.tick, sender=self.sender,
+            robot=self.robot, round=0, centroid=self.centroid, zeta=self.zeta)
 
 
 class EllipseState(BaseModel):
