@@ -194,6 +194,14 @@ class Run:
             return None
         return self.out / "logs" / "publish"
 
+    def start_payload(self) -> dict[str, str]:
+        """What Control(start) tells every process besides starting: {"telemetry": "log"}
+        when the robots' Telemetry goes only into their publish logs (recorded from the
+        logs and no live view, the only other reader): it then never crosses the network."""
+        if self.publish_log_dir() is not None and self.cfg.live is None:
+            return {"telemetry": "log"}
+        return {}
+
     def plan(self, endpoints: ZenohEndpoints) -> None:
         """Decide every child process and its command line."""
         scen_json = self.out / "scenario.resolved.json"
@@ -266,13 +274,14 @@ class Run:
         obs = self.observer
         t_up = self.t_start = time.monotonic()
         self.supervisor.begin()
-        obs.control("start")
+        start = self.start_payload()
+        obs.control("start", **start)
         failure: str | None = None
         failed: list[FailedProcess] = []
         while obs.final() is None and not self.interrupted.is_set():
             dead = self.supervisor.handle_deaths(self.children.newly_dead())
             for name in self.supervisor.rejoined():
-                obs.control("start", rejoin=name)
+                obs.control("start", rejoin=name, **start)
             if dead:
                 failed = [d.failed() for d in dead]
                 failure = "; ".join(f"{d.name} died: {d.why}" for d in dead)

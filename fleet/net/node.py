@@ -165,6 +165,17 @@ class Publisher:
             plog.append(self.key, payload, msg.stamp if isinstance(msg, Message) else None)
         return len(payload)
 
+    def record(self, msg: BaseModel) -> int:
+        """Only into the process's publish log (fleet.net.publog), for the recording: not
+        put on the network, not counted as sent (for messages only the recorder reads, e.g.
+        a robot's Telemetry). Without a publish log it is `put`. Returns its size [bytes]."""
+        plog = self._node.publish_log
+        if plog is None:
+            return self.put(msg)
+        payload = encode(msg)
+        plog.append(self.key, payload, msg.stamp if isinstance(msg, Message) else None)
+        return len(payload)
+
     def has_subscribers(self) -> bool:
         # the stubs type matching_status as bool; at run time it is a MatchingStatus
         status: Any = self._pub.matching_status

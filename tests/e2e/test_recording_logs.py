@@ -1,6 +1,7 @@
 """The recording made from the fleet's publish logs (recorder.logs_intake, the
 orchestrator's default): the same channels and counts as the recorder that subscribes to
-everything, and a robot killed mid-run keeps in it every message it sent before it died."""
+everything (though the robots' Telemetry then never crosses the network), and a robot
+killed mid-run keeps in it every message it sent before it died."""
 
 from __future__ import annotations
 
@@ -41,6 +42,9 @@ def test_logs_and_subscriber_recordings_have_the_same_layout(tmp_path: Path) -> 
     assert a == b
     assert any(c == "telemetry" for _s, c, _n in a.values())
     assert logs.report["recording"]["complete"]
+    # recorded from the logs, Telemetry never went on the wire (agents.telemetry)
+    assert "telemetry" not in logs.report["communication"]["by_category"]
+    assert sub.report["communication"]["by_category"]["telemetry"]["messages"] > 0
     # the logs are gone once run.mcap holds their messages
     assert list((logs.out / "logs" / "publish").glob("*.plog")) == []
 

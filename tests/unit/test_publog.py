@@ -137,3 +137,60 @@ def test_intake_merges_the_files_by_put_time_and_skips_its_own(tmp_path: Path) -
     intake.close()
     for log in (a, b, c, own):
         log.close()
+
+
+def test_publisher_logs_every_put_and_record_stays_off_the_network(tmp_path: Path) -> None:
+    """A real router and client on loopback: `put` reaches the subscriber and the log,
+    `record` (a robot's Telemetry when only the recorder reads it) only the log; the robot's
+    helper (agents.telemetry) picks `record` only when Control(start) asked for it."""
+    import threading
+    import time as _time
+    from types import SimpleNamespace
+
+    from agents import telemetry
+    from fleet.net.node import Node
+    from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
+    from fleet.wire.keys import Category, Keys
+    from fleet.wire.messages import Telemetry
+
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+    router = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
+    client = open_session(ZenohEndpoints(mode="client", connect=(ep,)))
+    keys = Keys("t")
+    got: list[bytes] = []
+    done = threading.Event()
+
+    def on(sample: object) -> None:
+        got.append(sample.payload.to_bytes())  # type: ignore[attr-defined]
+        done.set()
+
+    sub = router.declare_subscriber(keys.telemetry("g1", "r1"), on)
+    node = Node("robot-r1", "robot", client, keys)
+    node.publish_log = PublishLog(tmp_path, "robot-r1")
+    try:
+        pub = node.publisher(keys.telemetry("g1", "r1"), Category.TELEMETRY, "recorder")
+        deadline = _time.monotonic() + 10
+        while not pub.has_subscribers() and _time.monotonic() < deadline:
+            _time.sleep(0.01)
+
+        def tel(seq: int) -> Telemetry:
+            return Telemetry(seq=seq, stamp=seq * 0.05, tick=seq, sender="robot-r1",
+                             robot="r1", status="solved", u=(0.0, 0.0),
+                             u_nominal=(0.0, 0.0), slack=0.0, h={"formation": [1.0]},
+                             solve_time_us=10.0, point=(0.0, 0.0))
+
+        telemetry.send(SimpleNamespace(start_payload={"telemetry": "log"}), pub, tel(0))
+        telemetry.send(SimpleNamespace(start_payload={}), pub, tel(1))
+        assert done.wait(10)
+        _time.sleep(0.3)  # a put of tel(0) would have arrived by now too
+        assert [Telemetry.model_validate_json(b).seq for b in got] == [1]
+        logged = list(read_all(node.publish_log.path))
+        assert [Telemetry.model_validate_json(m.payload).seq for m in logged] == [0, 1]
+        assert [m.stamp for m in logged] == [0.0, 0.05]
+        sent = [t for t in node.traffic() if t.direction == "sent"]
+        assert [(t.category, t.messages) for t in sent] == [(Category.TELEMETRY, 1)]
+    finally:
+        sub.undeclare()
+        node.close()
+        node.publish_log.close()
+        router.close()
