@@ -10,9 +10,13 @@ orchestrator: report.json `memory`, the largest sample of each process over its 
 CPU per robot per tick and lockstep robot-ticks per second. CPU is read here from
 /proc/PID/stat (utime + stime) of every robot process each time the orchestrator prints a
 progress line; the window runs from the first progress line to the last, so start-up and
-shutdown are left out, and ticks = simulated seconds in the window x control_hz.
-Robot-ticks/s = robots x ticks / wall seconds of the window. The fleet runs without a
-recorder (--no-record), as the null fleet has none; robots then build no Telemetry.
+shutdown are left out, and ticks = simulated seconds in the window x control_hz; the
+figure is the mean over the robots (the kernel counts CPU in 10 ms clock ticks, too coarse
+for a median of 60 ticks). Robot-ticks/s = robots x ticks / wall seconds of the window.
+"CPU to first tick": CPU seconds the orchestrator (with its embedded router) and all
+robots together had used at the first progress line (start-up plus the first ticks). The
+fleet runs without a recorder (--no-record), as the null fleet has none; robots then build
+no Telemetry.
 
 Realtime figures (`--realtime-sizes`, `--realtime-hz`): the same grid with
 rates.control_hz set (camera and plant rates unchanged), `--mode realtime`. A robot's
@@ -21,8 +25,10 @@ its camera pose to the publication of its command, wall clock [ms]); it sends th
 in its final ProcessMetrics, which this benchmark receives on its own Zenoh client session
 (the orchestrator listens on a loopback port for it; the run is `--insecure` so that this
 client needs no identity). A command is late when its latency exceeds one control period
-(1000 / control_hz ms): the next camera pose has been taken by then. Percentiles are over
-every command of every robot.
+(1000 / control_hz ms): the next camera pose has been taken by then. A robot that falls
+behind acts on its newest pose and skips the older ones, so there can be fewer commands
+than robot-ticks (robots x simulated seconds x control_hz); "late or missing" counts
+those skipped ticks as late too. Percentiles are over every command of every robot.
 
 Usage: .venv/bin/python -m bench.bench_scale [--sizes 4x4,8x4,16x4,32x4] [--duration 3]
        [--starts fork] [--repeat 1] [--null-ticks 0] [--realtime-sizes 16x4,32x4]
@@ -104,6 +110,9 @@ class Sample:
     wall: float  # [s] monotonic
     sim: float  # simulated time of the progress line [s]
     cpu: dict[str, float] = field(default_factory=dict)  # robot -> CPU [s]
+    # the first sample only: CPU [s] of the orchestrator (embedded router) and of every
+    # other child by name (zygote, plant, camera), and of all robots together
+    startup_cpu: dict[str, float] = field(default_factory=dict)
 
 
 def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
@@ -126,7 +135,27 @@ def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
             c = _cpu_s(pid)
             if c is not None:
                 s.cpu[name] = c
+        if not samples:
+            s.startup_cpu = _startup_cpu(proc.pid, s.cpu)
         samples.append(s)
+
+
+def _startup_cpu(orch: int, robots: dict[str, float]) -> dict[str, float]:
+    """CPU [s] spent up to now by the orchestrator, the robots (together) and each other
+    child: at the first progress line, what start-up cost (plus the first few ticks)."""
+    out = {"orchestrator": _cpu_s(orch) or 0.0, "robots": sum(robots.values())}
+    for pid in _children(orch):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+            name = Path(os.readlink(f"/proc/{pid}/fd/1")).stem
+        except OSError:
+            continue
+        if b"orchestration.zygote" in argv:
+            name = "zygote"
+        if not name.startswith("robot-"):
+            out[name] = _cpu_s(pid) or 0.0
+    return out
 
 
 class MetricsTap:
@@ -228,8 +257,11 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
         ticks = (b.sim - a.sim) * control_hz
         per = [(b.cpu[n] - a.cpu[n]) * 1e3 / ticks for n in a.cpu if n in b.cpu]
         row["window_ticks"] = round(ticks)
-        row["cpu_ms_per_robot_tick"] = float(np.median(per)) if per else None
+        # the mean: utime + stime come in clock ticks (10 ms), too coarse for a median
+        row["cpu_ms_per_robot_tick"] = float(np.mean(per)) if per else None
         row["robot_ticks_per_s"] = robots * ticks / (b.wall - a.wall)
+        row["startup_cpu_s"] = {k: round(v, 2) for k, v in a.startup_cpu.items()}
+        row["first_progress_sim_s"] = a.sim
     return row
 
 
@@ -249,14 +281,21 @@ def run_realtime(toml: Path, out: Path, start: str, control_hz: float,
     rep = json.loads((out / "report.json").read_text())
     allv = np.array([x for v in lat.values() for x in v], dtype=float)
     period_ms = 1e3 / control_hz
+    # robot-ticks of the run: a robot that falls behind acts on its newest pose only, so
+    # the commands can be fewer than the ticks; a tick without a command counts as late
+    ticks = round(rep["sim_time_s"] * control_hz) * len(
+        [p for p in rep["processes"] if str(p["name"]).startswith("robot-")])
     row: dict[str, Any] = {"mode": "realtime", "start": start, "exit": code,
                            "control_hz": control_hz, "startup_s": rep["startup_s"],
                            "robots_heard": len(lat), "commands": int(allv.size),
+                           "robot_ticks": ticks,
                            "tap_error": tap.error,
                            "report_latency_ms": rep["control_latency_ms"]}
     if allv.size:
         row["late_share"] = float(np.mean(allv > period_ms))
         row["late_commands"] = int(np.sum(allv > period_ms))
+        row["late_or_missing_share"] = (
+            (row["late_commands"] + max(0, ticks - allv.size)) / ticks if ticks else None)
         for q in (50, 90, 99):
             row[f"latency_p{q}_ms"] = float(np.percentile(allv, q))
         row["latency_max_ms"] = float(allv.max())
@@ -276,31 +315,38 @@ def _f(x: Any, fmt: str = ".1f") -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.1f} %"
+
+
 def _table(rows: list[dict[str, Any]]) -> str:
     head = ("| fleet | start | start-up [s] | PSS/robot median (max) [MiB] | PSS leaders / "
             "members [MiB] | USS/robot median (max) [MiB] | USS leaders / members [MiB] | "
-            "CPU/robot/tick [ms] | robot-ticks/s | load |\n"
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+            "CPU/robot/tick [ms] | robot-ticks/s | CPU to first tick: orchestrator / robots "
+            "[s] | load |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
         if r["mode"] == "null":
             lines.append(f"| {r['size']} | null fleet | - | - | - | - | - | "
-                         f"{r['cpu_ms_per_robot_tick']:.2f} | {r['robot_ticks_per_s']:.0f} | "
+                         f"{r['cpu_ms_per_robot_tick']:.2f} | {r['robot_ticks_per_s']:.0f} | - | "
                          f"{r['load']:.1f} |")
         elif r["mode"] == "lockstep":
+            sc = r.get("startup_cpu_s", {})
             lines.append(
                 f"| {r['size']} | {r['start']} | {r['startup_s']} | {_f(r['pss_median_mib'])} "
                 f"({_f(r['pss_max_mib'])}) | {_f(r['pss_leader_median_mib'])} / "
                 f"{_f(r['pss_member_median_mib'])} | {_f(r['uss_median_mib'])} "
                 f"({_f(r['uss_max_mib'])}) | {_f(r['uss_leader_median_mib'])} / "
                 f"{_f(r['uss_member_median_mib'])} | {_f(r.get('cpu_ms_per_robot_tick'), '.2f')}"
-                f" | {_f(r.get('robot_ticks_per_s'), '.0f')} | {r['load']:.1f} |")
+                f" | {_f(r.get('robot_ticks_per_s'), '.0f')} | {_f(sc.get('orchestrator'))} / "
+                f"{_f(sc.get('robots'))} | {r['load']:.1f} |")
     return "\n".join(lines)
 
 
 def _rt_table(rows: list[dict[str, Any]]) -> str:
-    head = ("| fleet | control_hz | start-up [s] | commands | late (> 1 period) | latency "
-            "p50 / p90 / p99 / max [ms] | load |\n|---|---:|---:|---:|---:|---:|---:|")
+    head = ("| fleet | control_hz | start-up [s] | commands / robot-ticks | late (> 1 period) "
+            "| late or missing | latency p50 / p90 / p99 / max [ms] | load |\n"
+            "|---|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
         if r["mode"] != "realtime":
@@ -308,8 +354,9 @@ def _rt_table(rows: list[dict[str, Any]]) -> str:
         late = (f"{100 * r['late_share']:.2f} % ({r['late_commands']})"
                 if "late_share" in r else "-")
         lines.append(
-            f"| {r['size']} | {r['control_hz']:g} | {r['startup_s']} | {r['commands']} | "
-            f"{late} | {_f(r.get('latency_p50_ms'))} / {_f(r.get('latency_p90_ms'))} / "
+            f"| {r['size']} | {r['control_hz']:g} | {r['startup_s']} | {r['commands']} / "
+            f"{r['robot_ticks']} | {late} | {_pct(r.get('late_or_missing_share'))} | "
+            f"{_f(r.get('latency_p50_ms'))} / {_f(r.get('latency_p90_ms'))} / "
             f"{_f(r.get('latency_p99_ms'))} / {_f(r.get('latency_max_ms'))} | "
             f"{r['load']:.1f} |")
     return "\n".join(lines)
