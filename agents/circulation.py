@@ -130,6 +130,11 @@ class GroupShape(NamedTuple):
             return 0.0
         return math.atan2(dy, dx) - math.atan2(oy, ox)
 
+    def max_reach(self) -> float:
+        """The largest `reach` in any direction and rotation [m]: the farthest offset plus
+        the body."""
+        return max((math.hypot(ox, oy) for ox, oy in self.offsets), default=0.0) + self.body_m
+
     def reach(self, theta: float, nx: float, ny: float) -> float:
         """How far [m] the group rotated by theta [rad] reaches from its centroid towards
         -n (n: unit normal pointing from the object to the centroid): its support function

@@ -81,8 +81,16 @@ def group_velocity(params: RobotParams, point: FloatArray, centroid: FloatArray,
     if rule is None:
         return 0.0, 0.0
     cx, cy = float(centroid[0]), float(centroid[1])
+    # A group whose ellipse lies farther than the circulation's range beyond the group's
+    # reach adds nothing (its clearance >= its centre's distance - its major semi-axis -
+    # our largest reach; 1 nm more, so that rounding cannot matter): left out before any
+    # arithmetic, so w is the same to the bit and a robot of a large fleet does not work
+    # through every far group each tick.
+    far = rule.range_m + params.group_shape.max_reach() + 1e-9
+    near = [e for e in ellipses
+            if math.hypot(cx - e[0][0], cy - e[0][1]) - max(e[1], e[2]) < far]
     others = _reached([ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
-                       for e in ellipses], params, theta)
+                       for e in near], params, theta)
     wx, wy = circulation(rule, centroid, params.goal_centroid, static + others)
     own = params.own_circulation
     if own is not None and (params.obstacles or params.obstacle_ellipses):

@@ -260,6 +260,7 @@ class Robot:
         # the mailbox slots of the neighbours' States and Consensus, in prm.neigh order
         self._state_slots: dict[Hashable, str] = {state_slot(n): n for n in self.params.neigh_ids}
         self._cons_slots: dict[Hashable, str] = {cons_slot(n): n for n in self.params.neigh_ids}
+        self._ell_slots = {g.id: ell_slot(g.id) for g in self.params.others}
         self._ap_prev: dict[Hashable, tuple[float, tuple[float, float]]] = {}
         self._now_s = 0.0  # simulated time of the tick being processed [s]
         # Telemetry only feeds observers (the recorder): decided once, at start, from whether
@@ -311,13 +312,14 @@ class Robot:
         if role is None:
             return
         if k >= 1 and prm.others:
+            ell = self._ell_slots
             slots: dict[Hashable, str] = {
-                ell_slot(g.id): str(lead.leaders[g.id]) for g in prm.others
+                ell[g.id]: str(lead.leaders[g.id]) for g in prm.others
                 if lead.settled(g.id, k) and lead.settled(prm.group.id, k)
             }
             self._wait(slots, k - 1, 0, deadline, Category.ELLIPSE)
             for g in prm.others:
-                m = self.ports.read(ell_slot(g.id), k - 1)
+                m = self.ports.read(ell[g.id], k - 1)
                 if m is not None:
                     role.receive(m.ellipse, m.tick)
         self.known = dict(role.known)

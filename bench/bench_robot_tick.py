@@ -136,6 +136,7 @@ def main(argv: list[str] | None = None) -> int:
            for t in (ROOT, a.other)}
     runs: dict[str, list[dict[str, float]]] = {"this": [], "other": []}
     nulls: list[float] = []
+    null_cpu: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(a.reps):
             order = ("this", "other") if i % 2 == 0 else ("other", "this")
@@ -143,7 +144,9 @@ def main(argv: list[str] | None = None) -> int:
                 tree = ROOT if arm == "this" else a.other
                 runs[arm].append(one_run(tree, a.scenario, a.control_hz, Path(tmp) / f"{arm}{i}"))
                 print(arm, {k: round(v, 3) for k, v in runs[arm][-1].items()}, flush=True)
-            nulls.append(null_fleet(4, a.null_ticks)["ticks_per_s"] / a.control_hz)
+            nf = null_fleet(4, a.null_ticks)
+            nulls.append(nf["ticks_per_s"] / a.control_hz)
+            null_cpu.append(nf["cpu_ms_per_robot_tick"])
             print("null fleet real-time factor", round(nulls[-1], 2), flush=True)
     load1 = Path("/proc/loadavg").read_text().split()[0]
 
@@ -176,6 +179,8 @@ Null fleet (bench_floor: the same processes and per-tick messages as this revisi
 paper_s1, raw bytes), run between the pairs: real-time factor {null:.2f} (runs:
 {", ".join(f"{x:.1f}" for x in nulls)}); this revision's fleet runs at
 {med('this', 'rtf') / null:.2f} of it, the other at {med('other', 'rtf') / null:.2f}.
+A null robot's CPU per tick (its whole process, measured by itself over its tick loop): median
+{statistics.median(null_cpu):.3f} ms (runs: {", ".join(f"{x:.2f}" for x in null_cpu)}).
 """
     print(f"## {HEADING}\n\n{text}")
     if a.write:
