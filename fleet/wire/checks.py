@@ -280,8 +280,9 @@ def zeta_bound(b: Bounds) -> float:
     return (max(map(abs, b.box)) + b.max_stamp) * max(len(g) for g in b.groups.values())
 
 
-def consensus_values(b: Bounds, m: Consensus, big: float) -> str | None:
-    if not b.xy(*m.centroid):
+def consensus_values(b: Bounds, m: Consensus | State, big: float) -> str | None:
+    """A Consensus' values, or those of the round-0 consensus a State carries."""
+    if m.centroid is None or not b.xy(*m.centroid):
         return "position"
     for gid, z in m.zeta.items():
         if gid not in b.groups:
@@ -356,9 +357,8 @@ def state_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[State]:
     big = zeta_bound(b)
 
     def values(m: State) -> str | None:
-        carried = m.carried_consensus()
-        return point_values(b, m) or (None if carried is None
-                                       else consensus_values(b, carried, big))
+        return point_values(b, m) or (None if m.centroid is None
+                                       else consensus_values(b, m, big))
 
     return WireCheck(senders=(f"robot-{robot}",), robot=robot, clock=clock,
                      values=values, tick=_peer_tick(b, clock))

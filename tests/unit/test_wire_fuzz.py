@@ -97,6 +97,10 @@ CASES: dict[str, Case] = {
              lambda: pose_check(B, _clock(), A1)),
     "state": (State, lambda: State(**_hdr(f"robot-{A2}"), robot=A2, point=(0.1, 0.2)),
               lambda: state_check(B, _clock(), A2)),
+    "state_carrying": (State, lambda: State(
+        **_hdr(f"robot-{A2}"), robot=A2, point=(0.1, 0.2), centroid=(0.1, 0.2),
+        zeta={G2: [1.0, 0.5, 0.2, 0.3, 0.0, 0.0, 0.0, NOW * DT]}),
+        lambda: state_check(B, _clock(), A2)),
     "consensus": (Consensus, lambda: Consensus(
         **_hdr(f"robot-{A2}"), robot=A2, round=0, centroid=(0.1, 0.2),
         zeta={G2: [1.0, 0.5, 0.2, 0.3, 0.0, 0.0, 0.0, NOW * DT]}),
@@ -290,6 +294,21 @@ def test_a_far_future_pose_does_not_move_the_clock_but_a_real_gap_resynchronises
         assert _screen("pose", pose(NOW + 50 + j, 200 + j), chk) == "tick_future"
     assert _screen("pose", pose(NOW + 50 + RESYNC - 1, 300), chk) == ""
     assert clock.tick == NOW + 50 + RESYNC - 1
+
+
+@pytest.mark.parametrize(("carried", "reason"), [
+    (dict(centroid=(99.0, 0.0)), "position"),
+    (dict(centroid=(0.1, 0.2), zeta={G2: [1.0] * 7}), "length"),
+    (dict(centroid=(0.1, 0.2), zeta={"nope": [1.0] * 8}), "group_id"),
+    (dict(centroid=(0.1, 0.2), zeta={G2: [1e12] * 8}), "range"),
+])
+def test_the_consensus_a_state_carries_is_checked_as_a_consensus(
+        carried: dict[str, Any], reason: str) -> None:
+    st = State(**_hdr(f"robot-{A2}"), robot=A2, point=(0.1, 0.2), **carried)
+    assert _screen("state_carrying", encode(st)) == reason
+    ok = State(**_hdr(f"robot-{A2}"), robot=A2, point=(0.1, 0.2), centroid=(0.1, 0.2))
+    c = ok.carried_consensus()
+    assert c is not None and (c.round, c.robot, c.seq, c.tick) == (0, A2, 7, NOW)
 
 
 def test_seq_must_increase_per_sender_but_a_restarted_publisher_is_accepted() -> None:
