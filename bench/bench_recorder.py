@@ -207,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-default-recorder", action="store_true",
                     help="leave out the plain 'recorder' arm (only 'no recorder' and --arm)")
     ap.add_argument("--write", type=Path, default=None, help="markdown file to update")
+    ap.add_argument("--notes", type=Path, default=None,
+                    help="markdown appended to the section (the analysis of these figures)")
     a = ap.parse_args(argv)
     scenario = str((ROOT / a.scenario).resolve())
     arms: list[tuple[str, list[str]]] = [(NONE, ["--no-record"])]
@@ -229,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     rel = a.scenario
     cmd = (f".venv/bin/python -m bench.bench_recorder --scenario {rel} --duration "
            f"{a.duration:g} --reps {a.reps}" + "".join(f" --arm {shlex.quote(t)}" for t in a.arm)
-           + (" --no-default-recorder" if a.no_default_recorder else "") + " --write BENCHMARKS.md")
+           + (" --no-default-recorder" if a.no_default_recorder else "")
+           + (f" --notes {a.notes}" if a.notes is not None else "") + " --write BENCHMARKS.md")
     per_rep = "; ".join(f"{n}: " + ", ".join(f"{r.sim_s:.2f}/{r.total_ms:.1f}" for r in rs)
                         for n, rs in results.items())
     body = "\n".join([
@@ -243,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
         "run in the steady window (start-up and shutdown left out), per control tick; the "
         "role columns are medians of their own (robots: the four summed).", "",
         f"Every repetition (sim phase s / CPU per tick ms): {per_rep}.", "",
+        *([a.notes.read_text().strip(), ""] if a.notes is not None else []),
     ])
     print(f"## {HEADING}\n\n{body}")
     if a.write is not None:

@@ -4,8 +4,9 @@ and making sure none is left running at the end.
 One child per robot plus the plant, the camera and (optionally) the recorder. Each runs in its
 own process group with its output in `DIR/logs/<name>.log`. Robots, plant and camera are
 forked from a pre-imported zygote (orchestration.zygote: start "fork", the default of `run`)
-or exec'd as fresh interpreters (start "exec", and wherever fork is not possible); the
-recorder and any other argv are always exec'd.
+or exec'd as fresh interpreters (start "exec", and wherever fork is not possible); so is the
+recorder (forked, its start-up no longer imports numpy, zenoh and pydantic again: about half
+a second of CPU per run, BENCHMARKS.md "Recording overhead"); any other argv is exec'd.
 
 At the end (`reap`) the fleet gets SIGTERM, then SIGKILL 3 s later; the recorder, last, is
 first given the time it needs to finish run.mcap: it reports how far it has got in

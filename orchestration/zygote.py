@@ -62,8 +62,10 @@ log = logging.getLogger(__name__)
 # What every forked process needs, imported once in the zygote (in this order).
 PRELOAD = ("numpy", "zenoh", "piqp", "pydantic", "fleet.runtime", "agents.process",
            "plant_sim.process", "camera_sim.process")
-# `python -m MODULE` processes that are forked; any other argv is exec'd as before.
-FORKABLE = frozenset({"agents", "plant_sim", "camera_sim"})
+# `python -m MODULE` processes that are forked; any other argv is exec'd as before. The
+# recorder is forked too, though not preloaded: its own modules (mcap, zstandard, the
+# Foxglove views) are imported after the fork, so the robots' shared pages do not grow.
+FORKABLE = frozenset({"agents", "plant_sim", "camera_sim", "recorder"})
 _PR_SET_CHILD_SUBREAPER = 36
 # How long the zygote may take to import everything and say it is ready [s] (about 1.5 s
 # idle on this machine; generous for a loaded one).

@@ -90,5 +90,5 @@ def test_zygote_refuses_to_fork_with_a_second_thread(tmp_path: Path) -> None:
 def test_only_fleet_modules_are_forked() -> None:
     assert forkable(["py", "-m", "agents", "--id", "r1"])
     assert forkable(["py", "-m", "plant_sim"])
-    assert not forkable(["py", "-m", "recorder"])
+    assert forkable(["py", "-m", "recorder", "--out", "x"])  # its imports were 0.5 s of CPU
     assert not forkable(["py", "-c", "print(1)"])
