@@ -104,8 +104,10 @@ def _camera(ep: str, n: int, ticks: int) -> None:
     s.close()
 
 
-def _robot(ep: str, n: int, ticks: int, me: int, group: int) -> None:
-    """Robot `me` of `n` in groups of `group` consecutive ids (complete graph in each)."""
+def _robot(ep: str, n: int, ticks: int, me: int, group: int, rounds: int = 0) -> None:
+    """Robot `me` of `n` in groups of `group` consecutive ids (complete graph in each);
+    `rounds` exchanges more per tick after the states (a consensus round each: publish,
+    wait for every neighbour's)."""
     s = _session(ep)
     first = me - me % group
     peers = [j for j in range(first, min(n, first + group)) if j != me]
@@ -131,8 +133,20 @@ def _robot(ep: str, n: int, ticks: int, me: int, group: int) -> None:
             if states[k] == need:
                 cond.notify()
 
+    cons = _publisher(s, f"null/r{me}/cons", Category.CONSENSUS)
+    heard: dict[tuple[int, int], int] = {}
+
+    def on_cons(sample: zenoh.Sample) -> None:
+        k, r = int(sample.payload.to_bytes()[:8]), int(sample.payload.to_bytes()[8:12])
+        with cond:
+            heard[(k, r)] = heard.get((k, r), 0) + 1
+            if heard[(k, r)] == need:
+                cond.notify()
+
     subs = [s.declare_subscriber(f"null/r{me}/pose", on_pose)]
     subs += [s.declare_subscriber(f"null/r{j}/state", on_state) for j in peers]
+    if rounds:
+        subs += [s.declare_subscriber(f"null/r{j}/cons", on_cons) for j in peers]
     token = s.liveliness().declare_token(f"null/ready/r{me}")
     lat: list[float] = []
     cpu0 = time.process_time()
@@ -148,6 +162,13 @@ def _robot(ep: str, n: int, ticks: int, me: int, group: int) -> None:
                 raise SystemExit(f"null robot {me}: no pose for tick {k}")
             _, t_recv = poses.pop(0)
             states.pop(k, None)
+        for r in range(rounds):
+            cons.put(b"%08d%04d" % (k, r) + b"q" * 120)  # a Consensus is about 130 bytes
+            with cond:
+                if not cond.wait_for(lambda k=k, r=r: heard.get((k, r), 0) == need,  # type: ignore[misc]
+                                     timeout=30.0):
+                    raise SystemExit(f"null robot {me}: no round {r} of tick {k}")
+                heard.pop((k, r), None)
         cmd.put(b"%08d" % k + b"c" * 100)
         lat.append((time.perf_counter() - t_recv) * 1e3)
     cpu_s = time.process_time() - cpu0
@@ -157,9 +178,11 @@ def _robot(ep: str, n: int, ticks: int, me: int, group: int) -> None:
     s.close()
 
 
-def null_fleet(robots: int, ticks: int, group: int | None = None) -> dict[str, float]:
-    """Run the null fleet (groups of `group` robots, default one group); returns ticks per
-    second, the latency median/p99 [ms] and the median CPU per robot per tick [ms]."""
+def null_fleet(robots: int, ticks: int, group: int | None = None,
+               rounds: int = 0) -> dict[str, float]:
+    """Run the null fleet (groups of `group` robots, default one group; `rounds` consensus
+    exchanges per tick after the states); returns ticks per second, the latency
+    median/p99 [ms] and the median CPU per robot per tick [ms]."""
     group = group or robots
     port = free_loopback_port()
     ep = f"tcp/127.0.0.1:{port}"
@@ -170,7 +193,7 @@ def null_fleet(robots: int, ticks: int, group: int | None = None) -> dict[str, f
         subprocess.Popen([*me, "camera", ep, str(robots), str(ticks)], env=env, cwd=ROOT,
                          text=True)
     ]
-    procs += [subprocess.Popen([*me, f"robot{i}:{group}", ep, str(robots), str(ticks)],
+    procs += [subprocess.Popen([*me, f"robot{i}:{group}:{rounds}", ep, str(robots), str(ticks)],
                                env=env, cwd=ROOT, stdout=subprocess.PIPE, text=True)
               for i in range(robots)]
     plant = subprocess.Popen([*me, "plant", ep, str(robots), str(ticks)], env=env, cwd=ROOT,
@@ -219,6 +242,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robots", type=int, default=4)
     ap.add_argument("--ticks", type=int, default=2000)
+    ap.add_argument("--rounds", type=int, default=0,
+                    help="consensus exchanges per tick after the states (a Consensus each)")
     ap.add_argument("--control-hz", type=float, default=20.0,
                     help="to express ticks/s as a real-time factor")
     ap.add_argument("--write", default=None, metavar="BENCHMARKS.md")
@@ -231,20 +256,22 @@ def main(argv: list[str] | None = None) -> int:
         elif role == "camera":
             _camera(ep, n, ticks)
         else:
-            me, _, group = role.removeprefix("robot").partition(":")
-            _robot(ep, n, ticks, int(me), int(group or n))
+            me, group, rounds = ([*role.removeprefix("robot").split(":"), "", ""])[:3]
+            _robot(ep, n, ticks, int(me), int(group or n), int(rounds or 0))
         return 0
-    fleet = null_fleet(a.robots, a.ticks)
+    fleet = null_fleet(a.robots, a.ticks, rounds=a.rounds)
     rss = bare_process_rss_mib()
     factor = fleet["ticks_per_s"] / a.control_hz
     cmd = (f".venv/bin/python -m bench.bench_floor --robots {a.robots} --ticks {a.ticks} "
-           "--write BENCHMARKS.md")
+           + (f"--rounds {a.rounds} " if a.rounds else "") + "--write BENCHMARKS.md")
     rows = [
         (f"ticks per second (real-time factor at {a.control_hz:g} Hz)",
          f"{fleet['ticks_per_s']:.0f} ({factor:.1f}x)", ">= 10x"),
         ("control latency p50 (pose in -> command out)",
          f"{fleet['latency_median_ms']:.2f} ms", ""),
         ("control latency p99", f"{fleet['latency_p99_ms']:.2f} ms", "<= 2 ms"),
+        ("CPU per robot per tick (the robot process, over its tick loop)",
+         f"{fleet['cpu_ms_per_robot_tick']:.3f} ms", ""),
         ("RSS: numpy, zenoh, pydantic, piqp imported, one model, one client session",
          f"{rss:.1f} MiB ({rss * 1.048576:.1f} MB)", "<= 60 MB per robot"),
     ]
