@@ -6,11 +6,11 @@ it takes one image: a noisy measurement of every robot, drawn in scenario order 
 earlier (rounded to camera ticks; the earliest image until that many exist) with the
 current truth tick and the stamp of the image (see docs/DESIGN.md).
 
-The truth subscriber's callback draws and publishes at once. It runs in zenoh-python's
-dedicated callback thread for that subscriber (`indirect` callbacks), not in a Zenoh network
-thread, so a put held by BLOCK congestion control can only delay the next truth, never Zenoh
-itself; handing each truth to the main thread instead cost one more context switch per
-control tick on the lockstep critical path.
+The truth subscriber's callback draws and publishes at once, on the thread that delivers
+the truth (fleet.net.node: a fleet process's callbacks run on Zenoh's receiving thread); it
+waits for no other message, and a put only queues for Zenoh's transmit thread. Handing each
+truth to the main thread instead cost one more context switch per control tick on the
+lockstep critical path.
 """
 
 from __future__ import annotations
@@ -112,22 +112,10 @@ class Camera:
         self.images.append((truth.stamp, image))
         self.images_taken += 1
         stamp, shown = self.images[0]
-        sender = self.rt.name
-        for i, rid in enumerate(self.ids):
-            pub = self.pubs[i]
-            row = shown[i]
-            pub.put(
-                Pose(
-                    seq=pub.next_seq(),
-                    stamp=stamp,
-                    tick=truth.tick,
-                    sender=sender,
-                    robot=rid,
-                    x=float(row[0]),
-                    y=float(row[1]),
-                    phi=float(row[2]),
-                )
-            )
+        sender, tick = self.rt.name, truth.tick
+        for pub, rid, (x, y, phi) in zip(self.pubs, self.ids, shown.tolist(), strict=True):
+            pub.put(Pose(seq=pub.next_seq(), stamp=stamp, tick=tick, sender=sender, robot=rid,
+                         x=x, y=y, phi=phi))
         self.poses_published += len(self.ids)
 
     def _on_truth(self, truth: Truth) -> None:

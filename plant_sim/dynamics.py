@@ -61,6 +61,70 @@ def step_unicycle(poses: ArrayLike, commands: ArrayLike, dt: float) -> FloatArra
     return out
 
 
+class Unicycle:
+    """The exact step of `step_unicycle` applied in place, for the plant's loop: the same
+    floating-point operations in the same order (so the same poses, bit for bit: a lockstep
+    run's report does not change), without the per-call checks and temporaries.
+
+    What a step needs of the commands (chord, heading increment) is computed once per
+    `set_commands`, not per step: in lockstep the commands are held for a whole control
+    period (5 plant steps of paper_s1). The state is kept as rows x, y, phi (3, N) so that
+    each is one contiguous array, sliced once here instead of at every step; `poses` is
+    its (N, 3) [x m, y m, phi rad] view (heading in (-pi, pi]), updated in place by
+    `step`: copy it to keep an old value."""
+
+    def __init__(self, poses: ArrayLike, dt: float) -> None:
+        if dt < 0 or not math.isfinite(dt):
+            raise DynamicsInputError(f"dt = {dt}: must be finite and >= 0 [s]")
+        p = np.asarray(poses, dtype=float)
+        if p.ndim != 2 or p.shape[1] != 3:
+            raise DynamicsInputError(f"poses must have shape (N, 3) [x, y, phi], got {p.shape}")
+        self.dt = float(dt)
+        self._rows: FloatArray = np.array(p.T, order="C")  # (3, N), never the caller's
+        self.poses: FloatArray = self._rows.T
+        self._x, self._y, self._phi = self._rows
+        n = p.shape[0]
+        # per command: heading increment, half of it [rad], chord length [m], each (N,)
+        self._dphi = np.zeros(n)
+        self._half = np.zeros(n)
+        self._chord = np.zeros(n)
+        # scratch (N,) of each step
+        self._mid = np.empty(n)
+        self._ang = np.empty(n)
+        self._s = np.empty(n)
+        self._c = np.empty(n)
+        self._low = np.empty(n, dtype=bool)
+
+    def set_commands(self, commands: ArrayLike) -> None:
+        """Hold commands (N, 2) [v m/s, omega rad/s] from the next `step` on."""
+        _, u = _as_poses_commands(self.poses, commands)
+        dt = self.dt
+        dphi = u[:, 1] * dt
+        # exactly step_unicycle's expressions (same operands, same order)
+        self._chord[:] = u[:, 0] * dt * np.sinc(dphi / (2.0 * math.pi))
+        self._dphi[:] = dphi
+        self._half[:] = 0.5 * dphi
+
+    def step(self) -> None:
+        """Advance every pose by dt under the held commands (in place)."""
+        x, y, phi = self._x, self._y, self._phi
+        mid, ang, s, c = self._mid, self._ang, self._s, self._c
+        np.add(phi, self._half, out=mid)
+        np.cos(mid, out=c)
+        np.sin(mid, out=s)
+        np.multiply(self._chord, c, out=c)
+        np.multiply(self._chord, s, out=s)
+        np.add(x, c, out=x)
+        np.add(y, s, out=y)
+        # wrap_angles(phi + dphi): atan2(sin, cos), then -pi -> pi
+        np.add(phi, self._dphi, out=ang)
+        np.sin(ang, out=s)
+        np.cos(ang, out=c)
+        np.arctan2(s, c, out=phi)
+        np.less_equal(phi, -math.pi, out=self._low)
+        np.copyto(phi, math.pi, where=self._low)
+
+
 def _rhs(poses: FloatArray, commands: FloatArray) -> FloatArray:
     """Time derivative (N, 3) [m/s, m/s, rad/s] of the unicycle state."""
     d = np.empty_like(poses)
@@ -98,7 +162,10 @@ def saturate(commands: ArrayLike, v_max: float, omega_max: float) -> FloatArray:
     u = np.asarray(commands, dtype=float)
     if u.ndim != 2 or u.shape[1] != 2:
         raise DynamicsInputError(f"commands must have shape (N, 2) [v, omega], got {u.shape}")
-    out = np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
-    np.clip(out[:, 0], -v_max, v_max, out=out[:, 0])
-    np.clip(out[:, 1], -omega_max, omega_max, out=out[:, 1])
+    # min/max instead of nan_to_num and clip: the same values once non-finite ones are 0,
+    # at a fraction of the cost (those two are Python-level wrappers, run every tick)
+    out = np.where(np.isfinite(u), u, 0.0)
+    for col, lim in ((out[:, 0], v_max), (out[:, 1], omega_max)):
+        np.maximum(col, -lim, out=col)
+        np.minimum(col, lim, out=col)
     return out

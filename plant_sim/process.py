@@ -20,14 +20,13 @@ import numpy as np
 import zenoh
 
 from fleet.errors import ConfigError
-from fleet.geometry import lookahead_points
 from fleet.net import Publisher, Slot
 from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
 from fleet.scenario import Scenario
 from fleet.wire.checks import Bounds, TickClock, command_check
 from fleet.wire.keys import Category
 from fleet.wire.messages import Command, Truth
-from plant_sim.dynamics import DynamicsInputError, saturate, step_unicycle
+from plant_sim.dynamics import DynamicsInputError, Unicycle, saturate
 
 ROBOT_PREFIX = "robot-"
 log = logging.getLogger(__name__)
@@ -39,6 +38,11 @@ PoseRow = tuple[float, float, float]
 def pose_rows(poses: np.ndarray) -> list[PoseRow]:
     """Poses (N, 3) [x m, y m, phi rad] as the wire's list of (x, y, phi) tuples."""
     return [(x, y, phi) for x, y, phi in poses.tolist()]
+
+
+def pose_blocks(blocks: np.ndarray) -> list[list[PoseRow]]:
+    """Poses (T, N, 3) [x m, y m, phi rad] as the wire's T lists of (x, y, phi) tuples."""
+    return [[(x, y, phi) for x, y, phi in rows] for rows in blocks.tolist()]
 
 
 def command_slot(rid: str) -> Slot[Command]:
@@ -114,6 +118,10 @@ class PlantStats:
     goal_reached: bool = False
     goal_time_s: float | None = None
     final_max_error_m: float | None = None
+    # robots dead when the run's last step was published (None: the loop has not ended);
+    # a robot whose process exits at the stop, before this process's account goes out,
+    # did not die during the run (seen as a report difference between identical runs)
+    dead_at_end: list[str] | None = None
 
 
 class Plant:
@@ -130,13 +138,17 @@ class Plant:
         self.dt = 1.0 / rates.plant_hz
         self.steps_per_control = steps_per(rates.plant_hz, rates.control_hz, "plant/control")
         self.steps_per_camera = steps_per(rates.plant_hz, rates.camera_hz, "plant/camera")
-        # poses of the plant steps since the last Truth (sent with the next one as substeps)
-        self._substeps: list[list[PoseRow]] = []
+        # poses (k, N, 3) of the k plant steps since the last Truth (sent with the next one
+        # as substeps), filled in place: at most steps_per_camera - 1 between two Truths
+        self._substeps = np.empty((self.steps_per_camera, self.n, 3))
+        self._n_sub = 0
         steps_per(rates.camera_hz, rates.control_hz, "camera/control")
         self.final_step = max(1, round(scenario.duration_s * rates.plant_hz))
-        self.poses = np.array(
-            [scenario.robot_by_id(rid).start for rid in self.ids], dtype=float
-        ).reshape(self.n, 3)
+        self.unicycles = Unicycle(
+            np.array([scenario.robot_by_id(rid).start for rid in self.ids],
+                     dtype=float).reshape(self.n, 3), self.dt)
+        # the unicycles' poses (N, 3) [x m, y m, phi rad]: a view, updated in place by a step
+        self.poses = self.unicycles.poses
         goals = []
         for rid in self.ids:
             g = scenario.robot_by_id(rid).goal
@@ -147,10 +159,12 @@ class Plant:
             goals.append(g)
         self.goals = np.array(goals, dtype=float).reshape(self.n, 2)
         self.commands = np.zeros((self.n, 2))
-        self.braked_mask = np.zeros(self.n, dtype=bool)
+        self._braked_ids: list[str] = []  # ids braked in the current step, for Truth
+        self.slots = [command_slot(rid) for rid in self.ids]
+        self.lookahead_m = scenario.robot.lookahead_m
         self.unresponsive: set[str] = set()
         self.stats = PlantStats(command_timeouts=dict.fromkeys(self.ids, 0))
-        self.stale_latched = np.zeros(self.n, dtype=bool)
+        self.stale_latched = [False] * self.n
         self.cmd_timeout_s = scenario.robot.command_timeout_s
         self.liveness = Liveness(self.ids, rt.mailbox.notify)
         self._truth_pub: Publisher | None = None
@@ -190,7 +204,6 @@ class Plant:
         pub = self._truth_pub
         if pub is None:
             return
-        braked = [self.ids[i] for i in np.flatnonzero(self.braked_mask)]
         msg = Truth(
             seq=pub.next_seq(),
             stamp=step * self.dt,
@@ -199,28 +212,37 @@ class Plant:
             robots=self.ids,
             poses=pose_rows(self.poses),
             commands=[(v, w) for v, w in self.commands.tolist()],
-            substeps=self._substeps,
+            substeps=pose_blocks(self._substeps[: self._n_sub]),
             plant_dt=self.dt,
-            braked=braked,
+            braked=self._braked_ids,
             control_tick=control_tick,
             final=final,
             goal_reached=goal_reached,
         )
         pub.put(msg)
-        self._substeps = []
+        self._n_sub = 0
         self.stats.truth_messages += 1
 
     def _goal_errors(self) -> np.ndarray:
-        """Distance (N,) [m] of each look-ahead point to its goal."""
-        p = lookahead_points(self.poses, self.sc.robot.lookahead_m)
-        return np.asarray(np.hypot(*(p - self.goals).T))
+        """Distance (N,) [m] of each look-ahead point to its goal: `lookahead_points` and
+        hypot as the analysis does them (the same floats), without its stacking."""
+        p, g, ell = self.poses, self.goals, self.lookahead_m
+        dx = p[:, 0] + ell * np.cos(p[:, 2]) - g[:, 0]
+        dy = p[:, 1] + ell * np.sin(p[:, 2]) - g[:, 1]
+        return np.asarray(np.hypot(dx, dy))
 
-    def _set_commands(self, raw: np.ndarray, braked: np.ndarray) -> None:
-        cmds = saturate(raw, self.sc.robot.v_max, self.sc.robot.omega_max)
-        cmds[braked] = 0.0
+    def _set_commands(self, raw: list[tuple[float, float]], braked: list[int]) -> None:
+        """raw: each robot's command (v [m/s], omega [rad/s]) in scenario order; braked: the
+        rows braked to zero. Plain lists, so that a tick costs two numpy calls here, not
+        one per robot (this runs on the lockstep critical path)."""
+        cmds = saturate(np.array(raw, dtype=float), self.sc.robot.v_max,
+                        self.sc.robot.omega_max)
+        if braked:
+            cmds[braked] = 0.0
         self.commands = cmds
-        self.braked_mask = braked
-        self.stats.braked_ever.update(self.ids[i] for i in np.flatnonzero(braked))
+        self.unicycles.set_commands(cmds)
+        self._braked_ids = [self.ids[i] for i in braked]
+        self.stats.braked_ever.update(self._braked_ids)
 
     def _commands_at(self, now_s: float, tick: int | None) -> None:
         """Choose the command of every robot at sim time `now_s` [s].
@@ -229,40 +251,48 @@ class Plant:
         is younger than command_timeout_s. Age of a command = now - its tick's time."""
         mb = self.rt.mailbox
         dead = self.liveness.dead()
-        raw = np.zeros((self.n, 2))
-        braked = np.zeros(self.n, dtype=bool)
+        raw: list[tuple[float, float]] = []
+        braked: list[int] = []
         ctl_hz = self.sc.rates.control_hz
         for i, rid in enumerate(self.ids):
-            msg = mb.get(command_slot(rid), tick) if tick is not None else None
+            slot = self.slots[i]
+            msg = mb.get(slot, tick) if tick is not None else None
             if msg is None:
-                msg = mb.latest(command_slot(rid))
+                msg = mb.latest(slot)
             # No command yet counts as a zero command sent at t = 0 (not braked at start-up).
             sent_s = 0.0 if msg is None else msg.tick / ctl_hz
             stale = (now_s - sent_s) >= self.cmd_timeout_s - 1e-9
             if rid in dead or rid in self.unresponsive or stale or msg is None:
                 # A robot that has not spoken yet simply stands still (zero command).
-                braked[i] = stale or rid in dead or rid in self.unresponsive
+                raw.append((0.0, 0.0))
+                if stale or rid in dead or rid in self.unresponsive:
+                    braked.append(i)
                 if tick is None and stale and not self.stale_latched[i]:
                     # realtime: count each transition into "commands timed out".
                     self.stats.command_timeouts[rid] += 1
                 self.stale_latched[i] = stale
                 continue
             self.stale_latched[i] = False
-            raw[i, 0] = msg.v
-            raw[i, 1] = msg.omega
+            raw.append((msg.v, msg.omega))
         self._set_commands(raw, braked)
 
     def _lockstep_wait(self, tick: int) -> None:
-        """Block until every live, responsive robot's Command(tick) is settled."""
+        """Block until every live, responsive robot's Command(tick) is settled.
+
+        The bookkeeping comes before the wait, while the robots compute: after it, it
+        would add to every tick (the command that settles the wait is on the critical
+        path of the whole fleet)."""
         mb = self.rt.mailbox
         t0 = time.monotonic()
         deadline = t0 + self.rt.config.lockstep_timeout_s
+        if tick >= 2:
+            mb.forget_before(tick - 1)  # nothing reads the entries of earlier ticks
         # Restarted robots, and robots that timed out earlier (frozen), rejoin the wait once
         # they answer a recent tick (Command(tick) itself cannot have arrived yet: the
         # camera pose of this tick is only now being published).
         self.unresponsive |= self.liveness.take_rejoined()
         for rid in list(self.unresponsive):
-            m = mb.latest(command_slot(rid))
+            m = mb.latest(self.slots[self.index[rid]])
             if m is not None and m.tick >= tick - 2:
                 self.unresponsive.discard(rid)
         while not self.rt.stopping:
@@ -272,7 +302,7 @@ class Plant:
             def abort(v: int = version) -> bool:
                 return self.rt.stopping or self.liveness.version != v
 
-            want = [command_slot(r) for r in self.ids
+            want = [slot for r, slot in zip(self.ids, self.slots, strict=True)
                     if r not in dead and r not in self.unresponsive]
             missing = mb.wait_settled(
                 want, tick, timeout_s=max(0.0, deadline - time.monotonic()), abort=abort
@@ -282,8 +312,8 @@ class Plant:
             if self.liveness.version != version:
                 continue  # somebody died: wait for the others only
             missing_set = set(missing)
-            for rid in self.ids:
-                if command_slot(rid) not in missing_set or rid in self.liveness.dead():
+            for rid, slot in zip(self.ids, self.slots, strict=True):
+                if slot not in missing_set or rid in self.liveness.dead():
                     continue
                 log.warning(
                     "robot %s sent no Command(tick=%d) within %s s: braking it and "
@@ -293,8 +323,6 @@ class Plant:
                 self.unresponsive.add(rid)
             break
         self.stats.lockstep_wait_s += time.monotonic() - t0
-        if tick >= 2:
-            mb.forget_before(tick - 1)
 
     # -- main loop -------------------------------------------------------------------------
     def run(self) -> None:
@@ -326,7 +354,7 @@ class Plant:
                 self._commands_at(step * self.dt, None)
                 if step % spc == 0 and tick >= 2:
                     self.rt.mailbox.forget_before(tick - 1)
-            self.poses = step_unicycle(self.poses, self.commands, self.dt)
+            self.unicycles.step()
             step += 1
             self.stats.steps = step
             control = step % spc == 0
@@ -338,8 +366,10 @@ class Plant:
             if final or step % self.steps_per_camera == 0:
                 self._publish_truth(step, tick, control, final, reached)
             else:
-                self._substeps.append(pose_rows(self.poses))
+                self._substeps[self._n_sub] = self.poses
+                self._n_sub += 1
             if final:
+                self.stats.dead_at_end = sorted(self.liveness.dead())
                 break
 
     def _end_check(self, step: int, control: bool) -> tuple[bool, bool]:
@@ -377,7 +407,8 @@ class Plant:
                     "final_max_error_m": s.final_max_error_m,
                 },
                 "braked_robots": sorted(s.braked_ever),
-                "dead_robots": sorted(self.liveness.dead()),
+                "dead_robots": (s.dead_at_end if s.dead_at_end is not None
+                                else sorted(self.liveness.dead())),
             },
             stamp=s.steps * self.dt,
         )

@@ -372,6 +372,20 @@ def test_dead_robot_is_braked_and_no_longer_awaited(make_harness: Any, router: A
     assert extra["dead_robots"] == ["r4"] and extra["braked_robots"] == ["r4"]
 
 
+def test_robot_gone_after_the_last_step_is_not_dead(make_harness: Any, router: Any) -> None:
+    # A robot process that exits once the run is over (at the stop, before the plant's
+    # account goes out) did not die during the run: dead_robots is what it was at the end.
+    sc = make_scenario(duration_s=1.0)
+    h = make_harness(sc)
+    token = router[0].liveliness().declare_token(h.keys.alive("robot-r4"))
+    h.start()
+    h.wait_final()
+    token.undeclare()
+    time.sleep(1.0)  # the plant sees the token go (loopback: milliseconds)
+    h.stop_and_collect({"plant", "camera"})
+    assert h.metrics["plant"].extra["dead_robots"] == []
+
+
 def test_silent_robot_times_out_once_and_is_braked(make_harness: Any) -> None:
     sc = make_scenario(duration_s=1.0)
     h = make_harness(sc)

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from plant_sim.dynamics import (
     DynamicsInputError,
+    Unicycle,
     rk4_step,
     saturate,
     step_unicycle,
@@ -121,3 +122,49 @@ def test_properties(x: float, y: float, phi: float, v: float, w: float, dt: floa
     # Reversing the command from the end point retraces the arc.
     back = step_unicycle(out, -u, dt)
     np.testing.assert_allclose(back[0, :2], p[0, :2], atol=1e-9)
+
+
+def test_unicycle_is_step_unicycle_bit_for_bit() -> None:
+    # The plant's in-place integrator must give exactly the floats of step_unicycle (a
+    # lockstep report depends on them): commands held for 5 steps then changed, headings
+    # crossing +-pi, a robot turning on the spot and one driving straight.
+    rng = np.random.default_rng(11)
+    for n in (1, 4, 33):
+        p = np.column_stack([rng.uniform(-3, 3, (n, 2)), rng.uniform(-math.pi, math.pi, n)])
+        p[0, 2] = math.pi - 1e-3
+        u = np.column_stack([rng.uniform(-0.22, 0.22, n), rng.uniform(-2.84, 2.84, n)])
+        u[0] = (0.2, 2.84)
+        start = p.copy()
+        integ = Unicycle(p, 0.01)
+        q = p
+        for k in range(2000):
+            if k % 5 == 0:
+                u = saturate(u + rng.normal(0.0, 0.5, u.shape), 0.22, 2.84)
+                if n > 2:
+                    u[1] = (0.0, u[1, 1])
+                    u[2] = (u[2, 0], 0.0)
+                integ.set_commands(u)
+            q = step_unicycle(q, u, 0.01)
+            integ.step()
+            assert np.array_equal(integ.poses, q), f"n={n}, step {k}"
+        np.testing.assert_array_equal(p, start)  # the caller's array is never touched
+
+
+def test_unicycle_rejects_what_it_cannot_use() -> None:
+    with pytest.raises(DynamicsInputError, match="dt"):
+        Unicycle(np.zeros((2, 3)), -0.1)
+    with pytest.raises(DynamicsInputError, match="poses"):
+        Unicycle(np.zeros((2, 2)), 0.1)
+    integ = Unicycle(np.zeros((2, 3)), 0.1)
+    with pytest.raises(DynamicsInputError, match="commands"):
+        integ.set_commands(np.zeros((3, 2)))
+    integ.step()  # no command yet: standing still
+    np.testing.assert_array_equal(integ.poses, np.zeros((2, 3)))
+
+
+def test_saturate_limits_and_non_finite() -> None:
+    u = np.array([[0.22, 2.84], [-0.22, -2.84], [-math.inf, math.nan], [1e300, -1e300],
+                  [-0.0, 0.1]])
+    got = saturate(u, 0.22, 2.84)
+    np.testing.assert_array_equal(
+        got, [[0.22, 2.84], [-0.22, -2.84], [0.0, 0.0], [0.22, -2.84], [-0.0, 0.1]])
