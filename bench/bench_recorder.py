@@ -18,7 +18,7 @@ the section "Recording overhead".
 
 Usage: .venv/bin/python -m bench.bench_recorder [--scenario scenarios/paper_s1.toml]
        [--duration 20] [--reps 6] [--arm 'discard=--recorder-arg=--intake=discard']
-       [--write BENCHMARKS.md]
+       [--base DIR (a worktree of an older revision)] [--notes FILE] [--write BENCHMARKS.md]
 """
 
 from __future__ import annotations
@@ -38,7 +38,6 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.report_model import Report
 from bench._md import machine, replace_section
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -116,13 +115,15 @@ def _sample(orch: int, roles: dict[int, str]) -> dict[int, float]:
 
 
 def one_run(scenario: str, duration: float, hz: float, out: Path,
-            extra: list[str]) -> Run:
-    """One `orchestrator.py run` with its CPU sampled at each progress line."""
-    cmd = [sys.executable, str(ROOT / "orchestrator.py"), "run", scenario, "--set",
+            extra: list[str], tree: Path = ROOT) -> Run:
+    """One `orchestrator.py run` of the source tree `tree` (its own packages: cwd and
+    PYTHONPATH), with its CPU sampled at each progress line."""
+    cmd = [sys.executable, str(tree / "orchestrator.py"), "run", scenario, "--set",
            f"duration_s={duration}", "--out", str(out), "--no-figures", *extra]
+    env = {**os.environ, "PYTHONPATH": str(tree)}
     t_start = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                            text=True)
+    proc = subprocess.Popen(cmd, cwd=tree, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                            text=True, env=env)
     roles: dict[int, str] = {proc.pid: "orchestrator"}
     snaps: list[tuple[float, float, dict[int, float]]] = []
     tail: list[str] = []
@@ -141,9 +142,10 @@ def one_run(scenario: str, duration: float, hz: float, out: Path,
     rp = out / "report.json"
     if not rp.exists():
         raise SystemExit(f"run failed ({proc.returncode}): {''.join(tail)}")
-    r = Report.model_validate(json.loads(rp.read_text()))
-    if r.failure or r.run_wall_s is None:
-        raise SystemExit(f"run failed: {r.failure or 'no final ground truth'} ({rp})")
+    # plain JSON: an older tree's report may not fit this revision's Report model
+    r = json.loads(rp.read_text())
+    if r.get("failure") or r.get("run_wall_s") is None:
+        raise SystemExit(f"run failed: {r.get('failure') or 'no final ground truth'} ({rp})")
     if len(snaps) < 3:
         raise SystemExit(f"run {out}: fewer than 3 progress lines, no CPU window")
     # from the second line: the first comes with the first ground truth, while processes
@@ -154,7 +156,7 @@ def one_run(scenario: str, duration: float, hz: float, out: Path,
     for pid, c in b.items():
         if pid in a:
             cpu[roles[pid]] += (c - a[pid]) / ticks * 1e3
-    return Run(float(r.run_wall_s), (w1 - w0) / ticks * 1e3, dict(cpu), ticks, total,
+    return Run(float(r["run_wall_s"]), (w1 - w0) / ticks * 1e3, dict(cpu), ticks, total,
                usage.ru_utime + usage.ru_stime)
 
 
@@ -167,14 +169,16 @@ def _pct(a: float, b: float) -> str:
 
 
 def table(results: dict[str, list[Run]]) -> list[str]:
-    """Markdown rows: medians per arm and each arm against 'no recorder' (paired: the
-    median of the per-repetition ratios)."""
-    base = results[NONE]
+    """Markdown rows: medians per arm and each arm against 'no recorder' of its own source
+    tree ('X @ rev' against 'no recorder @ rev'; paired: the median of the per-repetition
+    ratios)."""
     rows = ["| arm | sim phase [s] | vs none (paired) | CPU/tick all [ms] | vs none (paired) "
             "| wall/tick [ms] | " + " | ".join(f"{r} [ms]" for r in ROLES)
             + " | command [s] | vs none | whole-run CPU [s] | vs none |",
             "|---|---:|---:|---:|---:|---:|" + "---:|" * len(ROLES) + "---:|---:|---:|---:|"]
     for name, runs in results.items():
+        _, at, rev = name.partition(" @ ")
+        base = results[f"{NONE} @ {rev}" if at else NONE]
         sim_r = _med([r.sim_s / b.sim_s for r, b in zip(runs, base, strict=True)])
         cpu_r = _med([r.total_ms / b.total_ms for r, b in zip(runs, base, strict=True)])
         roles = " | ".join(f"{_med([r.cpu_ms.get(k, 0.0) for r in runs]):.2f}" for k in ROLES)
@@ -204,6 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reps", type=int, default=6)
     ap.add_argument("--arm", action="append", default=[], metavar="NAME=ARGS",
                     help="another arm: extra `orchestrator.py run` arguments (recording on)")
+    ap.add_argument("--base", type=Path, default=None, metavar="DIR",
+                    help="also run 'no recorder' and 'recorder' from the source tree DIR (a "
+                    "git worktree of an older revision): its overhead, paired, as 'before'")
     ap.add_argument("--no-default-recorder", action="store_true",
                     help="leave out the plain 'recorder' arm (only 'no recorder' and --arm)")
     ap.add_argument("--write", type=Path, default=None, help="markdown file to update")
@@ -211,18 +218,23 @@ def main(argv: list[str] | None = None) -> int:
                     help="markdown appended to the section (the analysis of these figures)")
     a = ap.parse_args(argv)
     scenario = str((ROOT / a.scenario).resolve())
-    arms: list[tuple[str, list[str]]] = [(NONE, ["--no-record"])]
+    arms: list[tuple[str, list[str], Path]] = [(NONE, ["--no-record"], ROOT)]
     if not a.no_default_recorder:
-        arms.append((RECORDER, []))
-    arms += [_parse_arm(t) for t in a.arm]
+        arms.append((RECORDER, [], ROOT))
+    arms += [(*_parse_arm(t), ROOT) for t in a.arm]
+    if a.base is not None:
+        rev = subprocess.run(["git", "-C", str(a.base), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True).stdout.strip() or str(a.base)
+        arms += [(f"{NONE} @ {rev}", ["--no-record"], a.base.resolve()),
+                 (f"{RECORDER} @ {rev}", [], a.base.resolve())]
     load0 = Path("/proc/loadavg").read_text().split()[:3]
     head = machine()
     tmp = Path(tempfile.mkdtemp(prefix="bench_recorder-"))
-    results: dict[str, list[Run]] = {name: [] for name, _ in arms}
+    results: dict[str, list[Run]] = {name: [] for name, _, _ in arms}
     for rep in range(a.reps):
-        for name, extra in (arms if rep % 2 == 0 else arms[::-1]):
+        for name, extra, tree in (arms if rep % 2 == 0 else arms[::-1]):
             out = tmp / f"{re.sub(r'[^a-z0-9]+', '_', name)}-{rep}"
-            r = one_run(scenario, a.duration, a.hz, out, extra)
+            r = one_run(scenario, a.duration, a.hz, out, extra, tree)
             results[name].append(r)
             print(f"rep {rep} {name}: sim {r.sim_s:.2f} s, CPU/tick {r.total_ms:.2f} ms, "
                   + ", ".join(f"{k} {v:.2f}" for k, v in sorted(r.cpu_ms.items())),
@@ -231,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     rel = a.scenario
     cmd = (f".venv/bin/python -m bench.bench_recorder --scenario {rel} --duration "
            f"{a.duration:g} --reps {a.reps}" + "".join(f" --arm {shlex.quote(t)}" for t in a.arm)
+           + (f" --base {a.base}" if a.base is not None else "")
            + (" --no-default-recorder" if a.no_default_recorder else "")
            + (f" --notes {a.notes}" if a.notes is not None else "") + " --write BENCHMARKS.md")
     per_rep = "; ".join(f"{n}: " + ", ".join(f"{r.sim_s:.2f}/{r.total_ms:.1f}" for r in rs)
