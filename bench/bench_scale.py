@@ -236,11 +236,11 @@ def _orchestrator(toml: Path, out: Path, start: str, duration_s: float,
 
 
 def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
-              duration_s: float) -> dict[str, Any]:
+              duration_s: float, tree: Path = ROOT) -> dict[str, Any]:
     """One lockstep run of the stock orchestrator; its figures (module docstring)."""
     samples: list[Sample] = []
     warnings: list[str] = []
-    proc = subprocess.Popen(_orchestrator(toml, out, start, duration_s, ()), cwd=ROOT,
+    proc = subprocess.Popen(_orchestrator(toml, out, start, duration_s, ()), cwd=tree,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     watcher = threading.Thread(target=_watch, args=(proc, robots, samples, warnings),
                                daemon=True)
@@ -266,7 +266,7 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
 
 
 def run_realtime(toml: Path, out: Path, start: str, control_hz: float,
-                 duration_s: float) -> dict[str, Any]:
+                 duration_s: float, tree: Path = ROOT) -> dict[str, Any]:
     """One realtime run at `control_hz`; late commands and latency (module docstring)."""
     ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     run_id = f"benchscale{os.getpid()}{int(time.monotonic() * 1e3) % 100000}"
@@ -274,7 +274,7 @@ def run_realtime(toml: Path, out: Path, start: str, control_hz: float,
     tap.start()
     extra = ["--mode", "realtime", "--set", f"rates.control_hz={control_hz:g}",
              "--insecure", "--listen", ep, "--run-id", run_id, "--no-progress"]
-    code = subprocess.run(_orchestrator(toml, out, start, duration_s, extra), cwd=ROOT,
+    code = subprocess.run(_orchestrator(toml, out, start, duration_s, extra), cwd=tree,
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                           timeout=3600).returncode
     lat = tap.close()
@@ -376,6 +376,9 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
                     help="simulated (= wall) seconds per realtime run")
     ap.add_argument("--pause", type=float, default=0.0,
                     help="wall seconds to wait between runs (heavy runs, shared machine)")
+    ap.add_argument("--tree", type=Path, default=ROOT,
+                    help="checkout whose orchestrator runs the fleet (a paired comparison of "
+                         "two revisions: alternate calls with two worktrees)")
     ap.add_argument("--write", default=None, metavar="BENCHMARKS.md")
     return ap.parse_args(argv)
 
@@ -394,8 +397,9 @@ def _runs(a: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
             if i and a.pause:
                 time.sleep(a.pause)
             out = tmp / f"{c}x{n}-{start}-{mode}-{i}"
-            r = (run_fleet(toml, out, start, c * n, hz, a.duration) if mode == "lockstep"
-                 else run_realtime(toml, out, start, a.realtime_hz, a.realtime_duration))
+            r = (run_fleet(toml, out, start, c * n, hz, a.duration, a.tree)
+                 if mode == "lockstep"
+                 else run_realtime(toml, out, start, a.realtime_hz, a.realtime_duration, a.tree))
             rows.append({"size": f"{c}x{n}", "load": os.getloadavg()[0], **r})
             print(json.dumps(rows[-1]), flush=True)
         if mode == "lockstep" and a.null_ticks > 0 and i < len(sizes):
