@@ -216,7 +216,8 @@ def test_mutated_numbers_are_rejected_or_harmless(name: str, data: st.DataObject
 @given(sender=st.text(max_size=12))
 def test_wrong_sender_is_rejected(name: str, sender: str) -> None:
     d = _json(name)
-    if sender == d["sender"]:
+    allowed = CASES[name][2]().senders  # a pose may also come from the ROS 2 bridge
+    if sender == d["sender"] or (allowed is not None and sender in allowed):
         return
     d["sender"] = sender
     assert _screen(name, _dump(d)) == "sender"
