@@ -174,10 +174,14 @@ def table(got: dict[str, list[dict[str, float]]]) -> str:
     for key, label in FIGURES:
         a = statistics.median(r[key] for r in this)
         b = statistics.median(r[key] for r in other)
-        # ratio of each pair's runs, then their median: paired, so load cancels
-        ratio = statistics.median(x[key] / y[key] for x, y in zip(this, other, strict=True))
+        # ratio of each pair's runs, then their geometric mean: the pairs alternate the
+        # order (ABBA), so a cost of running first or second cancels out of it (a median
+        # does not: seen here, the first run of each pair was the slow one for a while)
+        ratio = statistics.geometric_mean(
+            x[key] / y[key] for x, y in zip(this, other, strict=True) if x[key] > 0 < y[key])
         rows.append(f"| {label} [ms] | {a:.3f} | {b:.3f} | {ratio:.3f} |")
-    return ("| figure | this | other | this / other (median of pair ratios) |\n"
+    return ("| figure | this (median) | other (median) | this / other (geometric mean of the "
+            "pair ratios) |\n"
             "|---|---:|---:|---:|\n" + "\n".join(rows))
 
 
