@@ -102,7 +102,10 @@ def _fleet(tmp_path: Path, name: str, hostile: bool) -> tuple[int, dict[str, Any
         if hostile:
             assert due.wait(300.0), "no ground truth past the injection time"
             for key, payload, who, reason in _hostile(keys, at_tick[0]):
-                session.put(key, payload)
+                # BLOCK: with the default (drop on congestion) the 1 MiB payload, which
+                # travels in fragments since shared memory is off, was dropped under load
+                # and never reached its target (CI)
+                session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
                 sent.append((key, who, reason))
         _, err = proc.communicate(timeout=600)
         sub.undeclare()
