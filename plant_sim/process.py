@@ -344,6 +344,11 @@ class Plant:
                 self._lockstep_wait(tick)
                 if rt.stopping:
                     break
+                # Again after the wait: a delayed command due now may have come during it
+                # (one sent for a lost pose carries that pose's older stamp), or before the
+                # release above when this thread was slow to reach it: without this, whether
+                # it counted at this tick depended on timing (seen in lockstep runs).
+                self.rt.node.release_due(step * self.dt)
                 self._commands_at(step * self.dt, tick)
             if not lockstep:
                 # Pacing, not a test wait: sleep until this step's wall-clock deadline.

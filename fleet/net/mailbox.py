@@ -62,6 +62,9 @@ class Mailbox:
     # slot -> (tick, round) -> message: a read looks at one slot's few entries only (a
     # scan of every slot's entries ran 6 times per neighbour and tick)
     _by_slot: dict[Hashable, dict[tuple[int, int], Message]] = field(default_factory=dict)
+    # slot -> the newest message `forget_before` dropped: what `latest_at_most` falls back
+    # on once a slot's recent entries are gone (never a message newer than the bound)
+    _floor: dict[Hashable, Message] = field(default_factory=dict)
     _settled: set[_Entry] = field(default_factory=set)
     _events: list[object] = field(default_factory=list)
     # what each current wait_settled still misses (one set per waiting thread)
@@ -140,7 +143,10 @@ class Mailbox:
                         best, best_key = msg, key
                 if best is not None:
                     return best
-            m = self._latest.get(slot)
+            # Not the slot's latest message: a faster peer's next one may already be in,
+            # and whether it is depends on timing (a leader read None instead of another
+            # leader's older ellipse in some lockstep runs and not in others).
+            m = self._floor.get(slot)
             if m is not None and _order(m) <= (tick, rnd):
                 return m
             return None
@@ -194,9 +200,15 @@ class Mailbox:
     def forget_before(self, tick: int) -> None:
         """Drop tick-specific entries older than `tick` (bounded memory over long runs)."""
         with self._cond:
-            for entries in self._by_slot.values():
-                for key in [key for key in entries if key[0] < tick]:
-                    del entries[key]
+            for slot, entries in self._by_slot.items():
+                old = [key for key in entries if key[0] < tick]
+                if old:
+                    newest = max(old)
+                    floor = self._floor.get(slot)
+                    if floor is None or _order(floor) < newest:
+                        self._floor[slot] = entries[newest]
+                    for key in old:
+                        del entries[key]
             self._settled = {k for k in self._settled if k[1] >= tick}
 
     def notify(self) -> None:

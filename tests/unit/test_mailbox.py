@@ -156,3 +156,18 @@ def test_round_of_reads_the_round_of_a_consensus_and_zero_otherwise() -> None:
     mb.put(slot, cons.model_copy(update={"round": 1}), 1)  # an earlier round: not latest
     latest = mb.latest(slot)
     assert latest is not None and latest.round == 2
+
+
+def test_latest_at_most_after_forgetting_does_not_depend_on_a_faster_peer() -> None:
+    # tick 4 arrived, 5-7 were lost, the entries before 5 were forgotten; whether the
+    # peer's tick-8 message is already in must not change what a read of tick 7 gives
+    slot = Slot(State, "state", "r")
+    for faster in (False, True):
+        mb = Mailbox()
+        mb.put(slot, _state(4))
+        mb.forget_before(5)
+        if faster:
+            mb.put(slot, _state(8))
+        got = mb.latest_at_most(slot, 7)
+        assert got is not None and got.tick == 4, faster
+    assert mb.latest(slot) is not None and mb.latest(slot).tick == 8  # type: ignore[union-attr]
