@@ -38,3 +38,11 @@ def replace_section(path: Path, heading: str, body: str) -> None:
     else:
         text = text.rstrip("\n") + "\n\n" + section
     path.write_text(text.rstrip("\n") + "\n")
+
+
+def emit(heading: str, body: str, write: str | Path | None) -> None:
+    """Print the section `## heading` with `body`, and replace it in the file `write`
+    (BENCHMARKS.md) when one is given."""
+    print(f"## {heading}\n\n{body}")
+    if write:
+        replace_section(Path(write), heading, body)

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from bench._md import machine, replace_section
+from bench._md import emit, machine
 from fleet.net import ZenohEndpoints, free_loopback_port, open_session
 from fleet.wire.keys import Category, qos
 
@@ -289,9 +289,7 @@ fleet's QoS per message kind, same embedded router), and one bare process.
 |---|---:|---:|
 {table}
 """
-    print(f"## {HEADING}\n\n{text}")
-    if a.write:
-        replace_section(Path(a.write), HEADING, text)
+    emit(HEADING, text, a.write)
     return 0
 
 

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bench._md import machine, replace_section
+from bench._md import emit, machine
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Recording overhead"
@@ -261,9 +261,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Every repetition (sim phase s / CPU per tick ms): {per_rep}.", "",
         *([a.notes.read_text().strip(), ""] if a.notes is not None else []),
     ])
-    print(f"## {HEADING}\n\n{body}")
+    emit(HEADING, body, a.write)
     if a.write is not None:
-        replace_section(a.write, HEADING, body)
         print(f"updated {a.write}", file=sys.stderr)
     return 0
 

@@ -20,10 +20,9 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
-from pathlib import Path
 
 from agents.robot import Robot
-from bench._md import machine, replace_section
+from bench._md import emit, machine
 from fleet.geometry import lookahead_point
 from fleet.scenario import Scenario
 from fleet.scenario.generate import generate_grid_scenario
@@ -126,9 +125,7 @@ CPU time per tick (bench/bench_robot_step.py docstring).
 |---|---|---:|---:|---:|
 {chr(10).join(rows)}
 """
-    print(f"## {HEADING}\n\n{text}")
-    if a.write:
-        replace_section(Path(a.write), HEADING, text)
+    emit(HEADING, text, a.write)
     return 0
 
 

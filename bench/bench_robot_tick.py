@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench._md import machine, replace_section
+from bench._md import emit, machine
 from bench.bench_floor import null_fleet
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -182,9 +182,7 @@ paper_s1, raw bytes), run between the pairs: real-time factor {null:.2f} (runs:
 A null robot's CPU per tick (its whole process, measured by itself over its tick loop): median
 {statistics.median(null_cpu):.3f} ms (runs: {", ".join(f"{x:.2f}" for x in null_cpu)}).
 """
-    print(f"## {HEADING}\n\n{text}")
-    if a.write:
-        replace_section(Path(a.write), HEADING, text)
+    emit(HEADING, text, a.write)
     return 0
 
 

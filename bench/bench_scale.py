@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from bench._md import machine, replace_section
+from bench._md import emit, machine
 from bench.bench_floor import null_fleet
 from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
@@ -436,9 +436,7 @@ docstring.
 
 {_rt_table(rows)}
 """
-    print(f"## {HEADING}\n\n{text}")
-    if a.write:
-        replace_section(Path(a.write), HEADING, text)
+    emit(HEADING, text, a.write)
     return 0
 
 
