@@ -39,35 +39,14 @@ from pathlib import Path
 import numpy as np
 
 from bench._md import emit, machine
+from bench._proc import children, cpu_s
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Recording overhead"
 NONE = "no recorder"
 RECORDER = "recorder"
 _PROGRESS = re.compile(r"t=\s*([0-9.]+)/")
-_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 ROLES = ("orchestrator", "plant", "camera", "robots", "recorder")
-
-
-def _children(pid: int) -> list[int]:
-    out: list[int] = []
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                out += [int(x) for x in f.read().split()]
-    except OSError:
-        pass
-    return out
-
-
-def _cpu_s(pid: int) -> float | None:
-    """utime + stime of `pid` [s], None once it is gone."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
 
 
 def _role_of(pid: int) -> str | None:
@@ -101,14 +80,14 @@ class Run:
 
 def _sample(orch: int, roles: dict[int, str]) -> dict[int, float]:
     """CPU [s] of the orchestrator and every fleet child; `roles` learns new children."""
-    for pid in _children(orch):
+    for pid in children(orch):
         if pid not in roles:
             r = _role_of(pid)
             if r is not None:
                 roles[pid] = r
     out: dict[int, float] = {}
     for pid in (orch, *roles):
-        c = _cpu_s(pid)
+        c = cpu_s(pid)
         if c is not None:
             out[pid] = c
     return out

@@ -30,28 +30,13 @@ import time
 from pathlib import Path
 
 from bench._md import emit, machine
+from bench._proc import cpu_s, process_tree
 from bench.bench_floor import null_fleet
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Robot tick (CPU per control tick, paired)"
 ROLES = ("robot", "plant", "camera", "orchestrator")
 _PROGRESS = re.compile(r"t=\s*([0-9.]+)/")
-_CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def _tree(pid: int) -> list[int]:
-    """pid and every process below it (/proc/PID/task/*/children, recursively)."""
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        try:
-            for tid in os.listdir(f"/proc/{p}/task"):
-                with open(f"/proc/{p}/task/{tid}/children") as f:
-                    todo += [int(x) for x in f.read().split()]
-        except OSError:
-            pass
-    return out
 
 
 def _role(cmdline: str) -> str | None:
@@ -69,16 +54,15 @@ def _role(cmdline: str) -> str | None:
 def _snapshot(root: int) -> dict[int, tuple[str, float]]:
     """pid -> (role, CPU s) of the fleet's processes now."""
     out: dict[int, tuple[str, float]] = {}
-    for p in _tree(root):
+    for p in process_tree(root):
         try:
             with open(f"/proc/{p}/cmdline") as f:
                 role = _role(f.read().replace("\0", " "))
-            with open(f"/proc/{p}/stat") as f:
-                fields = f.read().rsplit(")", 1)[1].split()
         except OSError:
             continue
-        if role is not None:
-            out[p] = (role, (int(fields[11]) + int(fields[12])) / _CLK_TCK)
+        c = cpu_s(p)
+        if role is not None and c is not None:
+            out[p] = (role, c)
     return out
 
 

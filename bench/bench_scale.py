@@ -55,6 +55,7 @@ import numpy as np
 import zenoh
 
 from bench._md import emit, machine
+from bench._proc import children, cpu_s
 from bench.bench_floor import null_fleet
 from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
@@ -63,28 +64,15 @@ from fleet.wire.keys import Keys
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Fleet size (bench_scale)"
 _PROGRESS = re.compile(r"t=\s*([0-9.]+)/")
-_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 # How long the metrics tap keeps trying to reach the orchestrator's router [s]
 _TAP_CONNECT_S = 120.0
-
-
-def _children(pid: int) -> list[int]:
-    """Direct children of `pid` (/proc/PID/task/*/children)."""
-    out: list[int] = []
-    try:
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                out += [int(x) for x in f.read().split()]
-    except OSError:
-        pass
-    return out
 
 
 def _robot_pids(orch: int) -> dict[str, int]:
     """Robot process name -> pid among the orchestrator's children, by the log file their
     stdout goes to (logs/robot-<id>.log: the same for a forked and an exec'd robot)."""
     out: dict[str, int] = {}
-    for pid in _children(orch):
+    for pid in children(orch):
         try:
             target = os.readlink(f"/proc/{pid}/fd/1")
         except OSError:
@@ -93,16 +81,6 @@ def _robot_pids(orch: int) -> dict[str, int]:
         if name.startswith("robot-"):
             out[name] = pid
     return out
-
-
-def _cpu_s(pid: int) -> float | None:
-    """utime + stime of `pid` [s], None once it is gone."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / _CLK_TCK
 
 
 @dataclass
@@ -132,7 +110,7 @@ def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
             pids = _robot_pids(proc.pid)
         s = Sample(time.monotonic(), float(m.group(1)))
         for name, pid in pids.items():
-            c = _cpu_s(pid)
+            c = cpu_s(pid)
             if c is not None:
                 s.cpu[name] = c
         if not samples:
@@ -143,8 +121,8 @@ def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
 def _startup_cpu(orch: int, robots: dict[str, float]) -> dict[str, float]:
     """CPU [s] spent up to now by the orchestrator, the robots (together) and each other
     child: at the first progress line, what start-up cost (plus the first few ticks)."""
-    out = {"orchestrator": _cpu_s(orch) or 0.0, "robots": sum(robots.values())}
-    for pid in _children(orch):
+    out = {"orchestrator": cpu_s(orch) or 0.0, "robots": sum(robots.values())}
+    for pid in children(orch):
         try:
             with open(f"/proc/{pid}/cmdline", "rb") as f:
                 argv = f.read().split(b"\0")
@@ -154,7 +132,7 @@ def _startup_cpu(orch: int, robots: dict[str, float]) -> dict[str, float]:
         if b"orchestration.zygote" in argv:
             name = "zygote"
         if not name.startswith("robot-"):
-            out[name] = _cpu_s(pid) or 0.0
+            out[name] = cpu_s(pid) or 0.0
     return out
 
 
