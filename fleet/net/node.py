@@ -278,25 +278,8 @@ class Node:
             if msg is None:
                 self._reject(where, reason, None)
                 return
-            verdict = self.fault_filter.admit(category, peer, self.name, msg)
-            if verdict is None:
-                if count:
-                    self.counters.add("dropped", category, peer, len(payload))
-                if on_drop is not None:
-                    on_drop(msg)
-                return
-            if count:
-                self.counters.add("received", category, peer, len(payload))
-            if verdict > 0.0:
-                # Hold before settling: once settled, a lockstep wait may return and its
-                # thread call release_due for the next tick before this callback thread
-                # runs on; a message held only then was released a tick late, in some
-                # runs and not others (seeded delay faults were not deterministic).
-                self.delays.hold(msg.stamp + verdict, on_message, msg)
-                if on_drop is not None:
-                    on_drop(msg)
-            else:
-                on_message(msg)
+            self._admit(category, peer, msg, on_message, on_drop,
+                        len(payload) if count else None, received=count)
 
         self._entities.append(
             self.session.declare_subscriber(key, self._handler(self._guarded(key, _cb))))
@@ -383,13 +366,31 @@ class Node:
         release (`release_due`); else `on_message`. Not counted as received
         traffic (the message that carried it was); a dropped part is counted as dropped
         (0 bytes), so the drop counters agree with the fault filter's own."""
+        self._admit(category, peer, msg, on_message, on_drop, 0, received=False)
+
+    def _admit(self, category: Category, peer: str, msg: M, on_message: Callable[[M], None],
+               on_drop: Callable[[M], None] | None, size: int | None, *,
+               received: bool) -> None:
+        """A decoded message through the fault filter: dropped -> counted, `on_drop`;
+        delayed -> held for `release_due`, `on_drop` now; else `on_message`. size: the
+        bytes counted as dropped (and, with `received`, as received); None: not counted."""
         verdict = self.fault_filter.admit(category, peer, self.name, msg)
         if verdict is None:
-            self.counters.add("dropped", category, peer, 0)
-            on_drop(msg)
-        elif verdict > 0.0:
+            if size is not None:
+                self.counters.add("dropped", category, peer, size)
+            if on_drop is not None:
+                on_drop(msg)
+            return
+        if size is not None and received:
+            self.counters.add("received", category, peer, size)
+        if verdict > 0.0:
+            # Hold before settling: once settled, a lockstep wait may return and its
+            # thread call release_due for the next tick before this callback thread
+            # runs on; a message held only then was released a tick late, in some
+            # runs and not others (seeded delay faults were not deterministic).
             self.delays.hold(msg.stamp + verdict, on_message, msg)
-            on_drop(msg)
+            if on_drop is not None:
+                on_drop(msg)
         else:
             on_message(msg)
 
