@@ -475,7 +475,8 @@ class Robot:
         elif lead.path == "direct" and prm.others and not prm.all_pairs:
             self._member_knowledge(k, deadline)
         centroid = self._consensus(k, p, hdr, deadline, pose if carry else None)
-        self.poses.carry_consensus = self._carries_consensus()  # for the next tick
+        # for the next tick: the dissemination path changes only in _supervise, above
+        self.poses.carry_consensus = carry
         if lead.path == "consensus" and not lead.is_leader and not prm.all_pairs:
             self._disseminated()
         neighbours, vels, fresh, outage = self._neighbour_points(k, deadline)
