@@ -60,9 +60,8 @@ def _feed(rt: FakeRuntime, sc: Scenario, rid: str, leader: str, tick: int) -> No
             point=xy, centroid=xy))
     if rid == leader:
         if tick >= 1:
-            for og in sc.groups:
+            for og, e in zip(sc.groups, _ellipses(sc, tick - 1, ""), strict=True):
                 if og.id != g.id:
-                    e = _ellipses(sc, tick - 1, "")[sc.groups.index(og)]
                     rt.node.deliver(rt.keys.ellipse(og.id), Ellipse(
                         seq=tick, stamp=(tick - 1) * dt, tick=tick - 1,
                         sender=f"robot-{og.robots[0].id}", ellipse=e))
