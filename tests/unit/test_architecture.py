@@ -1,196 +1,254 @@
-"""The folder tree is the architecture (docs/DESIGN.md, "Layers"): these tests read the
-production code's imports and definitions and fail when a layer rule or a size limit is
-broken. They parse source text only; nothing is imported or run."""
+"""The folder tree is the architecture (docs/DESIGN.md, "Layers"). tests/unit/archcheck.py
+reads the production code's imports and definitions (source text only; nothing is imported
+or run); these tests run it on the real tree, which must keep every rule, and on temporary
+copies of the tree with one violation planted, which must fail naming the file and the
+rule: a rule that cannot fail is not checked."""
 
 from __future__ import annotations
 
-import ast
-from collections import defaultdict
+import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from tests.unit import archcheck
+from tests.unit.archcheck import LAYERS, PROJECT, RULES, SIBLING_EDGES, Violation
+
 ROOT = Path(__file__).resolve().parents[2]
-PACKAGES = ("fleet", "agents", "leader", "camera_sim", "plant_sim", "recorder", "analysis",
-            "orchestration", "ros2_bridge", "ros2_sim")
-# Pure mathematics: numpy in, results out. No transport, no pydantic scenario, no CLI error
-# tree (a maths error is mapped to an exit code only at the command line).
-MATHS = ("fleet.geometry", "agents.cbf", "agents.control", "agents.consensus",
-         "agents.trust", "leader.ellipse", "plant_sim.dynamics",
-         "camera_sim.noise")
-MATHS_FORBIDDEN = ("zenoh", "pydantic", "fleet.errors", "fleet.runtime", "fleet.net",
-                   "fleet.wire")
-MAX_FUNCTION_LINES = 80
-MAX_FILE_LINES = 600
-MAX_PARAMETERS = 8
-# Kept on purpose, with the reason (docs/DESIGN.md repeats them).
-FUNCTION_EXCEPTIONS: dict[str, str] = {}
-PARAMETER_EXCEPTIONS: dict[str, str] = {
-    # the public, documented signature of the filter (README, docs/CBF_API.md): keyword
-    # arguments that mirror the paper's symbols; everything inside takes a CbfParams object
-    "agents.cbf.safe_input": "public API kept as it is (issue 10)",
-    # the rows of safe_input's QP for the same keyword arguments (bench, tests, docs); a thin
-    # wrapper over CbfParams + CbfScene -> build_rows, which take objects
-    "agents.cbf.build_constraints": "safe_input's keyword signature, for its rows",
-    # transitional keyword form: agents/robot.py still calls it per tick; the rule itself is
-    # agents.control.DeadlockRule (validated once) with nudge(u, p, goal, speed=, still_s=)
-    "agents.control.deadlock_nudge": "public keyword form of DeadlockRule.nudge (tests, docs)",
+
+
+@pytest.fixture(scope="module")
+def cache() -> archcheck.Cache:
+    """The real tree's parsed files, reused for its copies (only planted files are parsed
+    again)."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def real(cache: archcheck.Cache) -> list[Violation]:
+    return archcheck.check(ROOT, cache)
+
+
+@pytest.mark.parametrize("rule", RULES)
+def test_the_tree_keeps_the_rule(real: list[Violation], rule: str) -> None:
+    assert [str(v) for v in real if v.rule == rule] == []
+
+
+def test_the_check_reads_the_whole_tree(cache: archcheck.Cache) -> None:
+    modules = archcheck.load(ROOT, cache)
+    present = {archcheck.top(m) for m in modules}
+    assert present == PROJECT - {"planner"} or present == PROJECT
+    assert {m for m in modules if archcheck.purity(m)} >= {
+        "fleet.geometry", "agents.cbf", "agents.cbf.qp", "agents.cbf.rows",
+        "agents.cbf.barriers", "agents.cbf.params", "agents.control", "agents.consensus",
+        "agents.trust", "leader.ellipse", "plant_sim.dynamics", "camera_sim.noise"}
+    assert len(modules) > 100
+
+
+# ------------------------------------------------------------------ planted violations
+
+
+@dataclass(frozen=True)
+class Copy:
+    """A copy of the tree, and the real tree's violations (none, when the tree is clean)."""
+
+    root: Path
+    cache: archcheck.Cache
+    real: list[Violation]
+
+    def plant(self, rel: str, text: str) -> None:
+        """Append `text` to the file `rel` (created, with its folders, if absent)."""
+        path = self.root / rel
+        path.parent.mkdir(parents=True, exist_ok=True)
+        old = path.read_text() if path.exists() else ""
+        path.write_text(old + ("\n" if old and not old.endswith("\n") else "") + text)
+
+    def violations(self) -> list[Violation]:
+        """The copy's violations that the real tree does not have."""
+        before = {(v.path, v.rule, v.detail) for v in self.real}
+        return [v for v in archcheck.check(self.root, self.cache)
+                if (v.path, v.rule, v.detail) not in before]
+
+
+@pytest.fixture
+def tree(tmp_path: Path, cache: archcheck.Cache, real: list[Violation]) -> Copy:
+    """A copy of the project's packages (source only) to plant violations in."""
+    for pkg in sorted(PROJECT):
+        if (ROOT / pkg).is_dir():
+            shutil.copytree(ROOT / pkg, tmp_path / pkg,
+                            ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        elif (ROOT / f"{pkg}.py").is_file():
+            shutil.copy(ROOT / f"{pkg}.py", tmp_path / f"{pkg}.py")
+    return Copy(tmp_path, cache, real)
+
+
+def assert_fails(found: list[Violation], rel: str, rule: str, *words: str) -> None:
+    """`found` has a `rule` violation in `rel` whose message names `words`, and its text
+    names the file and the rule."""
+    hits = [v for v in found if v.path == rel and v.rule == rule
+            and all(w in v.detail for w in words)]
+    assert hits, f"no {rule} violation in {rel} naming {words}; found: {[str(v) for v in found]}"
+    assert all(str(v).startswith(f"{rel}:") and f": {rule}: " in str(v) for v in hits)
+
+
+# (file to plant in, source appended, rule, words the message must contain)
+CASES = {
+    "zenoh in a maths module that is not __init__": (
+        "agents/cbf/qp.py", "import zenoh\n", "maths", "zenoh"),
+    "pydantic in the maths of plant_sim": (
+        "plant_sim/dynamics.py", "from pydantic import BaseModel\n", "maths", "pydantic"),
+    "a transitive pydantic import through a project module": (
+        "agents/control.py", "from agents.params import RobotParams\n", "maths",
+        "agents.params", "pydantic", "agents.control -> agents.params"),
+    "the CLI error tree in fleet.geometry": (
+        "fleet/geometry.py", "from fleet.errors import FleetError\n", "maths", "fleet.errors"),
+    "a relative import out of the maths": (
+        "agents/cbf/rows.py", "from .. import params as _params\n", "maths", "agents.params"),
+    "a relative import of fleet.errors": (
+        "fleet/geometry.py", "from .errors import FleetError\n", "maths", "fleet.errors"),
+    "an importlib import in maths": (
+        "camera_sim/noise.py", "import importlib\n_z = importlib.import_module('zenoh')\n",
+        "maths", "zenoh"),
+    "import_module imported by name, in maths": (
+        "agents/cbf/params.py", "from importlib import import_module\n"
+        "_p = import_module('pydantic')\n", "maths", "pydantic"),
+    "a relative importlib import with its package": (
+        "fleet/runtime.py", "import importlib\n"
+        "_r = importlib.import_module('.process', package='agents')\n", "layers",
+        "agents.process"),
+    "a computed importlib import in maths": (
+        "agents/trust.py", "import importlib\n\n\ndef _f(n: str) -> object:\n"
+        "    return importlib.import_module(n)\n", "maths", "computed"),
+    "I/O of the standard library in maths": (
+        "leader/ellipse.py", "import socket\n", "maths", "socket"),
+    "fleet importing bench": (
+        "fleet/runtime.py", "import bench\n", "layers", "bench", "fleet"),
+    "plant_sim importing orchestration": (
+        "plant_sim/process.py", "from orchestration import runner\n", "layers",
+        "orchestration", "plant_sim"),
+    "an __import__ upwards": (
+        "recorder/process.py", "_o = __import__('orchestration.runner')\n", "layers",
+        "orchestration.runner"),
+    "an importlib import upwards in a function": (
+        "fleet/wire/keys.py", "def _f() -> object:\n    import importlib\n\n"
+        "    return importlib.import_module('analysis.report')\n", "layers",
+        "analysis.report"),
+    "a sibling process importing another": (
+        "plant_sim/process.py", "import camera_sim.noise\n", "layers", "camera_sim",
+        "same layer"),
+    "the leader importing the robot (the allowed edge reversed)": (
+        "leader/role.py", "from agents import robot\n", "layers", "agents"),
+    "fleet importing the planner": (
+        "fleet/geometry.py", "import planner\n", "layers", "planner"),
+    "the command line importing bench": (
+        "orchestrator.py", "import bench.bench_qp\n", "layers", "bench"),
+    "a cycle inside the library": (
+        "fleet/errors.py", "import fleet.runtime\n", "cycle", "fleet.errors",
+        "fleet.runtime"),
+    "a function over 80 lines": (
+        "agents/control.py", "def _long() -> int:\n    x = 0\n" + "    x += 1\n" * 78
+        + "    return x\n", "function-size", "agents.control._long", "81 lines"),
+    "a method over 80 lines": (
+        "fleet/geometry.py", "class _C:\n    def m(self) -> int:\n        x = 0\n"
+        + "        x += 1\n" * 78 + "        return x\n", "function-size",
+        "fleet.geometry._C.m"),
+    "a parameter list over 8": (
+        "analysis/safety.py", "def _wide(a, b, c, d, e, f, g, h, i):\n    return a\n",
+        "parameters", "analysis.safety._wide", "9 parameters"),
 }
 
 
-def _modules() -> dict[str, Path]:
-    out = {"orchestrator": ROOT / "orchestrator.py"}
-    for pkg in PACKAGES:
-        for path in sorted((ROOT / pkg).rglob("*.py")):
-            rel = path.relative_to(ROOT).with_suffix("")
-            parts = list(rel.parts)
-            if parts[-1] == "__init__":
-                parts = parts[:-1]
-            out[".".join(parts)] = path
-    return out
+@pytest.mark.parametrize("case", CASES)
+def test_a_planted_violation_fails_the_check(tree: Copy, case: str) -> None:
+    rel, text, rule, *words = CASES[case]
+    tree.plant(rel, text)
+    assert_fails(tree.violations(), rel, rule, *words)
 
 
-MODULES = _modules()
-TREES = {name: ast.parse(path.read_text(), filename=str(path)) for name, path in MODULES.items()}
+def test_a_function_of_exactly_80_lines_passes(tree: Copy) -> None:
+    tree.plant("agents/control.py", "def _long() -> int:\n    x = 0\n" + "    x += 1\n" * 77
+          + "    return x\n")
+    assert tree.violations() == []
 
 
-def _imports(name: str) -> set[str]:
-    """Every module `name` imports, at module level, inside functions or under
-    TYPE_CHECKING alike (all of them are dependencies of the design)."""
-    found: set[str] = set()
-    for node in ast.walk(TREES[name]):
-        if isinstance(node, ast.Import):
-            found.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            found.add(node.module)
-            found.update(f"{node.module}.{a.name}" for a in node.names)
-    return found
+def test_a_file_over_600_lines_fails(tree: Copy) -> None:
+    path = tree.root / "leader" / "election.py"
+    n = len(path.read_text().splitlines())
+    tree.plant("leader/election.py", "# padding\n" * (601 - n))
+    assert_fails(tree.violations(), "leader/election.py", "file-size", "601 lines")
+    (tree.root / "leader" / "election.py").write_text(
+        "\n".join(path.read_text().splitlines()[:600]) + "\n")
+    assert tree.violations() == []
 
 
-def _unit(module: str) -> str | None:
-    """The architectural unit of a module: `fleet.<sub>` inside the library, else its
-    top-level package; None for third-party modules."""
-    parts = module.split(".")
-    if parts[0] == "fleet":
-        return ".".join(parts[:2]) if len(parts) > 1 else "fleet"
-    if parts[0] in (*PACKAGES, "orchestrator"):
-        return parts[0]
-    return None
+def test_a_transitive_import_through_a_package_init_fails(tree: Copy) -> None:
+    # importing fleet.geometry runs fleet/__init__.py first
+    tree.plant("fleet/__init__.py", "import pydantic\n")
+    assert_fails(tree.violations(), "fleet/geometry.py", "maths", "pydantic", "fleet -> pydantic")
 
 
-def _unit_graph() -> dict[str, set[str]]:
-    graph: dict[str, set[str]] = defaultdict(set)
-    for name in MODULES:
-        src = _unit(name)
-        assert src is not None
-        for imp in _imports(name):
-            dst = _unit(imp)
-            if dst is not None and dst != src and (dst in MODULES or imp in MODULES):
-                graph[src].add(dst)
-    return graph
+def test_a_stale_maths_table_fails(tree: Copy) -> None:
+    (tree.root / "agents" / "consensus.py").rename(tree.root / "agents" / "consensus2.py")
+    assert_fails(tree.violations(), "agents/__init__.py", "maths", "agents.consensus")
 
 
-def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
-    """Strongly connected components with more than one node (Tarjan)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on: set[str] = set()
-    out: list[list[str]] = []
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on.add(v)
-        for w in graph.get(v, ()):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            comp = []
-            while True:
-                w = stack.pop()
-                on.discard(w)
-                comp.append(w)
-                if w == v:
-                    break
-            if len(comp) > 1:
-                out.append(sorted(comp))
-
-    for v in list(graph):
-        if v not in index:
-            visit(v)
-    return out
+def _init(root: Path, pkg: str) -> str:
+    return f"{pkg}.py" if (root / f"{pkg}.py").exists() else f"{pkg}/__init__.py"
 
 
-def test_no_import_cycle_between_packages() -> None:
-    assert _cycles(_unit_graph()) == []
+@pytest.mark.parametrize("lower", range(len(LAYERS) - 1))
+def test_every_layer_importing_the_one_above_fails(tree: Copy, lower: int) -> None:
+    dst = LAYERS[lower + 1][0]
+    for src in LAYERS[lower]:
+        tree.plant(_init(tree.root, src), f"import {dst}\n")
+    found = tree.violations()
+    for src in LAYERS[lower]:
+        assert_fails(found, _init(tree.root, src), "layers", dst, "higher layer")
 
 
-def test_fleet_imports_no_other_package_of_the_project() -> None:
-    bad = {name: sorted(i for i in _imports(name) if (_unit(i) or "fleet").split(".")[0]
-                        not in ("fleet",))
-           for name in MODULES if name.split(".")[0] == "fleet"}
-    assert {k: v for k, v in bad.items() if v} == {}
+def test_every_sibling_import_but_the_listed_fails(tree: Copy) -> None:
+    others = {src: [d for d in layer if d != src and (src, d) not in SIBLING_EDGES]
+              for layer in LAYERS for src in layer}
+    for src, dsts in others.items():
+        tree.plant(_init(tree.root, src), "".join(f"import {d}\n" for d in dsts))
+    found = tree.violations()
+    for src, dsts in others.items():
+        for dst in dsts:
+            assert_fails(found, _init(tree.root, src), "layers", dst, "same layer")
 
 
-def test_analysis_never_imports_orchestration() -> None:
-    bad = {name: sorted(i for i in _imports(name) if i.split(".")[0] in ("orchestration",
-                                                                          "orchestrator"))
-           for name in MODULES if name.startswith("analysis")}
-    assert {k: v for k, v in bad.items() if v} == {}
+def test_the_listed_sibling_edges_pass(tree: Copy) -> None:
+    for src, dst in SIBLING_EDGES:
+        rel = f"{src}/__init__.py"
+        tree.plant(rel, f"import {dst}.geometry\n" if dst == "fleet" else f"import {dst}\n")
+    assert [v for v in tree.violations() if v.rule == "layers"] == []
 
 
-@pytest.mark.parametrize("module", MATHS)
-def test_maths_modules_import_no_transport_scenario_or_cli_errors(module: str) -> None:
-    imported = _imports(module)
-    bad = sorted(i for i in imported
-                 if any(i == f or i.startswith(f + ".") for f in MATHS_FORBIDDEN)
-                 or i == "fleet.scenario" or i.startswith("fleet.scenario."))
-    assert bad == []
+def test_the_planner_may_use_numpy_shapely_ompl_and_fleet_geometry_only(tree: Copy) -> None:
+    shutil.rmtree(tree.root / "planner", ignore_errors=True)
+    tree.plant("planner/__init__.py", "from planner.roadmap import plan\n")
+    tree.plant("planner/roadmap.py", "import math\n\nimport numpy as np\nimport shapely\n"
+          "from ompl import base\n\nfrom fleet.geometry import wrap_angles\n\n\n"
+          "def plan() -> None:\n    return None\n")
+    assert tree.violations() == []
+    tree.plant("planner/roadmap.py", "from fleet.scenario import Scenario\nimport scipy\n"
+          "import agents.control\n")
+    found = tree.violations()
+    assert_fails(found, "planner/roadmap.py", "maths", "fleet.scenario")
+    assert_fails(found, "planner/roadmap.py", "maths", "scipy")
+    assert_fails(found, "planner/roadmap.py", "layers", "agents.control", "higher layer")
+    # reported where the import is, not again in every maths module that imports it
+    assert {v.path for v in found} == {"planner/roadmap.py"}
 
 
-def _functions() -> list[tuple[str, ast.FunctionDef | ast.AsyncFunctionDef]]:
-    out = []
-    for name, tree in TREES.items():
-        def walk(node: ast.AST, prefix: str) -> None:
-            for child in ast.iter_child_nodes(node):
-                if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                    out.append((f"{prefix}.{child.name}", child))
-                    walk(child, f"{prefix}.{child.name}")
-                elif isinstance(child, ast.ClassDef):
-                    walk(child, f"{prefix}.{child.name}")
-        walk(tree, name)
-    return out
+def test_a_stale_exception_fails(tree: Copy, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(archcheck.PARAMETER_EXCEPTIONS, "agents.cbf.gone", "test")
+    assert_fails(tree.violations(), "tests/unit/archcheck.py", "exceptions", "agents.cbf.gone")
 
 
-def test_no_function_over_80_lines() -> None:
-    long = {q: f.end_lineno - f.lineno + 1 for q, f in _functions()
-            if f.end_lineno is not None and f.end_lineno - f.lineno + 1 > MAX_FUNCTION_LINES
-            and q not in FUNCTION_EXCEPTIONS}
-    assert long == {}
-
-
-def test_no_file_over_600_lines() -> None:
-    big = {name: n for name, path in MODULES.items()
-           if (n := len(path.read_text().splitlines())) > MAX_FILE_LINES}
-    assert big == {}
-
-
-def test_no_parameter_list_over_8() -> None:
-    wide = {}
-    for q, f in _functions():
-        a = f.args
-        names = [x.arg for x in (*a.posonlyargs, *a.args, *a.kwonlyargs)
-                 if x.arg not in ("self", "cls")]
-        if len(names) > MAX_PARAMETERS and q not in PARAMETER_EXCEPTIONS:
-            wide[q] = len(names)
-    assert wide == {}
-
-
-def test_exceptions_name_existing_functions() -> None:
-    known = {q for q, _ in _functions()}
-    assert set(FUNCTION_EXCEPTIONS) <= known
-    assert set(PARAMETER_EXCEPTIONS) <= known
+def test_an_exception_lets_its_function_pass(tree: Copy, monkeypatch: pytest.MonkeyPatch
+                                             ) -> None:
+    tree.plant("agents/control.py", "def _wide(a, b, c, d, e, f, g, h, i):\n    return a\n")
+    monkeypatch.setitem(archcheck.PARAMETER_EXCEPTIONS, "agents.control._wide", "test")
+    assert tree.violations() == []
