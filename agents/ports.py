@@ -230,8 +230,8 @@ class RobotPorts:
             self.sub_slot(self.rt.keys.ellipse(og.id), ell_slot(og.id), Category.ELLIPSE,
                           f"leader:{og.id}", ellipse_check(self.bounds, self.clock, og.id))
 
-    def sub_slot(self, key: str, slot: Slot[Any], cat: Category, peer: str,
-                 check: WireCheck[Any]) -> None:
+    def sub_slot(self, key: str, slot: Slot[M], cat: Category, peer: str,
+                 check: WireCheck[M]) -> None:
         """Subscribe `key` (messages of slot.model, checked by `check`) into mailbox
         `slot`; a message dropped by a fault settles its (tick, round) so that a lockstep
         wait does not block on it (a rejected one settles nothing: it never arrived)."""
