@@ -8,8 +8,12 @@ run's messages replayed through `Recorder.handle`, BENCHMARKS.md "Recording over
 progress and books the same statistics and message index, so the file is identical
 record for record (tests/unit/test_mcap_io.py reads both back through mcap's reader).
 
-It reaches into the Writer's private state (name-mangled attributes of mcap 1.x); where
-that state is not as expected (another mcap version), it keeps mcap's own add_message.
+It reaches into the Writer's private state (name-mangled attributes of mcap 1.x, listed by
+`missing_private`); where that state is not as expected, it keeps mcap's own add_message.
+pyproject.toml bounds mcap to the minor versions this was checked on (`<1.7`), and
+tests/unit/test_mcap_fast.py fails when the state moves or the bytes differ. mcap's public
+Writer is kept out because it costs notably more: 9.2 against 5.5 CPU us a message, paired
+ratio 1.69x (BENCHMARKS.md "MCAP writer (public vs FastWriter)", bench/bench_mcap_writer.py).
 """
 
 from __future__ import annotations
@@ -26,20 +30,35 @@ _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIXED = 2 + 4 + 8 + 8  # the record's bytes before its data
 
 
+def missing_private(writer: Writer) -> list[str]:
+    """The private state of mcap's Writer that `FastWriter.add_message` uses and `writer`
+    lacks (empty with the mcap versions pyproject.toml allows; tests/unit/test_mcap_fast.py
+    fails, naming them, when a release moves them)."""
+    missing = [n for n in ("_Writer__statistics", "_Writer__chunk_size",
+                           "_Writer__finalize_chunk", "_Writer__chunk_builder")
+               if not hasattr(writer, n)]
+    st = getattr(writer, "_Writer__statistics", None)
+    missing += [f"statistics.{n}" for n in ("message_count", "message_start_time",
+                                            "message_end_time", "channel_message_counts")
+                if st is not None and not hasattr(st, n)]
+    cb = getattr(writer, "_Writer__chunk_builder", None)
+    missing += [f"chunk_builder.{n}" for n in ("record_writer", "message_indices",
+                                               "num_messages", "message_start_time",
+                                               "message_end_time")
+                if cb is not None and not hasattr(cb, n)]
+    if cb is not None and not hasattr(getattr(cb, "record_writer", None), "_buffer"):
+        missing.append("chunk_builder.record_writer._buffer")
+    return missing
+
+
 class FastWriter(Writer):
     """An mcap Writer (chunked) whose `add_message` skips the record objects."""
 
     def __init__(self, output: IO[Any], **kwargs: Any) -> None:
         super().__init__(output, **kwargs)
-        cb = getattr(self, "_Writer__chunk_builder", None)
-        self.fast = (
-            cb is not None
-            and hasattr(self, "_Writer__statistics")
-            and hasattr(self, "_Writer__chunk_size")
-            and callable(getattr(self, "_Writer__finalize_chunk", None))
-            and hasattr(cb, "record_writer") and hasattr(cb.record_writer, "_buffer")
-            and hasattr(cb, "message_indices") and hasattr(cb, "num_messages")
-        )
+        # an unchunked Writer has no chunk builder (None): mcap's own add_message then
+        self.fast = (getattr(self, "_Writer__chunk_builder", None) is not None
+                     and not missing_private(self))
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
                     sequence: int = 0) -> None:

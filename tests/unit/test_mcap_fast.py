@@ -1,4 +1,6 @@
-"""recorder.mcap_fast.FastWriter writes the very bytes mcap's own Writer writes."""
+"""recorder.mcap_fast.FastWriter writes the very bytes mcap's own Writer writes, through
+mcap's private state; these tests fail when an mcap release moves that state (pyproject.toml
+bounds mcap to the minor versions they passed on)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ import random
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from recorder.mcap_fast import FastWriter
+from recorder.mcap_fast import FastWriter, missing_private
 
 
 def _write(cls: type[Writer], messages: list[tuple[int, int, bytes, int, int]]) -> bytes:
@@ -23,6 +25,43 @@ def _write(cls: type[Writer], messages: list[tuple[int, int, bytes, int, int]]) 
                       sequence=seq)
     w.finish()
     return out.getvalue()
+
+
+def test_the_private_state_fast_writer_uses_is_there() -> None:
+    import mcap
+
+    version = getattr(mcap, "__version__", "?")
+    w = FastWriter(io.BytesIO(), chunk_size=4096)
+    assert missing_private(w) == [], f"mcap {version} moved what FastWriter uses"
+    assert w.fast
+    # an unchunked writer has no chunk to write into: mcap's own add_message
+    assert not FastWriter(io.BytesIO(), use_chunking=False).fast
+
+
+def test_missing_private_names_what_is_gone() -> None:
+    w = FastWriter(io.BytesIO(), chunk_size=4096)
+    del w._Writer__chunk_size  # type: ignore[attr-defined]
+    w._Writer__statistics = object()  # type: ignore[attr-defined]
+    gone = missing_private(w)
+    assert "_Writer__chunk_size" in gone and "statistics.message_count" in gone
+
+
+def test_unchunked_fast_writer_falls_back_to_mcaps_bytes() -> None:
+    msgs = [(1, 1_000 + i, bytes([i % 256]) * i, i, i) for i in range(50)]
+
+    def unchunked(cls: type[Writer]) -> bytes:
+        out = io.BytesIO()
+        w = cls(out, use_chunking=False)
+        w.start(profile="", library="test")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        w.register_channel(topic="a", message_encoding="json", schema_id=sid)
+        for ch, log_ns, data, pub_ns, seq in msgs:
+            w.add_message(channel_id=ch, log_time=log_ns, data=data, publish_time=pub_ns,
+                          sequence=seq)
+        w.finish()
+        return out.getvalue()
+
+    assert unchunked(FastWriter) == unchunked(Writer)
 
 
 def test_fast_writer_output_is_byte_for_byte_mcaps() -> None:
