@@ -32,11 +32,6 @@ class InspectConfig:
     file: str
 
 
-def format_summary(file: str) -> str:
-    """The summary text of a recording; raises RecordingError if it cannot be read."""
-    return summarise(file)[0]
-
-
 def summarise(file: str) -> tuple[str, RecordingStatus]:
     """The summary text of a recording and its completeness; raises RecordingError if it
     cannot be read."""

@@ -137,14 +137,6 @@ def add_process_arguments(p: argparse.ArgumentParser, *, with_ident: bool = Fals
         p.add_argument("--id", required=True, dest="ident")
 
 
-def build_parser(prog: str, *, with_ident: bool = False) -> argparse.ArgumentParser:
-    """A plain ArgumentParser with the process options (argparse's own error handling);
-    `run_cli` uses a `CliParser` instead."""
-    p = argparse.ArgumentParser(prog=prog)
-    add_process_arguments(p, with_ident=with_ident)
-    return p
-
-
 def config_from_args(args: argparse.Namespace) -> ProcessConfig:
     """The ProcessConfig of parsed process options; ConfigError for a value out of range."""
     if not (args.rate_factor > 0 and math.isfinite(args.rate_factor)):
