@@ -12,12 +12,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("fleet", "agents", "leader", "camera_sim", "plant_sim", "recorder", "analysis",
-            "orchestration", "ros2_bridge", "ros2_sim")
+            "orchestration", "ros2_bridge", "ros2_sim", "planner")
 # Pure mathematics: numpy in, results out. No transport, no pydantic scenario, no CLI error
 # tree (a maths error is mapped to an exit code only at the command line).
 MATHS = ("fleet.geometry", "agents.cbf", "agents.control", "agents.consensus",
          "agents.trust", "leader.ellipse", "plant_sim.dynamics",
-         "camera_sim.noise")
+         "camera_sim.noise", "planner", "planner.world", "planner.collide", "planner.se2",
+         "planner.track")
 MATHS_FORBIDDEN = ("zenoh", "pydantic", "fleet.errors", "fleet.runtime", "fleet.net",
                    "fleet.wire")
 MAX_FUNCTION_LINES = 80
@@ -134,6 +135,16 @@ def test_fleet_imports_no_other_package_of_the_project() -> None:
                         not in ("fleet",))
            for name in MODULES if name.split(".")[0] == "fleet"}
     assert {k: v for k, v in bad.items() if v} == {}
+
+
+def test_planner_sits_beside_fleet_geometry() -> None:
+    """planner/ (pure maths, issue 20) may use numpy, shapely, ompl and fleet.geometry;
+    no other package of the project, no process, transport or scenario model."""
+    bad = {name: sorted(i for i in _imports(name) if _unit(i) not in (None, "planner")
+                        and not (i == "fleet.geometry" or i.startswith("fleet.geometry.")))
+           for name in MODULES if name.split(".")[0] == "planner"}
+    assert {k: v for k, v in bad.items() if v} == {}
+    assert "planner.se2" in MODULES
 
 
 def test_analysis_never_imports_orchestration() -> None:
