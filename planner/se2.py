@@ -156,7 +156,10 @@ def _state(space: Any, q: FloatArray) -> Any:
     s = space.allocState()
     s.setX(float(q[0]))
     s.setY(float(q[1]))
-    s.setYaw(math.remainder(float(q[2]), 2.0 * math.pi))
+    yaw = math.remainder(float(q[2]), 2.0 * math.pi)
+    # OMPL's SO(2) is [-pi, pi): a goal at exactly +pi is never reached by the tree (seen:
+    # rotate_180 failed in 196 iterations, 179 degrees was found in 99)
+    s.setYaw(-math.pi if yaw >= math.pi else yaw)
     return s
 
 

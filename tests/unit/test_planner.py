@@ -138,6 +138,15 @@ def test_u_pocket_is_left_by_its_open_end_and_rounded() -> None:
     assert plan.length_m > 2 * (0.1 - maps.U_OPEN_X)
 
 
+def test_goal_turned_by_exactly_pi_is_reached() -> None:
+    # OMPL's SO(2) is [-pi, pi): a goal yaw of +pi was never connected (a regression)
+    w, fp, s, g = maps.u_pocket()
+    plan = plan_formation(w, fp, s, (g[0], g[1], math.pi), seed=1, max_time_s=60.0)
+    assert plan.status == "exact"
+    assert math.remainder(plan.path[-1, 2] - math.pi, 2 * math.pi) == pytest.approx(0.0)
+    assert np.all(_dense_valid(w, fp, plan.path))
+
+
 def test_corridor_path_stays_inside_the_corridor() -> None:
     w, fp, s, g = maps.corridor()
     plan = plan_formation(w, fp, s, g, seed=2, max_time_s=60.0)
