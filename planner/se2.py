@@ -58,6 +58,10 @@ class Plan:
         max_iterations), "failed" (start or goal invalid, or max_iterations spent: the same
         answer on every machine) or "approximate" (max_time_s ran out first: timed_out,
         the result may differ between runs, treat it as a failure to be retried).
+    escaped: the start itself was closer than clearance_m to an obstacle (a replan from
+        where the safety filter stopped a group): path[1] is the nearest valid state of a
+        fixed set around it (PlannerSettings.escape_m), and the step path[0] -> path[1] is
+        the one motion not checked (it leaves the clearance band, the CBF-QP keeps it safe).
     solve_time_s: wall time of the whole call [s] (informative only; never decides).
     length_m: length of the centroid's path in the plane [m].
     rotation_rad: total rotation along the path, sum of |d theta| [rad].
@@ -73,6 +77,7 @@ class Plan:
     rotation_rad: float
     iterations: int
     timed_out: bool
+    escaped: bool = False
 
 
 def path_length(path: ArrayLike) -> tuple[float, float]:
@@ -180,6 +185,8 @@ class PlannerSettings:
         clearance_m, never accept one that breaks it.
     simplify: shorten an exact path with OMPL's seeded PathSimplifier (reduceVertices,
         partialShortcutPath, reduceVertices).
+    escape_m: >= 0 [m], how far from an invalid start the planner looks for a valid state to
+        start from (Plan.escaped); 0: an invalid start fails.
     """
 
     max_iterations: int = 5000
@@ -187,6 +194,7 @@ class PlannerSettings:
     resolution_m: float = 0.01
     grid_m: float = 0.01
     simplify: bool = True
+    escape_m: float = 0.3
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_iterations, int) and self.max_iterations >= 1):
@@ -195,6 +203,8 @@ class PlannerSettings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0.0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        if not (isinstance(self.escape_m, (int, float)) and 0.0 <= self.escape_m < math.inf):
+            raise ValueError(f"escape_m must be a finite number >= 0, got {self.escape_m!r}")
 
 
 def _solve(check: _Checker, ends: tuple[FloatArray, FloatArray], seed: int,
@@ -262,8 +272,8 @@ def plan_formation(world: StaticMap, footprint: Footprint, start: ArrayLike, goa
     settings: PlannerSettings (defaults when None).
     grid: a DistanceGrid of `world` with spacing settings.grid_m and cap_m >= clearance +
         2 grid_m, to reuse across plans on the same map; built (about 0.1 s) when None.
-    Raises ValueError for malformed arguments; an unreachable goal or an invalid start or
-    goal is status "failed" (or "approximate"), never an exception.
+    Raises ValueError for malformed arguments; an unreachable or invalid goal, or a start
+    with no valid state within escape_m, is status "failed", never an exception.
     """
     t0 = time.perf_counter()
     cfg = PlannerSettings() if settings is None else settings
@@ -275,32 +285,61 @@ def plan_formation(world: StaticMap, footprint: Footprint, start: ArrayLike, goa
     if grid is None:
         grid = DistanceGrid.build(world, h=cfg.grid_m,
                                   cap_m=footprint.clearance_m + 2.0 * cfg.grid_m)
-    step = _resolution(world, footprint, cfg.resolution_m)
-    check = _Checker(world, footprint, step, grid)
+    check = _Checker(world, footprint, _resolution(world, footprint, cfg.resolution_m), grid)
     q = q.copy()
     q[2] = p[2] + math.remainder(q[2] - p[2], 2.0 * math.pi)
-    ends_ok = states_valid(world, footprint, np.stack((p, q)), grid)
-    if not ends_ok.all():
-        return _plan(p[None, :], "failed", t0, 0, False)
-    if check.motion(p, q):
-        return _plan(np.stack((p, q)), "trivial", t0, 0, False)
+    if not states_valid(world, footprint, q[None, :], grid)[0]:
+        return _plan(p[None, :], "failed", t0, (0, False, False))
+    first = p
+    if not states_valid(world, footprint, p[None, :], grid)[0]:
+        found = _escape(check, p, cfg.escape_m)
+        if found is None:
+            return _plan(p[None, :], "failed", t0, (0, False, False))
+        first = found
+    escaped = first is not p
+    if check.motion(first, q):
+        path = np.stack((p, first, q)) if escaped else np.stack((p, q))
+        return _plan(path, "trivial", t0, (0, False, escaped))
     with _OMPL_LOCK:
         level = ou.getLogLevel()
         ou.setLogLevel(ou.LOG_NONE)  # reseeding logs an error after the first plan
         try:
-            states, status, iters, timed = _solve(check, (p, q), seed, cfg, float(max_time_s))
+            states, status, iters, timed = _solve(check, (first, q), seed, cfg,
+                                                  float(max_time_s))
         finally:
             ou.setLogLevel(level)
     if states is None:
-        return _plan(p[None, :], status, t0, iters, timed)
-    path = _unwrap(states, float(p[2]))
-    path[0] = p
+        return _plan(p[None, :], status, t0, (iters, timed, escaped))
+    path = _unwrap(states, float(first[2]))
+    path[0] = first
     if status == "exact":
         path[-1, :2] = q[:2]  # OMPL's last state is the goal; its theta was unwrapped above
-    return _plan(path, status, t0, iters, timed)
+    if escaped:
+        path = np.concatenate((p[None, :], path))
+    return _plan(path, status, t0, (iters, timed, escaped))
 
 
-def _plan(path: FloatArray, status: str, t0: float, iters: int, timed: bool) -> Plan:
+def _escape(check: _Checker, p: FloatArray, escape_m: float) -> FloatArray | None:
+    """The valid state nearest to an invalid start p (3,) in the metric |dp| + r |dtheta|,
+    among a fixed set: rings every 0.02 m up to escape_m [m], 16 directions, rotations 0,
+    +-0.1, +-0.2 rad (first one on ties). None when none is valid or escape_m is 0."""
+    n = int(escape_m / 0.02 + 1e-9)
+    if n < 1:
+        return None
+    r = 0.02 * np.arange(1, n + 1)
+    ang = np.linspace(0.0, 2.0 * math.pi, 16, endpoint=False)
+    dth = np.array([0.0, 0.1, -0.1, 0.2, -0.2])
+    rr, aa, tt = (g.ravel() for g in np.meshgrid(r, ang, dth, indexing="ij"))
+    cand = np.column_stack((p[0] + rr * np.cos(aa), p[1] + rr * np.sin(aa), p[2] + tt))
+    ok = states_valid(check.world, check.footprint, cand, check.grid)
+    if not ok.any():
+        return None
+    cost = np.where(ok, rr + check.footprint.radius_m() * np.abs(tt), np.inf)
+    return np.asarray(cand[int(np.argmin(cost))])
+
+
+def _plan(path: FloatArray, status: str, t0: float, how: tuple[int, bool, bool]) -> Plan:
+    """The Plan; how = (iterations, timed_out, escaped)."""
     length, rot = path_length(path)
     path.setflags(write=False)
-    return Plan(path, status, time.perf_counter() - t0, length, rot, iters, timed)
+    return Plan(path, status, time.perf_counter() - t0, length, rot, *how)

@@ -173,6 +173,22 @@ def test_unreachable_goal_fails_without_an_exception() -> None:
     assert plan.path.shape == (1, 3)
 
 
+def test_start_inside_the_clearance_escapes_to_the_nearest_valid_state() -> None:
+    # a replan from where the safety filter stopped the group: 5 cm closer to the closed
+    # end's posts than the clearance allows
+    w, fp, _, g = maps.u_pocket()
+    start = np.array([0.6 - 0.08 - 0.15 - 0.12 + 0.05, 0.0, 0.0])
+    assert not states_valid(w, fp, start[None, :])[0]
+    plan = plan_formation(w, fp, start, g, seed=1, max_time_s=60.0)
+    assert plan.status == "exact" and plan.escaped
+    assert np.array_equal(plan.path[0], start)
+    assert states_valid(w, fp, plan.path[1:2])[0]
+    assert 0.0 < np.hypot(*(plan.path[1, :2] - start[:2])) <= 0.3
+    assert np.all(_dense_valid(w, fp, plan.path[1:]))
+    none = plan_formation(w, fp, start, g, seed=1, settings=PlannerSettings(escape_m=0.0))
+    assert none.status == "failed" and not none.escaped
+
+
 def test_goal_inside_an_obstacle_fails_at_once() -> None:
     w, fp, s, _ = maps.u_pocket()
     plan = plan_formation(w, fp, s, (0.6, 0.0, 0.0), seed=1)
