@@ -11,11 +11,12 @@ from planner.track import Carrot, carrot
 from planner.world import (
     Footprint,
     StaticMap,
+    formation_pose,
     formation_problem,
     reference_point,
     reference_points,
 )
 
 __all__ = ["Carrot", "DistanceGrid", "Footprint", "Plan", "PlannerSettings", "StaticMap",
-           "carrot", "densify", "formation_problem", "path_length", "path_valid",
+           "carrot", "densify", "formation_pose", "formation_problem", "path_length", "path_valid",
            "plan_formation", "reference_point", "reference_points", "states_valid"]

@@ -19,8 +19,8 @@ from fleet.geometry import lookahead_points
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["Footprint", "StaticMap", "formation_problem", "reference_point",
-           "reference_points"]
+__all__ = ["Footprint", "StaticMap", "formation_pose", "formation_problem",
+           "reference_point", "reference_points"]
 
 
 def _frozen(a: ArrayLike, cols: int, name: str) -> FloatArray:
@@ -143,6 +143,19 @@ def _fit_rotation(src: FloatArray, dst: FloatArray) -> float:
     num = float(np.sum(src[:, 0] * dst[:, 1] - src[:, 1] * dst[:, 0]))
     den = float(np.sum(src[:, 0] * dst[:, 0] + src[:, 1] * dst[:, 1]))
     return math.atan2(num, den) if (num or den) else 0.0
+
+
+def formation_pose(footprint: Footprint, points: ArrayLike) -> FloatArray:
+    """The pose (3,) [x m, y m, theta rad] of a formation whose points (N, 2) [m] world
+    frame (rows as footprint.offsets) are given: their centroid and the least-squares
+    rotation of the offsets onto them (theta in (-pi, pi]; unwrap it against the path's,
+    e.g. planner.track.carrot does). For a single point theta is 0."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if p.shape != footprint.offsets.shape or not np.all(np.isfinite(p)):
+        raise ValueError(f"points must be finite with shape {footprint.offsets.shape}, "
+                         f"got {p.shape}")
+    c = p.mean(axis=0)
+    return np.array([c[0], c[1], _fit_rotation(footprint.offsets, p - c)])
 
 
 def formation_problem(sc: Any, group_index: int, clearance_m: float | None = None

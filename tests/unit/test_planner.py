@@ -20,6 +20,7 @@ from planner import (
     StaticMap,
     carrot,
     densify,
+    formation_pose,
     plan_formation,
     reference_point,
     reference_points,
@@ -80,6 +81,11 @@ def test_reference_point_is_centroid_plus_rotated_offset() -> None:
     assert np.allclose(reference_points(fp, (1.0, 2.0, math.pi / 2))[0], (1.0, 1.2))
     with pytest.raises(ValueError, match="index must be in"):
         reference_point(fp, (0.0, 0.0, 0.0), 5)
+    # the pose back from the points: centroid and rotation (least squares)
+    pose = np.array([0.3, -1.0, 2.5])
+    assert formation_pose(fp, reference_points(fp, pose)) == pytest.approx(pose)
+    with pytest.raises(ValueError, match="points must be finite with shape"):
+        formation_pose(fp, np.zeros((4, 2)))
 
 
 def test_bad_inputs_name_the_argument() -> None:
