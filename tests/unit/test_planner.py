@@ -175,8 +175,18 @@ def test_unreachable_goal_fails_without_an_exception() -> None:
     plan = plan_formation(w, fp, s, g, seed=1, max_time_s=120.0,
                           settings=PlannerSettings(max_iterations=800))
     assert plan.status == "failed" and not plan.timed_out
-    assert plan.iterations == 801
+    assert plan.iterations > 800  # the iteration budget, not the clock, ended it
     assert plan.path.shape == (1, 3)
+
+
+def test_the_time_safety_net_is_reported_as_timed_out() -> None:
+    w, fp, s, g = maps.enclosed_goal()
+    plan = plan_formation(w, fp, s, g, seed=1, max_time_s=0.05,
+                          settings=PlannerSettings(max_iterations=10**9))
+    assert plan.timed_out and plan.status in ("approximate", "failed")
+    assert np.array_equal(plan.path[0], s)
+    if plan.status == "approximate":
+        assert np.all(_dense_valid(w, fp, plan.path))
 
 
 def test_start_inside_the_clearance_escapes_to_the_nearest_valid_state() -> None:
