@@ -20,7 +20,8 @@ from planner.world import Footprint, StaticMap
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-__all__ = ["DistanceGrid", "ellipse_distance", "footprint_points", "interpolate_motion",
+__all__ = ["DistanceGrid", "all_valid", "ellipse_distance", "footprint_points",
+           "interpolate_motion",
            "obstacle_distance", "states_valid"]
 
 # Fixed iteration count: the result must not depend on a convergence test (determinism).
@@ -112,17 +113,45 @@ class DistanceGrid:
 
     @classmethod
     def build(cls, world: StaticMap, h: float = 0.01, cap_m: float = 0.5) -> DistanceGrid:
-        """The grid of `world` with spacing h [m]; ellipse distances are iterated only where
-        the cheap bound is below cap_m [m] (set it above every clearance to be tested)."""
+        """The grid of `world` with spacing h [m] (set cap_m [m] above every clearance to be
+        tested). Each obstacle is evaluated only in the square of nodes within cap_m of
+        it (elsewhere its distance exceeds cap_m, the value every node starts from), an
+        ellipse only where its bounding box is nearer than cap_m. Equal to
+        min(obstacle_distance, cap_m) at every node (tests/unit/test_planner.py)."""
         x0, x1, y0, y1 = world.field
-        nx, ny = math.ceil((x1 - x0) / h) + 1, math.ceil((y1 - y0) / h) + 1
-        gx, gy = np.meshgrid(x0 + h * np.arange(nx), y0 + h * np.arange(ny), indexing="ij")
-        nodes = np.stack((gx, gy), axis=-1)
-        vals = _lower_bound(world, nodes)
-        near = vals < cap_m
-        if world.ellipses.size and np.any(near):
-            vals[near] = obstacle_distance(world, nodes[near])
+        xs = x0 + h * np.arange(math.ceil((x1 - x0) / h) + 1)
+        ys = y0 + h * np.arange(math.ceil((y1 - y0) / h) + 1)
+        vals = np.full((len(xs), len(ys)), float(cap_m))
+        for cx, cy, r in world.circles.tolist():
+            win = _window(xs, ys, (cx, cy), (r + cap_m, r + cap_m))
+            if win is not None:
+                d = np.hypot(xs[win[0], None] - cx, ys[None, win[1]] - cy) - r
+                vals[win] = np.minimum(vals[win], d)
+        for e in world.ellipses:
+            cx, cy, a, b, th = e.tolist()
+            # half-widths of the ellipse's axis-aligned bounding box, grown by cap_m
+            reach = (math.hypot(a * math.cos(th), b * math.sin(th)) + cap_m,
+                     math.hypot(a * math.sin(th), b * math.cos(th)) + cap_m)
+            win = _window(xs, ys, (cx, cy), reach)
+            if win is None:
+                continue
+            gx, gy = np.meshgrid(xs[win[0]], ys[win[1]], indexing="ij")
+            nodes = np.stack((gx, gy), axis=-1)
+            one = StaticMap(np.zeros((0, 3)), e[None, :], world.field)
+            near = _lower_bound(one, nodes) < cap_m
+            sub = vals[win]
+            sub[near] = np.minimum(sub[near], ellipse_distance(nodes[near], e))
+            vals[win] = sub
         return cls(np.array([x0, y0]), float(h), float(cap_m), vals)
+
+    def all_clear(self, px: FloatArray, py: FloatArray, clearance_m: float) -> bool:
+        """True when every point (px, py) [m] (same shapes, inside the field) surely keeps
+        clearance_m [m] from every obstacle: `clear` without the clamping."""
+        inv = 1.0 / self.h
+        i = np.rint((px - self.origin[0]) * inv).astype(np.intp)
+        j = np.rint((py - self.origin[1]) * inv).astype(np.intp)
+        thr = clearance_m + self.h * math.sqrt(0.5) + _SLACK_M
+        return bool(self.values[i, j].min() >= thr)
 
     def clear(self, points: FloatArray, clearance_m: float) -> BoolArray:
         """(...) True where a point of points (..., 2) [m] surely keeps clearance_m [m]
@@ -135,6 +164,38 @@ class DistanceGrid:
         i = np.clip(idx[..., 0], 0, self.values.shape[0] - 1)
         j = np.clip(idx[..., 1], 0, self.values.shape[1] - 1)
         return np.asarray(self.values[i, j] >= clearance_m + self.h * math.sqrt(0.5) + _SLACK_M)
+
+
+def all_valid(world: StaticMap, footprint: Footprint, states: ArrayLike, grid: DistanceGrid
+              ) -> bool:
+    """bool(np.all(states_valid(world, footprint, states, grid))) for states (K, 3), the
+    same arithmetic with fewer array passes and an early exit at the field edge: what the
+    planner runs for every motion it checks."""
+    q = np.asarray(states, dtype=np.float64).reshape(-1, 3)
+    c, s = np.cos(q[:, 2])[:, None], np.sin(q[:, 2])[:, None]
+    ox, oy = footprint.offsets[:, 0][None, :], footprint.offsets[:, 1][None, :]
+    px = q[:, 0:1] + c * ox - s * oy
+    py = q[:, 1:2] + s * ox + c * oy
+    clear = footprint.clearance_m + _SLACK_M
+    x0, x1, y0, y1 = world.field
+    if (px.min() < x0 + clear or px.max() > x1 - clear or py.min() < y0 + clear
+            or py.max() > y1 - clear):
+        return False
+    if not (world.circles.size or world.ellipses.size):
+        return True
+    return grid.all_clear(px, py, footprint.clearance_m)
+
+
+def _window(xs: FloatArray, ys: FloatArray, centre: tuple[float, float],
+            reach: tuple[float, float]) -> tuple[slice, slice] | None:
+    """The index slices of the nodes xs (nx,), ys (ny,) [m] within reach = (rx, ry) [m] of
+    centre in x and in y; None when there are none."""
+    i0, i1 = np.searchsorted(xs, (centre[0] - reach[0], centre[0] + reach[0]), side="left")
+    j0, j1 = np.searchsorted(ys, (centre[1] - reach[1], centre[1] + reach[1]), side="left")
+    i1, j1 = i1 + 1, j1 + 1  # searchsorted gives the first node past the edge
+    if i0 >= len(xs) or j0 >= len(ys) or i1 <= 0 or j1 <= 0:
+        return None
+    return slice(int(i0), int(min(i1, len(xs)))), slice(int(j0), int(min(j1, len(ys))))
 
 
 def states_valid(world: StaticMap, footprint: Footprint, states: ArrayLike,
@@ -164,6 +225,6 @@ def interpolate_motion(a: ArrayLike, b: ArrayLike, step_m: float, radius_m: floa
     dth = math.remainder(float(q[2] - p[2]), 2.0 * math.pi)
     sweep = math.hypot(float(q[0] - p[0]), float(q[1] - p[1])) + radius_m * abs(dth)
     n = max(1, math.ceil(sweep / step_m))
-    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    t = (np.arange(n + 1, dtype=np.float64) / n)[:, None]
     d = np.array([q[0] - p[0], q[1] - p[1], dth])
     return p[None, :] + t * d[None, :]

@@ -31,7 +31,7 @@ from ompl import geometric as og
 from ompl import util as ou
 
 from fleet.geometry import as_vector
-from planner.collide import DistanceGrid, interpolate_motion, states_valid
+from planner.collide import DistanceGrid, all_valid, interpolate_motion, states_valid
 from planner.world import Footprint, StaticMap
 
 FloatArray = NDArray[np.float64]
@@ -113,15 +113,16 @@ class _Checker:
     world: StaticMap
     footprint: Footprint
     step_m: float
-    grid: DistanceGrid | None = None
+    grid: DistanceGrid
+    radius_m: float  # the footprint's radius [m]
 
     def state(self, s: Any) -> bool:
         q = np.array([[s.getX(), s.getY(), s.getYaw()]])
-        return bool(states_valid(self.world, self.footprint, q, self.grid)[0])
+        return all_valid(self.world, self.footprint, q, self.grid)
 
     def motion(self, a: ArrayLike, b: ArrayLike) -> bool:
-        qs = interpolate_motion(a, b, self.step_m, self.footprint.radius_m())
-        return bool(np.all(states_valid(self.world, self.footprint, qs, self.grid)))
+        qs = interpolate_motion(a, b, self.step_m, self.radius_m)
+        return all_valid(self.world, self.footprint, qs, self.grid)
 
 
 class _MotionValidator(ob.MotionValidator):
@@ -285,7 +286,8 @@ def plan_formation(world: StaticMap, footprint: Footprint, start: ArrayLike, goa
     if grid is None:
         grid = DistanceGrid.build(world, h=cfg.grid_m,
                                   cap_m=footprint.clearance_m + 2.0 * cfg.grid_m)
-    check = _Checker(world, footprint, _resolution(world, footprint, cfg.resolution_m), grid)
+    check = _Checker(world, footprint, _resolution(world, footprint, cfg.resolution_m), grid,
+                     footprint.radius_m())
     q = q.copy()
     q[2] = p[2] + math.remainder(q[2] - p[2], 2.0 * math.pi)
     if not states_valid(world, footprint, q[None, :], grid)[0]:

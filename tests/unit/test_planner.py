@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,13 @@ from planner import (
     reference_points,
     states_valid,
 )
-from planner.collide import ellipse_distance, footprint_points, obstacle_distance
+from planner.collide import (
+    all_valid,
+    ellipse_distance,
+    footprint_points,
+    interpolate_motion,
+    obstacle_distance,
+)
 from planner.track import arc_lengths, pose_at
 from tests.unit import planner_maps as maps
 
@@ -72,6 +79,32 @@ def test_grid_check_is_conservative_and_close_to_exact() -> None:
     assert len(only) > 0
     worst = obstacle_distance(w, only).min(axis=1)
     assert np.all(worst < fp.clearance_m + 0.01 * math.sqrt(2) + 1e-9)
+
+
+@pytest.mark.parametrize("make", [maps.gap_wall, maps.u_pocket])
+def test_grid_values_are_the_exact_distance_capped(make: Callable[[], maps.Problem]) -> None:
+    w, _, _, _ = make()
+    grid = DistanceGrid.build(w, h=0.02, cap_m=0.25)
+    nx, ny = grid.values.shape
+    gx, gy = np.meshgrid(w.field[0] + 0.02 * np.arange(nx), w.field[2] + 0.02 * np.arange(ny),
+                         indexing="ij")
+    exact = np.minimum(obstacle_distance(w, np.stack((gx, gy), axis=-1)), 0.25)
+    assert np.max(np.abs(grid.values - exact)) < 1e-12
+
+
+def test_fast_motion_check_agrees_with_the_state_check() -> None:
+    w, fp, _, _ = maps.gap_wall()
+    grid = DistanceGrid.build(w, h=0.01, cap_m=fp.clearance_m + 0.02)
+    rng = np.random.default_rng(2)
+    seen = set()
+    for _ in range(300):
+        a = (rng.uniform(-2, 2), rng.uniform(-1.5, 1.5), rng.uniform(-4, 4))
+        b = np.array(a) + rng.uniform(-0.5, 0.5, 3)
+        qs = interpolate_motion(a, b, 0.01, fp.radius_m())
+        want = bool(np.all(states_valid(w, fp, qs, grid)))
+        assert all_valid(w, fp, qs, grid) == want
+        seen.add(want)
+    assert seen == {True, False}
 
 
 def test_reference_point_is_centroid_plus_rotated_offset() -> None:
