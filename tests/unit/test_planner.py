@@ -4,10 +4,12 @@ processes, the exact clearance against an oracle, and the carrot along a path.""
 from __future__ import annotations
 
 import math
+import multiprocessing
 import subprocess
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -267,6 +269,28 @@ def test_same_inputs_in_fresh_processes_give_bit_identical_paths() -> None:
     assert outs[0][0] == "exact"
     # two fresh processes, and one that planned something else first: the same bits
     assert outs[0] == outs[1] == outs[2]
+
+
+def _u_pocket_bytes() -> bytes:
+    w, fp, s, g = maps.u_pocket()
+    return plan_formation(w, fp, s, g, seed=3, max_time_s=60.0).path.tobytes()
+
+
+def _child_plan(out: Any) -> None:
+    out.put(_u_pocket_bytes())
+
+
+def test_a_forked_process_plans_the_same_bits_as_its_parent() -> None:
+    # robots are forked from a zygote that has imported the planner (and maybe planned)
+    mine = _u_pocket_bytes()
+    ctx = multiprocessing.get_context("fork")
+    out = ctx.Queue()
+    child = ctx.Process(target=_child_plan, args=(out,))
+    child.start()
+    theirs = out.get(timeout=240)
+    child.join(timeout=60)
+    assert child.exitcode == 0
+    assert theirs == mine
 
 
 # --- the carrot ----------------------------------------------------------------------------
