@@ -8,17 +8,17 @@ clearance (planner.collide); a motion is valid when every state of its linear in
 Determinism (every member of a group computes the same plan from the same data): the
 straight line is tried first without OMPL; otherwise OMPL's process-wide seed generator is
 reseeded with `seed` right before every object that owns a random generator (planner,
-sampler, nearest-neighbour structure, simplifier) is built, under a lock, so every call
-draws the same numbers whatever ran before; the planner stops on an iteration count, not on
-wall time (time is only a safety net, reported as `timed_out`); the simplifier runs bounded,
-random-but-seeded steps. Two fresh processes return bit-identical paths (tests/unit).
+sampler, nearest-neighbour structure, simplifier) is built (one plan at a time per process),
+so every call draws the same numbers whatever ran before; the planner stops on an iteration
+count, not on wall time (time is only a safety net, reported as `timed_out`); the simplifier
+runs bounded, random-but-seeded steps. Two fresh processes return bit-identical paths
+(tests/unit).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,9 +38,6 @@ FloatArray = NDArray[np.float64]
 
 __all__ = ["Plan", "PlannerSettings", "densify", "path_length", "path_valid", "plan_formation"]
 
-# OMPL's seed generator is one per process: the lock makes "reseed, build, solve, simplify"
-# one step, so two plans in two threads cannot interleave their draws.
-_OMPL_LOCK = threading.Lock()
 # The rotation weight of the SE(2) metric never drops below this [m] (a one-robot group).
 _MIN_RADIUS_M = 1e-3
 
@@ -211,7 +208,7 @@ class PlannerSettings:
 def _solve(check: _Checker, ends: tuple[FloatArray, FloatArray], seed: int,
            cfg: PlannerSettings, max_time_s: float) -> tuple[FloatArray | None, str, int, bool]:
     """RRTConnect from start to goal, then seeded simplification. Returns (states (K, 3)
-    with theta wrapped, or None; status; iterations; timed_out). Caller holds _OMPL_LOCK."""
+    with theta wrapped, or None; status; iterations; timed_out)."""
     ou.RNG.setSeed(seed)
     space = _space(check.world, check.footprint, check.step_m)
     si = ob.SpaceInformation(space)
@@ -302,14 +299,15 @@ def plan_formation(world: StaticMap, footprint: Footprint, start: ArrayLike, goa
     if check.motion(first, q):
         path = np.stack((p, first, q)) if escaped else np.stack((p, q))
         return _plan(path, "trivial", t0, (0, False, escaped))
-    with _OMPL_LOCK:
-        level = ou.getLogLevel()
-        ou.setLogLevel(ou.LOG_NONE)  # reseeding logs an error after the first plan
-        try:
-            states, status, iters, timed = _solve(check, (first, q), seed, cfg,
-                                                  float(max_time_s))
-        finally:
-            ou.setLogLevel(level)
+    # OMPL's seed generator is one per process: "reseed, build, solve, simplify" must not
+    # interleave with another plan's, so plan_formation is not for concurrent threads (no
+    # process of the fleet plans from two threads; a lock here would be module state).
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LOG_NONE)  # reseeding logs an error after the first plan
+    try:
+        states, status, iters, timed = _solve(check, (first, q), seed, cfg, float(max_time_s))
+    finally:
+        ou.setLogLevel(level)
     if states is None:
         return _plan(p[None, :], status, t0, (iters, timed, escaped))
     path = _unwrap(states, float(first[2]))

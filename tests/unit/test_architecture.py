@@ -238,8 +238,10 @@ def test_the_planner_may_use_numpy_shapely_ompl_and_fleet_geometry_only(tree: Co
     assert_fails(found, "planner/roadmap.py", "maths", "fleet.scenario")
     assert_fails(found, "planner/roadmap.py", "maths", "scipy")
     assert_fails(found, "planner/roadmap.py", "layers", "agents.control", "higher layer")
-    # reported where the import is, not again in every maths module that imports it
-    assert {v.path for v in found} == {"planner/roadmap.py"}
+    # reported where the import is, not again in every maths module that imports it (the
+    # robot's agents.params imports the planner: its cycle through the planted
+    # agents.control import is the layers rule's, reported where that import is too)
+    assert {v.path for v in found if v.rule == "maths"} == {"planner/roadmap.py"}
 
 
 def test_a_stale_exception_fails(tree: Copy, monkeypatch: pytest.MonkeyPatch) -> None:
