@@ -71,12 +71,15 @@ def static_blockers(params: RobotParams, c: FloatArray, theta: float) -> list[Bl
 
 def group_velocity(params: RobotParams, point: FloatArray, centroid: FloatArray,
                    theta: float, static: list[Blocker],
-                   ellipses: Sequence[EllipseSpec]) -> tuple[float, float]:
+                   ellipses: Sequence[EllipseSpec], goal: FloatArray | None = None
+                   ) -> tuple[float, float]:
     """The circulation w [m/s] (agents/circulation.py) added to the nominal input: the
     group's (from its centroid, about `static`, the `static_blockers`, and the other
     groups' ellipses as the filter sees them) plus, with `own_circulation`, the robot's own
     about the static obstacles from its point (a member hooked on an obstacle's end that
-    the centroid has already passed)."""
+    the centroid has already passed). goal: (2,) [m] where the group heads (None: its goal
+    centroid; a route's reference centroid, for which there is no own circulation: the
+    route already goes round the static obstacles)."""
     rule = params.circulation
     if rule is None:
         return 0.0, 0.0
@@ -91,25 +94,45 @@ def group_velocity(params: RobotParams, point: FloatArray, centroid: FloatArray,
             if math.hypot(cx - e[0][0], cy - e[0][1]) - max(e[1], e[2]) < far]
     others = _reached([ellipse_blocker(cx, cy, e[0][0], e[0][1], e[1], e[2], e[3], 0.0)
                        for e in near], params, theta)
-    wx, wy = circulation(rule, centroid, params.goal_centroid, static + others)
+    heading = params.goal_centroid if goal is None else _toward(centroid, goal,
+                                                                params.goal_centroid)
+    wx, wy = circulation(rule, centroid, heading, static + others)
     own = params.own_circulation
-    if own is not None and (params.obstacles or params.obstacle_ellipses):
+    if goal is None and own is not None and (params.obstacles or params.obstacle_ellipses):
         ox, oy = circulation(own, point, params.goal,
                              _raw(params, float(point[0]), float(point[1])))
         wx, wy = wx + ox, wy + oy
     return wx, wy
 
 
+def _toward(c: FloatArray, target: FloatArray, goal: FloatArray) -> FloatArray:
+    """A point (2,) [m] in the direction of target from c (2,) [m], as far from c as the
+    goal is: the circulation's "ahead" follows the route, its fade-out near the goal
+    (`circulation`) still reads the distance to the goal."""
+    dx, dy = float(target[0] - c[0]), float(target[1] - c[1])
+    d = math.hypot(dx, dy)
+    if d < 1e-9:
+        return goal
+    far = math.hypot(float(goal[0] - c[0]), float(goal[1] - c[1]))
+    return np.array([float(c[0]) + dx / d * far, float(c[1]) + dy / d * far])
+
+
 def group_nominal(params: RobotParams, u_nom: FloatArray, point: FloatArray,
-                  centroid: FloatArray | None, ellipses: Sequence[EllipseSpec]
-                  ) -> tuple[FloatArray, tuple[float, float]]:
+                  centroid: FloatArray | None, ellipses: Sequence[EllipseSpec],
+                  target: FloatArray | None = None) -> tuple[FloatArray, tuple[float, float]]:
     """(u_nom (2,) [m/s] with the group's share, w (2,) [m/s] the circulation added): the
     group's disc slides along the static obstacles it touches (every member projects along
     the same normals), then the circulation is added. point: (2,) [m] own point; centroid:
-    (2,) [m] the consensus estimate (None: nothing changes); ellipses: the other groups."""
+    (2,) [m] the consensus estimate (None: nothing changes); ellipses: the other groups;
+    target: (2,) [m] the reference centroid of the group's route (None: no route). A group
+    on a route circulates about the other groups only: its route goes round the static
+    obstacles, and their vortices would push it off it."""
     if params.circulation is None or centroid is None:
         return u_nom, (0.0, 0.0)
     theta = params.group_shape.orientation(point, centroid)
+    if target is not None:
+        w = group_velocity(params, point, centroid, theta, [], ellipses, target)
+        return np.array([float(u_nom[0]) + w[0], float(u_nom[1]) + w[1]]), w
     static = static_blockers(params, centroid, theta)  # once: the slide and the circulation
     ux, uy = project_out(params.circulation, (float(u_nom[0]), float(u_nom[1])), static)
     w = group_velocity(params, point, centroid, theta, static, ellipses)

@@ -4,7 +4,9 @@ the CBF family settings). Frozen: the control loop never changes it."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,12 +16,17 @@ from agents.cbf import CbfParams
 from agents.circulation import CirculationRule, GroupShape
 from agents.consensus import metropolis_weights
 from agents.control import DeadlockRule
+from agents.right_of_way import FreeTest, RouteGeometry, Yield, yields
+from agents.route import GroupPlan, Route, RouteSpec, given_plan, map_grid, plan_group
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
+from planner import DistanceGrid, Footprint, StaticMap, states_valid
 
 FloatArray = NDArray[np.float64]
 _log = logging.getLogger(__name__)
+# how much farther apart [m] than two bodies' reach two groups' points stay in a passage
+RIGHT_OF_WAY_GAP_M = 0.1
 
 Circle = tuple[tuple[float, float], float]  # centre [m], radius [m]
 EllipseSpec = tuple[tuple[float, float], float, float, float]  # centre, a, b [m], theta [rad]
@@ -73,6 +80,76 @@ def _own_circulation(sc: Scenario) -> CirculationRule | None:
                                    0.5 * ctl.circulation_range_m, sc.robot.radius_m)
 
 
+def _route_spec(sc: Scenario, group: Group, est: float) -> RouteSpec:
+    """What a group's route is planned from: the scenario's static map, its start shape
+    and goals [m]. A look-ahead point l from obstacles as written keeps its wheel centre
+    outside them (their size includes the robot's); est [m] more for the estimate error,
+    then the planner's own clearance, halved and then dropped when no path keeps it."""
+    ctl = sc.controller
+    ell = sc.robot.lookahead_m
+    base = ell + est
+    extra = ctl.planner_clearance_m
+    return RouteSpec(
+        world=StaticMap.from_scenario(sc),
+        shape=np.array([lookahead_point(r.start, ell) for r in group.robots]),
+        goals=np.array([r.goal for r in group.robots], dtype=float),
+        clearances=(base + extra, base + 0.5 * extra, base),
+        lookahead_m=ctl.planner_lookahead_m, seed=sc.seed)
+
+
+def route_spec(sc: Scenario, group: Group) -> RouteSpec:
+    """What `group`'s route is planned from, for planning it outside a robot (the run's
+    start: orchestration/routes.py)."""
+    return _route_spec(sc, group, sc.estimate_error_m())
+
+
+def _routes(sc: Scenario, group: Group, robot_id: str, neigh_ids: tuple[str, ...], est: float
+            ) -> tuple[Route | None, tuple[Yield, ...], dict[str, RouteGeometry]]:
+    """This robot's route, whom its group gives way to and the routes of those groups
+    (agents/route.py, agents/right_of_way.py). Every robot plans every group's route
+    from the scenario alone, so the whole fleet agrees on routes and right of way
+    without a message."""
+    if sc.controller.planner != "se2" or sc.controller.inter_group == "all_pairs":
+        return None, (), {}
+    specs = {g.id: _route_spec(sc, g, est) for g in sc.groups}
+    mine = specs[group.id]
+    grid = None
+    if any(g.route is None for g in sc.groups):  # not planned for this run: plan here
+        grid = map_grid(mine.world, mine.clearances)
+    plans = {g.id: _group_plan(g, specs[g.id], grid) for g in sc.groups}
+    own = plans[group.id]
+    if own is None:
+        return None, (), {}
+    order = [r.id for r in group.robots]
+    goal = np.asarray(sc.robot_by_id(robot_id).goal, dtype=float)
+    route = Route(own, order.index(robot_id), goal, mine.lookahead_m,
+                  tuple(order.index(n) for n in neigh_ids))
+    geoms = {gid: RouteGeometry.sampled(gp.plan.path, gp.offsets)
+             for gid, gp in plans.items() if gp is not None}
+    free = {gid: _free_test(mine.world, gp, grid) for gid, gp in plans.items() if gp is not None}
+    gap = 2.0 * (sc.robot.radius_m + sc.robot.lookahead_m + est) + RIGHT_OF_WAY_GAP_M
+    ylds = yields(group.id, geoms, free, [g.id for g in sc.groups], gap)
+    return route, ylds, {y.other: geoms[y.other] for y in ylds}
+
+
+def _group_plan(group: Group, spec: RouteSpec, grid: DistanceGrid | None) -> GroupPlan | None:
+    """The group's plan: the scenario's route when it has one ([]: none found), else
+    planned now from the scenario (the same answer: orchestration/routes.py)."""
+    if group.route is None:
+        return plan_group(spec, grid)
+    if not group.route:
+        return None
+    clearance = group.route_clearance_m if group.route_clearance_m is not None \
+        else spec.clearances[-1]
+    return given_plan(spec, np.asarray(group.route, dtype=float), clearance)
+
+
+def _free_test(world: StaticMap, gp: GroupPlan, grid: DistanceGrid | None) -> FreeTest:
+    """Which states (K, 3) of the group's footprint (with its route's clearance) are free."""
+    fp = Footprint(gp.offsets, gp.clearance_m)
+    return lambda states: states_valid(world, fp, states, grid)
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Static view of robot `id` in scenario `sc`.
@@ -90,7 +167,10 @@ class RobotParams:
     tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`;
     cbf: the filter's parameters, built once; circulation: the group's circulation rule
     (None: off), goal_centroid (2,) [m]: the mean of the group's goals; shared_rows:
-    formation rows with the neighbours' reported velocities."""
+    formation rows with the neighbours' reported velocities; route: the group's planned
+    formation path and this robot's place in it (agents/route.py; None: the straight-line
+    nominal input of the paper); yields: the groups this robot's group gives way to, and
+    where (agents/right_of_way.py), yield_routes: those groups' sampled routes."""
 
     sc: Scenario
     id: str
@@ -122,6 +202,9 @@ class RobotParams:
     group_shape: GroupShape
     goal_centroid: FloatArray
     shared_rows: bool
+    route: Route | None = None
+    yields: tuple[Yield, ...] = ()
+    yield_routes: Mapping[str, RouteGeometry] = dataclasses.field(default_factory=dict)
 
     @property
     def lookahead_m(self) -> float:
@@ -153,6 +236,7 @@ class RobotParams:
         power, field, cbf = _filter(scenario, group, bool(neigh), est)
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
+        route, ylds, yield_routes = _routes(scenario, group, robot_id, neigh_ids, est)
         return cls(
             sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
             neigh_ids=neigh_ids, weights=_frozen(weights), others=others,
@@ -163,7 +247,8 @@ class RobotParams:
             # The centroid only serves the ellipse: with no other group to avoid (or in the
             # all_pairs baseline) there is nothing to estimate, so no consensus traffic.
             # (the circulation of a lone group needs it too)
-            needs_consensus=(bool(others) or circ is not None) and not all_pairs,
+            needs_consensus=(bool(others) or circ is not None or route is not None)
+            and not all_pairs,
             goal=_frozen(np.asarray(me.goal, dtype=float)),
             start=(x0, y0, phi0),
             theta_form=float(me.theta_form or 0.0),
@@ -199,4 +284,7 @@ class RobotParams:
                 [r.id for r in group.robots].index(robot_id), rm.radius_m),
             goal_centroid=_frozen(goals.mean(axis=0)),
             shared_rows=ctl.formation_rows == "shared",
+            route=route,
+            yields=ylds,
+            yield_routes=yield_routes,
         )

@@ -15,7 +15,8 @@ from collections.abc import Sequence
 from typing import cast
 
 from agents.ports import PoseMissed
-from agents.robot import Robot, scale_to_limits
+from agents.robot import Robot
+from agents.tick import scale_to_limits
 from fleet.errors import ConfigError
 from fleet.net import Publisher
 from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli

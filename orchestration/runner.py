@@ -51,6 +51,7 @@ from orchestration.children import Children, StartMethod
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
+from orchestration.routes import with_routes
 from orchestration.security import (
     RunAccess,
     load_access,
@@ -439,7 +440,7 @@ def _load(cfg: RunConfig) -> Scenario:
         from recorder.cli import check_recorder_args
 
         check_recorder_args(cfg.recorder_args)
-    return scenario
+    return with_routes(scenario)
 
 
 def main(cfg: RunConfig) -> int:

@@ -113,6 +113,7 @@ PAPER_CONTROLLER: dict[str, Any] = {
     "formation_rows": "static",
     "estimate_sigmas": 0.0,
     "negative_h_slope": False,
+    "planner": "off",
 }
 
 
@@ -158,6 +159,15 @@ class Controller(_Model):
     # recovery for h < 0: beta(h) = min(gamma h^p, slope * h) [row units per s]; None:
     # the flat gamma h^p of the paper
     negative_h_slope: SFloat | None = Field(default=1.0, gt=0)
+    # --- issue 20: the group's route (agents/route.py, planner/) ---
+    # "se2": each group tracks a formation path planned in SE(2) through the static map
+    # (every member plans the same path from the scenario); "off": the straight line (14)
+    planner: Literal["se2", "off"] = "se2"
+    # how far [m] along the path the tracked reference runs ahead of the group's centroid
+    planner_lookahead_m: SFloat = Field(default=0.3, gt=0, le=5.0)
+    # clearance [m] the path keeps beyond look-ahead offset and estimate error (halved,
+    # then dropped, where no path keeps it)
+    planner_clearance_m: SFloat = Field(default=0.1, ge=0, le=1.0)
 
     @model_validator(mode="before")
     @classmethod
@@ -233,6 +243,13 @@ class Group(_Model):
     epsilon: SFloat = Field(default=0.05, gt=0)
     ellipse: EllipseSpec = EllipseSpec(margin=0.15)
     goal: Goal | None = None
+    # The group's route (controller.planner = "se2", agents/route.py): poses [x m, y m,
+    # theta rad] of its centroid, theta the rotation of its start shape. Derived by a run
+    # (orchestration/routes.py computes once what every member would plan itself from the
+    # scenario, deterministically) or written by hand; [] = planned, no way found (the
+    # straight line). route_clearance_m: the clearance [m] the route keeps.
+    route: list[Pose3] | None = None
+    route_clearance_m: SFloat | None = Field(default=None, ge=0)
 
     def member_ids(self) -> list[str]:
         """Robot ids in file order."""

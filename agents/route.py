@@ -1,0 +1,207 @@
+"""The group's route (issue 20): a formation path in SE(2) through the scenario's static map,
+planned once from data every member shares to the bit (the scenario: obstacles, field, the
+start shape and the goal pose), so every member holds the same route without a message,
+and the reference each member tracks along it. Pure: numpy in, frozen results out. World
+frame, metres, radians; a formation pose is (centroid x, centroid y, rotation of the start
+shape about its centroid)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.right_of_way import Yield
+from planner import (
+    DistanceGrid,
+    Footprint,
+    Plan,
+    PlannerSettings,
+    StaticMap,
+    carrot,
+    path_valid,
+    plan_formation,
+)
+from planner.track import pose_at
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    """What a route is planned from. shape: (n_k, 2) start look-ahead points [m] of the
+    group; goals: (n_k, 2) their goals [m]; clearances: [m] the clearance every point
+    keeps from the static map, tried in order (the first that gives an exact plan wins);
+    lookahead_m: how far [m] along the path the tracked reference runs ahead of the
+    group; seed: the planner's seed (the scenario's)."""
+
+    world: StaticMap
+    shape: FloatArray
+    goals: FloatArray
+    clearances: tuple[float, ...]
+    lookahead_m: float
+    seed: int
+    max_time_s: float = 2.0
+
+
+def goal_rotation(offsets: FloatArray, goal_offsets: FloatArray) -> float:
+    """The rotation [rad] that best maps the start offsets (n, 2) [m] onto the goal
+    offsets (n, 2) [m], both about their centroids (2-D Kabsch: the angle of
+    sum(o x g, o . g)); 0 for a single robot."""
+    cross = float(np.sum(offsets[:, 0] * goal_offsets[:, 1] - offsets[:, 1] * goal_offsets[:, 0]))
+    dot = float(np.sum(offsets * goal_offsets))
+    if abs(cross) < 1e-12 and abs(dot) < 1e-12:
+        return 0.0
+    return math.atan2(cross, dot)
+
+
+@dataclass(frozen=True)
+class GroupPlan:
+    """A group's planned path. plan: the planner's result (path (K, 3) [x m, y m, theta
+    rad]); offsets: (n_k, 2) [m] the start shape about its centroid; clearance_m: the
+    clearance [m] the path keeps (the first of the spec's that gave a plan)."""
+
+    plan: Plan
+    offsets: FloatArray
+    clearance_m: float
+
+
+@dataclass(frozen=True)
+class Route:
+    """This robot's view of its group's route. group: the group's plan; me: this robot's
+    index; goal: (2,) [m] its goal, tracked exactly once the reference reaches the end;
+    lookahead_m [m]; neighbours: the indices of its graph neighbours (RobotParams.neigh
+    order), whose points with its own tell the formation's rotation."""
+
+    group: GroupPlan
+    me: int
+    goal: FloatArray
+    lookahead_m: float
+    neighbours: tuple[int, ...] = ()
+
+    @property
+    def plan(self) -> Plan:
+        return self.group.plan
+
+    @property
+    def offsets(self) -> FloatArray:
+        return self.group.offsets
+
+
+@dataclass(frozen=True)
+class Reference:
+    """One tick's reference. point: (2,) [m] this robot's reference point; centroid: (2,)
+    [m] the group's reference centroid; progress: [m] arc length reached along the path
+    (never decreasing); at_end: the reference is the goal pose."""
+
+    point: FloatArray
+    centroid: FloatArray
+    progress: float
+    at_end: bool
+
+
+def map_grid(world: StaticMap, clearances: tuple[float, ...]) -> DistanceGrid | None:
+    """The distance grid every plan on `world` reads (its cap covers the largest
+    clearance); None for a map without obstacles (nothing to look up)."""
+    if not (world.circles.size or world.ellipses.size):
+        return None
+    cfg = PlannerSettings()
+    return DistanceGrid.build(world, h=cfg.grid_m, cap_m=max(clearances) + 2.0 * cfg.grid_m)
+
+
+def _poses(spec: RouteSpec) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """(offsets (n_k, 2) [m] of the start shape about its centroid, start pose (3,), goal
+    pose (3,)) of the group in `spec`."""
+    c0 = spec.shape.mean(axis=0)
+    g0 = spec.goals.mean(axis=0)
+    offsets = spec.shape - c0
+    theta = goal_rotation(offsets, spec.goals - g0)
+    return offsets, np.array([c0[0], c0[1], 0.0]), np.array([g0[0], g0[1], theta])
+
+
+def _straight(start: FloatArray, goal: FloatArray, status: str = "trivial") -> Plan:
+    path = np.stack((start, goal))
+    return Plan(path, status, 0.0, float(np.hypot(*(goal - start)[:2])),
+                abs(float(goal[2] - start[2])), 0, False)
+
+
+def given_plan(spec: RouteSpec, path: FloatArray, clearance_m: float) -> GroupPlan:
+    """A group's plan from a path (K, 3) [x m, y m, theta rad] planned elsewhere (the run's
+    resolved scenario: the same `plan_group` answer, computed once) or written by hand."""
+    offsets, _, _ = _poses(spec)
+    p = np.array(path, dtype=np.float64).reshape(-1, 3)
+    seg = np.hypot(*np.diff(p[:, :2], axis=0).T)
+    plan = Plan(p, "given", 0.0, float(seg.sum()),
+                float(np.abs(np.diff(p[:, 2])).sum()), 0, False)
+    return GroupPlan(plan, offsets, clearance_m)
+
+
+def plan_group(spec: RouteSpec, grid: DistanceGrid | None) -> GroupPlan | None:
+    """The group's path from its start shape's pose to its goal pose, or None when no
+    clearance of the spec gives an exact (or trivial) plan: its robots then keep the
+    straight-line nominal input (14). grid: `map_grid` of spec.world (None: no obstacles).
+    The straight motion is tried at every clearance first (cheap, exact): a passage that
+    only the smallest clearance fits is still the way, and the planner is not asked to
+    prove that no wider way exists."""
+    offsets, start, goal = _poses(spec)
+    if grid is None:  # no obstacles: the field is convex, the straight motion is the plan
+        return GroupPlan(_straight(start, goal), offsets, spec.clearances[0])
+    cfg = PlannerSettings()
+    step = min(cfg.resolution_m, spec.world.smallest_feature_m())
+    for clearance in spec.clearances:
+        if path_valid(spec.world, Footprint(offsets, clearance), np.stack((start, goal)), step):
+            return GroupPlan(_straight(start, goal), offsets, clearance)
+    for clearance in spec.clearances:
+        plan = plan_formation(spec.world, Footprint(offsets, clearance), start, goal,
+                              seed=spec.seed + 1, max_time_s=spec.max_time_s,
+                              settings=cfg, grid=grid)
+        if plan.status in ("trivial", "exact"):
+            return GroupPlan(plan, offsets, clearance)
+    return None
+
+
+def rotation(route: Route, points: FloatArray) -> float | None:
+    """The formation's rotation [rad] from its start shape, as this robot sees it: the
+    rigid fit of its own and its neighbours' points (m + 1, 2) [m] (own first, then
+    RobotParams.neigh order) to their start offsets; None with no neighbour."""
+    if len(points) < 2:
+        return None
+    idx = [route.me, *route.neighbours]
+    src = route.offsets[idx]
+    return goal_rotation(src - src.mean(axis=0), points - points.mean(axis=0))
+
+
+def reference(route: Route, centroid: FloatArray | None, points: FloatArray | None,
+              progress: float, hold: Yield | None = None) -> Reference:
+    """The reference of this tick from the group's consensus centroid (2,) [m] (None: not
+    known this tick; the reference stays where progress left it), the own and neighbours'
+    points (m + 1, 2) [m] (`rotation`; None: the path's rotation is assumed), the
+    progress [m] of the previous tick, and hold: the right of way that holds the group
+    this tick (agents/right_of_way.py; None: none): the reference then stops at its wait
+    point, and once the group has come that far (within the reference's lead) the robot
+    waits at the siding."""
+    path = route.plan.path
+    if centroid is None:
+        here = pose_at(path, progress)
+        c = carrot(path, here[:2], float(here[2]), progress, route.lookahead_m)
+    else:
+        th = None if points is None else rotation(route, points)
+        if th is None:
+            th = float(pose_at(path, progress)[2])
+        c = carrot(path, centroid, th, progress, route.lookahead_m)
+    if c.at_end and hold is None:
+        return Reference(route.goal, np.asarray(c.pose[:2]), float(c.progress), True)
+    pose, progress = c.pose, float(c.progress)
+    if hold is not None:
+        # a group held short of a passage has not entered it, wherever its centroid's
+        # projection (from the siding) falls: progress stays at the wait point at most
+        progress = min(progress, hold.wait_s)
+        if progress + route.lookahead_m > hold.wait_s:
+            pose = np.asarray(hold.siding)
+    x, y, th = (float(v) for v in pose)
+    co, si = math.cos(th), math.sin(th)
+    ox, oy = route.offsets[route.me]
+    point = np.array([x + co * ox - si * oy, y + si * ox + co * oy])
+    return Reference(point, np.array([x, y]), progress, False)
