@@ -43,7 +43,7 @@ class RouteSpec:
     clearances: tuple[float, ...]
     lookahead_m: float
     seed: int
-    max_time_s: float = 2.0
+    max_time_s: float = 30.0  # a safety net only: plans end on iterations (planner.se2)
 
 
 def goal_rotation(offsets: FloatArray, goal_offsets: FloatArray) -> float:

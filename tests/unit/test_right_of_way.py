@@ -1,0 +1,148 @@
+"""Routes and right of way (agents/route.py, agents/right_of_way.py): known answers on small
+maps, and properties of the tracked reference."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.right_of_way import RouteGeometry, hold_at, yields
+from agents.route import GroupPlan, Route, RouteSpec, goal_rotation, plan_group, reference
+from planner import Footprint, Plan, StaticMap, states_valid
+
+SQUARE = np.array([[0.15, 0.15], [-0.15, 0.15], [-0.15, -0.15], [0.15, -0.15]])
+GAP = 0.45
+
+
+def _corridor(open_field: bool = False) -> StaticMap:
+    """An 8 m x 3 m field; unless open_field, a corridor |y| < 0.25 for |x| < 1.6 (two
+    walls of posts sealed to the field's edge by ellipses)."""
+    if open_field:
+        return StaticMap(np.zeros((0, 3)), np.zeros((0, 5)), (-3.9, 3.9, -1.4, 1.4))
+    posts = [(-1.6 + 0.2 * i, s * 0.6, 0.35) for s in (1, -1) for i in range(17)]
+    seals = [(0.0, s * 1.2, 1.9, 0.6, 0.0) for s in (1, -1)]
+    return StaticMap(np.array(posts), np.array(seals), (-3.9, 3.9, -1.4, 1.4))
+
+
+def _plan(x0: float, x1: float, y: float = 0.0) -> GroupPlan:
+    path = np.array([[x0, y, 0.0], [x1, y, 0.0]])
+    return GroupPlan(Plan(path, "trivial", 0.0, abs(x1 - x0), 0.0, 0, False), SQUARE, 0.07)
+
+
+def _yields(world: StaticMap, plans: dict[str, GroupPlan]):
+    geoms = {g: RouteGeometry.sampled(p.plan.path, p.offsets) for g, p in plans.items()}
+    free = {g: (lambda fp: (lambda s: states_valid(world, fp, s)))(Footprint(p.offsets, 0.07))
+            for g, p in plans.items()}
+    order = list(plans)
+    return geoms, {g: yields(g, geoms, free, order, GAP) for g in order}
+
+
+def test_head_on_in_a_corridor_one_group_waits_beside_its_route() -> None:
+    world = _corridor()
+    geoms, ylds = _yields(world, {"west": _plan(-3.0, 2.9), "east": _plan(3.0, -2.9)})
+    # a tie (same distance to the passage): scenario order, west first
+    assert ylds["west"] == ()
+    (y,) = ylds["east"]
+    assert y.other == "west"
+    # east waits before the corridor (it starts at x = 3.0; the walls end at x = 1.95 and
+    # the passage, where no group fits beside the other, a little beyond)
+    wait_x = 3.0 - y.wait_s
+    assert 1.95 < wait_x < 3.0
+    # and holds until west has left the passage on east's side
+    assert 1.95 < -3.0 + y.clear_s <= 2.9
+    # the siding is free of the map and at least the gap from every point of west's route
+    sx, sy, th = y.siding
+    pts = SQUARE @ np.array([[math.cos(th), math.sin(th)], [-math.sin(th), math.cos(th)]])
+    pts = pts + np.array([sx, sy])
+    assert states_valid(world, Footprint(SQUARE, 0.07), np.array([y.siding]))[0]
+    west = geoms["west"].points.reshape(-1, 2)
+    assert np.min(np.hypot(*(pts[:, None, :] - west[None, :, :]).transpose(2, 0, 1))) >= GAP
+
+
+def test_the_group_nearer_the_passage_goes_first() -> None:
+    _, ylds = _yields(_corridor(), {"west": _plan(-3.0, 2.9), "east": _plan(2.5, -2.9)})
+    assert ylds["east"] == ()
+    assert [y.other for y in ylds["west"]] == ["east"]
+
+
+def test_no_right_of_way_in_an_open_field_or_on_parallel_lanes() -> None:
+    _, head_on = _yields(_corridor(open_field=True),
+                         {"west": _plan(-3.0, 2.9), "east": _plan(3.0, -2.9)})
+    assert head_on == {"west": (), "east": ()}  # room to pass beside each other
+    _, lanes = _yields(_corridor(), {"a": _plan(-3.0, -2.2, 1.3), "b": _plan(3.0, 2.2, -1.3)})
+    assert lanes == {"a": (), "b": ()}  # their routes never meet
+
+
+def test_hold_releases_when_the_other_group_is_past_the_passage() -> None:
+    geoms, ylds = _yields(_corridor(), {"west": _plan(-3.0, 2.9), "east": _plan(3.0, -2.9)})
+    (y,) = ylds["east"]
+    routes = {"west": geoms["west"]}
+    assert hold_at(ylds["east"], 0.0, {}, routes) == y  # west not heard of yet: hold
+    assert hold_at(ylds["east"], 0.0, {"west": (0.0, 0.0)}, routes) == y  # in the corridor
+    past = (-3.0 + y.clear_s + 0.1, 0.0)
+    assert hold_at(ylds["east"], 0.0, {"west": past}, routes) is None
+    # a group already past its wait point is in the passage: it does not stop there
+    assert hold_at(ylds["east"], y.wait_s + 0.01, {"west": (0.0, 0.0)}, routes) is None
+
+
+def _route(me: int = 0) -> Route:
+    path = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 2.0, math.pi / 2]])
+    gp = GroupPlan(Plan(path, "exact", 0.0, 4.0, math.pi / 2, 1, False), SQUARE, 0.07)
+    goal = np.array([2.0 - SQUARE[me, 1], 2.0 + SQUARE[me, 0]])  # offset rotated by 90 deg
+    return Route(gp, me, goal, 0.3, (1, 2, 3))
+
+
+def test_reference_leads_along_the_route_and_ends_on_the_goal() -> None:
+    r = _route()
+    ref = reference(r, np.array([0.0, 0.0]), None, 0.0)
+    # 0.3 m ahead on the first leg, the member's start offset on top
+    np.testing.assert_allclose(ref.point, [0.3 + 0.15, 0.15], atol=1e-9)
+    end = reference(r, np.array([2.0, 1.99]), None, 3.5)
+    assert end.at_end
+    np.testing.assert_allclose(end.point, r.goal)
+
+
+def test_reference_holds_at_the_siding() -> None:
+    from agents.right_of_way import Yield
+
+    r = _route()
+    hold = Yield("other", 0.5, 1.0, (0.6, -0.8, 0.0))
+    ref = reference(r, np.array([0.4, 0.0]), None, 0.35, hold)
+    np.testing.assert_allclose(ref.point, [0.6 + 0.15, -0.8 + 0.15])
+    assert ref.progress <= hold.wait_s
+    # its projection from the siding must not count as having entered the passage
+    ref2 = reference(r, np.array([0.6, -0.8]), None, ref.progress, hold)
+    assert ref2.progress <= hold.wait_s
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(-0.5, 2.5), st.floats(-0.5, 2.5)), min_size=1, max_size=12))
+def test_progress_never_decreases(centres: list[tuple[float, float]]) -> None:
+    r = _route()
+    progress = 0.0
+    for c in centres:
+        ref = reference(r, np.array(c), None, progress)
+        assert ref.progress >= progress - 1e-12
+        progress = ref.progress
+
+
+def test_rotation_is_the_rigid_fit_of_own_and_neighbours_points() -> None:
+    th = 0.7
+    rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    pts = SQUARE @ rot.T + np.array([1.0, 2.0])
+    assert math.isclose(goal_rotation(SQUARE - SQUARE.mean(0), pts - pts.mean(0)), th)
+
+
+def test_a_group_with_no_way_keeps_the_straight_line() -> None:
+    # the goal lies in a closed box: no plan at any clearance
+    box = [(1.0 + 0.3 * math.cos(a), 0.3 * math.sin(a), 0.1)
+           for a in np.linspace(0, 2 * math.pi, 24, endpoint=False)]
+    world = StaticMap(np.array(box), np.zeros((0, 5)), (-2.0, 2.0, -2.0, 2.0))
+    spec = RouteSpec(world, SQUARE + np.array([-1.0, 0.0]), SQUARE * 0.0 + np.array([1.0, 0.0]),
+                     (0.1, 0.07), 0.3, seed=1)
+    from agents.route import map_grid
+
+    assert plan_group(spec, map_grid(world, spec.clearances)) is None
