@@ -7,6 +7,8 @@ shape about its centroid)."""
 
 from __future__ import annotations
 
+import bisect
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -20,13 +22,14 @@ from planner import (
     Plan,
     PlannerSettings,
     StaticMap,
-    carrot,
     path_valid,
     plan_formation,
 )
-from planner.track import pose_at
+from planner.track import arc_lengths
 
 FloatArray = NDArray[np.float64]
+# the weight [m] of a rotation in the tracker's arc length (planner.track's default)
+TRACK_RADIUS_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -73,13 +76,31 @@ class Route:
     """This robot's view of its group's route. group: the group's plan; me: this robot's
     index; goal: (2,) [m] its goal, tracked exactly once the reference reaches the end;
     lookahead_m [m]; neighbours: the indices of its graph neighbours (RobotParams.neigh
-    order), whose points with its own tell the formation's rotation."""
+    order), whose points with its own tell the formation's rotation. The path's states
+    and arc lengths are kept as plain floats too: `reference` runs every control tick on
+    a handful of segments, where numpy's per-call cost is most of the work."""
 
     group: GroupPlan
     me: int
     goal: FloatArray
     lookahead_m: float
     neighbours: tuple[int, ...] = ()
+    states: tuple[tuple[float, float, float], ...] = dataclasses.field(init=False)
+    cum: tuple[float, ...] = dataclasses.field(init=False)  # the tracker's arc lengths [m]
+    fit: tuple[tuple[float, float], ...] = dataclasses.field(init=False)
+    fit_offset: tuple[float, float] = dataclasses.field(init=False)  # own start offset [m]
+
+    def __post_init__(self) -> None:
+        path = self.group.plan.path
+        states = tuple((float(x), float(y), float(t)) for x, y, t in path)
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "cum", tuple(float(v) for v in arc_lengths(path, TRACK_RADIUS_M)))
+        idx = [self.me, *self.neighbours]
+        src = self.group.offsets[idx]
+        object.__setattr__(self, "fit", tuple((float(x), float(y))
+                                              for x, y in src - src.mean(axis=0)))
+        ox, oy = self.group.offsets[self.me]
+        object.__setattr__(self, "fit_offset", (float(ox), float(oy)))
 
     @property
     def plan(self) -> Plan:
@@ -164,13 +185,74 @@ def plan_group(spec: RouteSpec, grid: DistanceGrid | None) -> GroupPlan | None:
 
 def rotation(route: Route, points: FloatArray) -> float | None:
     """The formation's rotation [rad] from its start shape, as this robot sees it: the
-    rigid fit of its own and its neighbours' points (m + 1, 2) [m] (own first, then
-    RobotParams.neigh order) to their start offsets; None with no neighbour."""
-    if len(points) < 2:
+    rigid fit (2-D Kabsch, `goal_rotation`) of its own and its neighbours' points (m + 1, 2)
+    [m] (own first, then RobotParams.neigh order) to their start offsets; None with no
+    neighbour."""
+    n = len(points)
+    if n < 2 or n != len(route.fit):
         return None
-    idx = [route.me, *route.neighbours]
-    src = route.offsets[idx]
-    return goal_rotation(src - src.mean(axis=0), points - points.mean(axis=0))
+    mx = sum(float(p[0]) for p in points) / n
+    my = sum(float(p[1]) for p in points) / n
+    cross = dot = 0.0
+    for (ox, oy), p in zip(route.fit, points, strict=True):
+        gx, gy = float(p[0]) - mx, float(p[1]) - my
+        cross += ox * gy - oy * gx
+        dot += ox * gx + oy * gy
+    if abs(cross) < 1e-12 and abs(dot) < 1e-12:
+        return None
+    return math.atan2(cross, dot)
+
+
+def _pose_at(route: Route, s: float) -> tuple[float, float, float]:
+    """The pose at the tracker's arc length s [m] (planner.track.pose_at, in floats)."""
+    st, cum = route.states, route.cum
+    if s >= cum[-1]:
+        return st[-1]
+    if s <= 0.0:
+        return st[0]
+    k = bisect.bisect_right(cum, s) - 1
+    seg = cum[k + 1] - cum[k]
+    t = (s - cum[k]) / seg if seg > 0.0 else 1.0
+    a, b = st[k], st[k + 1]
+    return (a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), a[2] + t * (b[2] - a[2]))
+
+
+def _project(route: Route, cx: float, cy: float, theta: float, lo: float, hi: float) -> float:
+    """The tracker's arc length in [lo, hi] of the point of the path closest to (c, theta)
+    in (x, y, r theta) (planner.track's projection, in floats; the first on ties)."""
+    st, cum, r = route.states, route.cum, TRACK_RADIUS_M
+    if len(st) < 2 or hi <= lo:
+        return lo
+    best, best_s = math.inf, lo
+    for k in range(len(st) - 1):
+        seg = cum[k + 1] - cum[k]
+        if cum[k + 1] < lo or cum[k] > hi or seg <= 0.0:
+            continue
+        a, b = st[k], st[k + 1]
+        th = a[2] + math.remainder(theta - a[2], 2.0 * math.pi)
+        dx, dy, dt = b[0] - a[0], b[1] - a[1], r * (b[2] - a[2])
+        qx, qy, qt = cx - a[0], cy - a[1], r * (th - a[2])
+        t = (qx * dx + qy * dy + qt * dt) / (dx * dx + dy * dy + dt * dt)
+        t_lo = min(1.0, max(0.0, (lo - cum[k]) / seg))
+        t_hi = min(1.0, max(0.0, (hi - cum[k]) / seg))
+        t = min(t_hi, max(t_lo, t))
+        d = math.sqrt((t * dx - qx) ** 2 + (t * dy - qy) ** 2 + (t * dt - qt) ** 2)
+        if d < best:
+            best, best_s = d, cum[k] + t * seg
+    return max(lo, min(hi, best_s))
+
+
+def carrot_of(route: Route, cx: float, cy: float, theta: float, progress: float
+              ) -> tuple[tuple[float, float, float], float, bool]:
+    """planner.track.carrot on the route, in floats: (the reference pose, the new
+    progress [m], whether the reference is the path's end)."""
+    total = route.cum[-1]
+    lead = route.lookahead_m
+    s0 = min(max(progress, 0.0), total)
+    s = _project(route, cx, cy, theta, s0, min(s0 + max(4.0 * lead, 0.5), total))
+    if s + lead >= total:
+        return route.states[-1], s, True
+    return _pose_at(route, s + lead), s, False
 
 
 def reference(route: Route, centroid: FloatArray | None, points: FloatArray | None,
@@ -182,26 +264,23 @@ def reference(route: Route, centroid: FloatArray | None, points: FloatArray | No
     this tick (agents/right_of_way.py; None: none): the reference then stops at its wait
     point, and once the group has come that far (within the reference's lead) the robot
     waits at the siding."""
-    path = route.plan.path
     if centroid is None:
-        here = pose_at(path, progress)
-        c = carrot(path, here[:2], float(here[2]), progress, route.lookahead_m)
+        cx, cy, th = _pose_at(route, progress)
     else:
-        th = None if points is None else rotation(route, points)
-        if th is None:
-            th = float(pose_at(path, progress)[2])
-        c = carrot(path, centroid, th, progress, route.lookahead_m)
-    if c.at_end and hold is None:
-        return Reference(route.goal, np.asarray(c.pose[:2]), float(c.progress), True)
-    pose, progress = c.pose, float(c.progress)
+        cx, cy = float(centroid[0]), float(centroid[1])
+        fit = None if points is None else rotation(route, points)
+        th = _pose_at(route, progress)[2] if fit is None else fit
+    pose, progress, at_end = carrot_of(route, cx, cy, th, progress)
+    if at_end and hold is None:
+        return Reference(route.goal, np.array(pose[:2]), progress, True)
     if hold is not None:
         # a group held short of a passage has not entered it, wherever its centroid's
         # projection (from the siding) falls: progress stays at the wait point at most
         progress = min(progress, hold.wait_s)
         if progress + route.lookahead_m > hold.wait_s:
-            pose = np.asarray(hold.siding)
-    x, y, th = (float(v) for v in pose)
+            pose = hold.siding
+    x, y, th = pose
     co, si = math.cos(th), math.sin(th)
-    ox, oy = route.offsets[route.me]
-    point = np.array([x + co * ox - si * oy, y + si * ox + co * oy])
-    return Reference(point, np.array([x, y]), progress, False)
+    ox, oy = route.fit_offset
+    return Reference(np.array([x + co * ox - si * oy, y + si * ox + co * oy]),
+                     np.array([x, y]), progress, False)

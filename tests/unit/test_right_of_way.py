@@ -146,3 +146,21 @@ def test_a_group_with_no_way_keeps_the_straight_line() -> None:
     from agents.route import map_grid
 
     assert plan_group(spec, map_grid(world, spec.clearances)) is None
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.lists(st.tuples(st.floats(-2, 2), st.floats(-2, 2), st.floats(-3, 3)),
+                min_size=2, max_size=6),
+       st.floats(-2.5, 2.5), st.floats(-2.5, 2.5), st.floats(-4, 4), st.floats(0, 6))
+def test_the_float_carrot_is_the_planners(states, cx, cy, theta, progress) -> None:
+    from agents.route import carrot_of
+    from planner import carrot
+
+    path = np.array(states)
+    gp = GroupPlan(Plan(path, "exact", 0.0, 1.0, 0.0, 1, False), SQUARE, 0.07)
+    r = Route(gp, 0, np.zeros(2), 0.3, (1, 2, 3))
+    pose, s, at_end = carrot_of(r, cx, cy, theta, progress)
+    ref = carrot(path, (cx, cy), theta, progress, 0.3)
+    assert at_end == ref.at_end
+    assert math.isclose(s, ref.progress, abs_tol=1e-9)
+    np.testing.assert_allclose(pose, ref.pose, atol=1e-9)

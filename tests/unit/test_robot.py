@@ -16,7 +16,8 @@ from agents.consensus import consensus_step
 from agents.control import nominal_input, unicycle_from_point_velocity
 from agents.ports import PoseMissed
 from agents.process import cli, main
-from agents.robot import Robot, scale_to_limits
+from agents.robot import Robot
+from agents.tick import scale_to_limits
 from fleet.errors import ConfigError
 from fleet.geometry import lookahead_point
 from fleet.net import ZenohEndpoints
