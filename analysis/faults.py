@@ -1,17 +1,18 @@
 """The faults section of report.json: fault windows, drops per link, per-fault counts with
 the binomial check of random losses, safety margins inside and outside the windows
-(docs/FAULTS.md, "Report"). Pure functions of the run's data."""
+(docs/FAULTS.md, "Report"). Pure functions of the run's data; what is particular to a kind
+(its window's end, its extra report fields such as random_loss's binomial check) is asked of
+the fault (fleet.faults.base.FaultSpec: end_s, report)."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet.faults import AnyFault, Kill, RandomLoss, end_time, format_spec
+from fleet.faults import AnyFault, format_spec
 
 if TYPE_CHECKING:
     from fleet.wire.messages import ProcessMetrics
@@ -27,7 +28,7 @@ def fault_windows(faults: Sequence[AnyFault], sim_end_s: float,
     out = []
     for i, f in enumerate(faults):
         start = f.at_s if starts is None or i not in starts else max(f.at_s, starts[i])
-        end = min(end_time(f), sim_end_s) if not isinstance(f, Kill) else sim_end_s
+        end = min(f.end_s(), sim_end_s)  # inf (a kill, an open-ended fault): the run's end
         out.append({"index": i, "kind": f.kind, "spec": format_spec(f),
                     "start_s": round(start, 9), "end_s": round(max(start, end), 9)})
     return out
@@ -67,18 +68,6 @@ def split_margins(t: FloatArray, min_h: Mapping[str, FloatArray], edge_error: Fl
     return out
 
 
-def binomial_check(p: float, considered: int, dropped: int, z: float = 4.0) -> dict[str, Any]:
-    """Configured vs measured drop rate: tolerance z * sqrt(p (1 - p) / n) + 1 / n."""
-    if considered == 0:
-        return {"configured_p": p, "considered": 0, "dropped": dropped, "measured_p": None,
-                "tolerance": None, "within_tolerance": None}
-    measured = dropped / considered
-    tol = z * math.sqrt(p * (1.0 - p) / considered) + 1.0 / considered
-    return {"configured_p": p, "considered": considered, "dropped": dropped,
-            "measured_p": round(measured, 6), "tolerance": round(tol, 6),
-            "within_tolerance": abs(measured - p) <= tol}
-
-
 def dropped_by_link(metrics: Mapping[str, ProcessMetrics]) -> dict[str, dict[str, int]]:
     """'sender->receiver' -> {category: dropped messages}, from every process's counters."""
     out: dict[str, dict[str, int]] = {}
@@ -113,8 +102,7 @@ def faults_report(faults: Sequence[AnyFault], metrics: Mapping[str, ProcessMetri
     for i, f in enumerate(faults):
         tot = totals.get(i, {"considered": 0, "dropped": 0, "delayed": 0})
         entry: dict[str, Any] = {"index": i, "kind": f.kind, "spec": format_spec(f), **tot}
-        if isinstance(f, RandomLoss):
-            entry["loss"] = binomial_check(f.p, tot["considered"], tot["dropped"])
+        entry.update(f.report(tot["considered"], tot["dropped"], tot["delayed"]))
         per_fault.append(entry)
     t = np.asarray(series.get("t", np.zeros(0)), dtype=float)
     ed = np.asarray(series.get("edge_distance", np.zeros((len(t), 0))), dtype=float)

@@ -26,6 +26,7 @@ from fleet.errors import ConfigError
 from leader.election import elect_leader
 
 if TYPE_CHECKING:
+    from fleet.faults import FaultSpec
     from fleet.scenario import Scenario
     from fleet.wire.messages import ProcessMetrics
     from orchestration.children import Child, Children
@@ -76,20 +77,12 @@ class ProcessAction:
     fault_index: int
 
 
-def process_actions(faults: Sequence[Any]) -> list[ProcessAction]:
-    """The kill/freeze faults of a scenario as signal actions, sorted by time (stable).
-
-    faults: objects with `kind`, `robot`, `at_s` and (freeze) `duration_s` [s]; other
-    kinds are ignored (they act in the transport layer)."""
-    out: list[ProcessAction] = []
-    for i, f in enumerate(faults):
-        kind = getattr(f, "kind", None)
-        if kind == "kill":
-            out.append(ProcessAction(float(f.at_s), "kill", str(f.robot), i))
-        elif kind == "freeze":
-            out.append(ProcessAction(float(f.at_s), "stop", str(f.robot), i))
-            out.append(ProcessAction(float(f.at_s) + float(f.duration_s), "cont",
-                                     str(f.robot), i))
+def process_actions(faults: Sequence[FaultSpec]) -> list[ProcessAction]:
+    """The signals the scenario's faults send to robot processes (each fault's `signals`:
+    kill, freeze), as actions sorted by time (stable); the other kinds send none (they act
+    in the transport layer)."""
+    out = [ProcessAction(s.at_s, s.action, s.robot, i)
+           for i, f in enumerate(faults) for s in f.signals()]
     return sorted(out, key=lambda a: a.at_s)
 
 

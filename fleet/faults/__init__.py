@@ -1,17 +1,33 @@
-"""Fault specifications (schema, spec syntax, link selectors: fleet.faults.schema) and the
-filter every receiving process applies (drops, delays: fleet.faults.filter). The checks of
-faults against a scenario live with the scenario (fleet.scenario: check_faults,
-validate_fault); the report's measurements in analysis.faults."""
+"""Fault specifications and the filter every receiving process applies (docs/FAULTS.md).
 
-from fleet.faults.filter import DelayLine, FaultInjector, ScenarioLike, injector_for, uniform_draw
+One module per kind in fleet.faults.kinds holds the kind's model, its filter verdict, its
+checks against a scenario, its kill/freeze signals and its report fields (the hooks of
+fleet.faults.base.FaultSpec); fleet.faults.registry finds the kinds and derives the
+`kind`-discriminated union and the SPEC syntax (fleet.faults.schema). The filter and the
+delay line are fleet.faults.filter; the link sets fleet.faults.selectors. The checks run
+with the scenario (fleet.scenario: check_faults, validate_fault); the report's measurements
+in analysis.faults."""
+
+from fleet.faults.base import (
+    DELIVER,
+    LOSE,
+    ConfigModel,
+    FaultSpec,
+    Probe,
+    ProcessSignal,
+    Verdict,
+    uniform_draw,
+)
+from fleet.faults.checks import FaultScene, GroupFacts
+from fleet.faults.filter import DelayLine, FaultInjector, ScenarioLike, injector_for
+from fleet.faults.kinds.random_loss import binomial_check
+from fleet.faults.registry import KINDS, FaultKinds
 from fleet.faults.schema import (
     CATEGORY_ALIASES,
     FAULT_KINDS,
     LINK_CATEGORIES,
-    LINK_KINDS,
     AnyFault,
     CameraDropout,
-    ConfigModel,
     Delay,
     Fault,
     Freeze,
@@ -30,9 +46,11 @@ from fleet.faults.schema import (
 
 __all__ = [
     "CATEGORY_ALIASES",
+    "DELIVER",
     "FAULT_KINDS",
+    "KINDS",
     "LINK_CATEGORIES",
-    "LINK_KINDS",
+    "LOSE",
     "AnyFault",
     "CameraDropout",
     "ConfigModel",
@@ -40,12 +58,20 @@ __all__ = [
     "DelayLine",
     "Fault",
     "FaultInjector",
+    "FaultKinds",
+    "FaultScene",
+    "FaultSpec",
     "Freeze",
+    "GroupFacts",
     "Kill",
     "LinkOutage",
+    "Probe",
+    "ProcessSignal",
     "RandomLoss",
     "ScenarioLike",
     "Selector",
+    "Verdict",
+    "binomial_check",
     "end_time",
     "format_spec",
     "injector_for",

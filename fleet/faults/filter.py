@@ -9,23 +9,14 @@ deterministic. Nothing here imports Zenoh.
 
 from __future__ import annotations
 
-import hashlib
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
-from fleet.faults.schema import (
-    AnyFault,
-    CameraDropout,
-    Delay,
-    LinkOutage,
-    RandomLoss,
-    Selector,
-    end_time,
-    format_spec,
-    selectors_of,
-)
+from fleet.faults.base import FaultSpec, Probe
+from fleet.faults.schema import format_spec
+from fleet.faults.selectors import Selector
 
 if TYPE_CHECKING:
     from fleet.wire.messages import Message
@@ -43,20 +34,11 @@ class ScenarioLike(Protocol):
     def seed(self) -> int: ...
 
     @property
-    def faults(self) -> Sequence[AnyFault]: ...
+    def faults(self) -> Sequence[FaultSpec]: ...
 
     def robot_ids(self) -> list[str]: ...
 
     def group_of(self, robot_id: str) -> _GroupLike: ...
-
-
-def uniform_draw(seed: int, index: int, category: str, sender: str, receiver: str,
-                 seq: int, tick: int, rnd: int) -> float:
-    """A uniform number in [0, 1) that depends only on its arguments (BLAKE2b), so a drop
-    decision never depends on arrival order or on any other link."""
-    key = f"{seed}|{index}|{category}|{sender}|{receiver}|{seq}|{tick}|{rnd}".encode()
-    digest = hashlib.blake2b(key, digest_size=8).digest()
-    return int.from_bytes(digest, "big") / 2.0**64
 
 
 # How far back (simulated seconds) each fault keeps per-stamp counts.
@@ -66,7 +48,7 @@ _RECENT_S = 1.0
 @dataclass
 class _Active:
     index: int
-    fault: AnyFault
+    fault: FaultSpec
     selectors: list[Selector]
     start_s: float
     end_s: float
@@ -99,7 +81,7 @@ class FaultInjector:
     seed: the scenario seed (a random_loss fault may override it). Thread-safe: Zenoh
     callbacks of several subscriptions call `admit` concurrently."""
 
-    def __init__(self, faults: Iterable[AnyFault], *, receiver: str,
+    def __init__(self, faults: Iterable[FaultSpec], *, receiver: str,
                  groups: Mapping[str, str], seed: int) -> None:
         self.receiver = receiver
         self.groups = dict(groups)
@@ -110,17 +92,14 @@ class FaultInjector:
         for f in faults:
             self.add(f)  # index = position in the scenario's faults (kill/freeze inert here)
 
-    def add(self, fault: AnyFault, start_s: float | None = None) -> int:
+    def add(self, fault: FaultSpec, start_s: float | None = None) -> int:
         """Apply `fault` (from start_s if given, e.g. the current time of a runtime
         injection; never before the fault's own at_s). Returns its index."""
         with self._lock:
             idx = len(self._active)
             start = fault.at_s if start_s is None else max(fault.at_s, start_s)
-            seed = getattr(fault, "seed", None)
-            self._active.append(_Active(
-                idx, fault, selectors_of(fault), start, end_time(fault),
-                self.seed if seed is None else int(seed),
-            ))
+            self._active.append(_Active(idx, fault, fault.selectors(), start, fault.end_s(),
+                                        fault.filter_seed(self.seed)))
             return idx
 
     def admit(self, category: str, sender: str, receiver: str, msg: Message) -> float | None:
@@ -139,19 +118,11 @@ class FaultInjector:
                 if not any(s.matches(category, sender, receiver, self.groups)
                            for s in a.selectors):
                     continue
-                f = a.fault
-                lost = late = False
-                if isinstance(f, LinkOutage | CameraDropout):
-                    lost = True
-                elif isinstance(f, RandomLoss):
-                    u = uniform_draw(a.seed, a.index, category, sender, receiver, msg.seq,
-                                     msg.tick, int(getattr(msg, "round", 0)))
-                    lost = u < f.p
-                elif isinstance(f, Delay):
-                    late = True
-                    delay += f.delay_s
-                a.count(t, lost, late)
-                drop = drop or lost
+                v = a.fault.verdict(Probe(category, sender, receiver, msg.seq, msg.tick,
+                                          int(getattr(msg, "round", 0)), a.index, a.seed))
+                a.count(t, v.lost, v.delay_s > 0)
+                delay += v.delay_s
+                drop = drop or v.lost
         return None if drop else delay
 
     def stats(self) -> list[dict[str, Any]]:

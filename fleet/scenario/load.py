@@ -17,11 +17,11 @@ from typing import Annotated, Any, Literal, Union
 from pydantic import BaseModel, ValidationError
 
 from fleet.errors import ScenarioError
-from fleet.faults import FAULT_KINDS, AnyFault, parse_spec
+from fleet.faults import KINDS, AnyFault, FaultKinds, parse_spec
 from fleet.scenario.fail import format_loc, format_value
 from fleet.scenario.finite import finite_error
 from fleet.scenario.resolve import resolve
-from fleet.scenario.schema import Scenario
+from fleet.scenario.schema import Scenario, scenario_model
 
 # ------------------------------------------------------------------------ pydantic errors
 
@@ -48,10 +48,11 @@ _PYDANTIC_RULES: dict[str, str] = {
 }
 
 
-def _from_validation_error(source: str, exc: ValidationError, data: Any = None
-                           ) -> ScenarioError:
+def _from_validation_error(source: str, exc: ValidationError, data: Any = None,
+                           model: type[Scenario] = Scenario) -> ScenarioError:
     """One clear message from pydantic's first error (and a count of the others). `data`:
-    what was validated, to show the list around a non-finite element (finite_error)."""
+    what was validated, to show the list around a non-finite element (finite_error);
+    `model`: the schema it was validated with (its fault kinds name the valid kinds)."""
     errors = exc.errors()
     # Union members (e.g. edges list | "complete") each report; prefer the most specific.
     first = errors[0]
@@ -62,19 +63,20 @@ def _from_validation_error(source: str, exc: ValidationError, data: Any = None
     ]
     more = f" (and {len(errors) - 1} more error(s))" if len(errors) > 1 else ""
     if first["type"] == "finite_number":
-        return finite_error(source, Scenario, loc, first.get("input"), data, more)
+        return finite_error(source, model, loc, first.get("input"), data, more)
     template = _PYDANTIC_RULES.get(first["type"])
     ctx = first.get("ctx") or {}
     ctx = {k: (f"{v:g}" if isinstance(v, float) else v) for k, v in ctx.items()}
     rule = template.format(**ctx) if template else first["msg"]
     rule = rule.removeprefix("Value error, ")
     # A fault's kind tag (faults[i].random_loss.p) is not a field: drop it from the path.
-    if len(loc) > 2 and loc[0] == "faults" and loc[2] in FAULT_KINDS:
+    kinds = model.fault_kinds.names
+    if len(loc) > 2 and loc[0] == "faults" and loc[2] in kinds:
         loc = loc[:2] + loc[3:]
     if first["type"] in ("union_tag_invalid", "union_tag_not_found"):
         loc = [*loc, "kind"]
         first = {**first, "input": ctx.get("tag")}
-        rule = f"must be one of {list(FAULT_KINDS)}"
+        rule = f"must be one of {list(kinds)}"
     path = format_loc(loc)
     if first["type"] == "missing":
         return ScenarioError(f"{source}: {path}: {rule}{more}")
@@ -202,10 +204,12 @@ def apply_overrides(data: dict[str, Any], overrides: Iterable[str], source: str)
 
 
 def load_scenario(
-    path: str | Path, overrides: Iterable[str] = (), faults: Iterable[str] = ()
+    path: str | Path, overrides: Iterable[str] = (), faults: Iterable[str] = (),
+    kinds: FaultKinds = KINDS,
 ) -> Scenario:
     """Read a TOML scenario file, apply `--set PATH=VALUE` overrides, append `--fault SPEC`
-    faults (fleet.faults.parse_spec), validate, derive.
+    faults (fleet.faults.parse_spec), validate, derive. `kinds`: the fault kinds (the
+    registry of fleet.faults.kinds unless given).
     Every problem is a ScenarioError naming the file, the field, the value and the rule."""
     source = str(path)
     try:
@@ -221,16 +225,19 @@ def load_scenario(
     data = apply_overrides(data, overrides, source)
     specs = list(faults)
     if specs:
-        data["faults"] = [*data.get("faults", []), *(parse_spec(s) for s in specs)]
-    return scenario_from_data(data, source)
+        data["faults"] = [*data.get("faults", []), *(parse_spec(s, kinds) for s in specs)]
+    return scenario_from_data(data, source, kinds)
 
 
-def scenario_from_data(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
-    """Validate TOML-shaped data and fill in every derived value (see the module docstring)."""
+def scenario_from_data(data: dict[str, Any], source: str = "<scenario>",
+                       kinds: FaultKinds = KINDS) -> Scenario:
+    """Validate TOML-shaped data and fill in every derived value (see the module docstring).
+    `kinds`: the fault kinds `faults` may hold."""
+    model = scenario_model(kinds)
     try:
-        scn = Scenario.model_validate(data)
+        scn = model.model_validate(data)
     except ValidationError as exc:
-        raise _from_validation_error(source, exc, data) from None
+        raise _from_validation_error(source, exc, data, model) from None
     return resolve(scn, source)
 
 
@@ -283,14 +290,16 @@ def _json_or_none(text: str | bytes) -> Any:
 def validate_fault(scn: Scenario, payload: Mapping[str, Any], source: str = "injected fault"
                    ) -> AnyFault:
     """A fault injected at run time: payload {"spec": SPEC} or {"fault": {table}}, validated
-    with exactly the rules of a `[[faults]]` entry of `scn`. ScenarioError when invalid."""
+    with exactly the rules of a `[[faults]]` entry of `scn` (and its fault kinds).
+    ScenarioError when invalid."""
+    kinds = type(scn).fault_kinds
     if isinstance(payload.get("spec"), str):
-        data = parse_spec(payload["spec"])
+        data = parse_spec(payload["spec"], kinds)
     elif isinstance(payload.get("fault"), dict):
         data = dict(payload["fault"])
     else:
         raise ScenarioError(f"{source}: payload needs 'spec' (a string) or 'fault' (a table)")
     whole = scn.model_dump(mode="json")
     whole["faults"] = [*whole.get("faults", []), data]
-    checked = scenario_from_data(whole, source)
+    checked = scenario_from_data(whole, source, kinds)
     return checked.faults[-1]

@@ -23,12 +23,13 @@ Frames: every position is in the world frame [m], every angle [rad] counter-cloc
 from __future__ import annotations
 
 import math
+import types
 from collections.abc import Sequence
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import Field, Strict, field_validator, model_validator
+from pydantic import Field, Strict, create_model, field_validator, model_validator
 
-from fleet.faults import ConfigModel, Fault  # Fault: a union discriminated on `kind`
+from fleet.faults import KINDS, ConfigModel, Fault, FaultKinds  # Fault: the kinds' union
 from fleet.geometry import ellipse_h, lookahead_point
 from fleet.scenario.ros2 import Ros2, Ros2Robot
 
@@ -296,6 +297,9 @@ class Scenario(_Model):
     plant: Literal["sim", "ros2"] = "sim"
     ros2: Ros2 = Ros2()
 
+    # the fault kinds `faults` holds (scenario_model makes a Scenario of other kinds)
+    fault_kinds: ClassVar[FaultKinds] = KINDS
+
     def robot_ids(self) -> list[str]:
         """All robot ids in scenario order (groups in order, robots in order)."""
         return [r.id for g in self.groups for r in g.robots]
@@ -342,3 +346,15 @@ class Scenario(_Model):
         (eq. 13, fleet.geometry.lookahead_point). ValueError for a non-finite pose."""
         p = lookahead_point(pose, self.robot.lookahead_m)
         return (float(p[0]), float(p[1]))
+
+
+def scenario_model(kinds: FaultKinds) -> type[Scenario]:
+    """The Scenario schema whose `faults` are the kinds of `kinds`: Scenario itself for the
+    kinds of fleet.faults.kinds, else a subclass (e.g. with a kind a test registers)."""
+    if kinds == Scenario.fault_kinds:
+        return Scenario
+    faults_type: Any = types.GenericAlias(list, (kinds.union(),))  # list[<the union>]
+    model = create_model("Scenario", __base__=Scenario, __module__=__name__,
+                         faults=(faults_type, Field(default_factory=list)))
+    model.fault_kinds = kinds
+    return model

@@ -14,7 +14,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from analysis.faults import (
-    binomial_check,
     dropped_by_link,
     fault_windows,
     in_windows,
@@ -26,6 +25,7 @@ from fleet.faults import (
     FaultInjector,
     LinkOutage,
     RandomLoss,
+    binomial_check,
     format_spec,
     injector_for,
     parse_selector,
