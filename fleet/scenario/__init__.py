@@ -2,7 +2,7 @@
 goals, rates, noise, faults).
 
 - `schema`: the pydantic models (Scenario and its parts; every float finite, the rule of
-  their base fleet.faults.ConfigModel);
+  their base fleet.faults.ConfigModel; `scenario_model` for fault kinds beyond the tree's);
 - `load`: TOML file -> `--set` overrides -> `--fault` specs -> validation, one ScenarioError
   per bad input (`finite` words the finite-number rule); the JSON forms processes receive;
   run-time fault validation;
@@ -28,6 +28,7 @@ from fleet.scenario.schema import (
     Group,
     Robot,
     Scenario,
+    scenario_model,
 )
 
 __all__ = [
@@ -44,5 +45,6 @@ __all__ = [
     "scenario_from_data",
     "scenario_from_json",
     "scenario_from_resolved_json",
+    "scenario_model",
     "validate_fault",
 ]
