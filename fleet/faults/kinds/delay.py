@@ -5,6 +5,7 @@ at_s for duration_s [s] (None: to the end). The receiver holds it in its DelayLi
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from typing import ClassVar, Literal
 
 from pydantic import Field
@@ -22,7 +23,7 @@ class Delay(FaultSpec):
     links: list[str] = Field(default=["all"], min_length=1)
     duration_s: SFloat | None = Field(default=None, gt=0)
 
-    spec_aliases: ClassVar[dict[str, str]] = {"s": "delay_s", "delay": "delay_s"}
+    spec_aliases: ClassVar[Mapping[str, str]] = {"s": "delay_s", "delay": "delay_s"}
 
     def selectors(self) -> list[Selector]:
         return [parse_selector(s) for s in self.links]

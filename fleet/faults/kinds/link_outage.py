@@ -6,6 +6,7 @@ link (`member = r`: the dissemination of r's group leader to r); `direction` bot
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import ClassVar, Literal
 
 from pydantic import Field
@@ -25,7 +26,7 @@ class LinkOutage(FaultSpec):
     member: Id | None = None
     direction: Literal["both", "forward", "backward"] = "both"
 
-    spec_aliases: ClassVar[dict[str, str]] = {"dir": "direction"}
+    spec_aliases: ClassVar[Mapping[str, str]] = {"dir": "direction"}
 
     def selectors(self) -> list[Selector]:
         return [outage_selector(self)]
