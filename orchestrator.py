@@ -56,7 +56,7 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    "read and write everything (docs/SECURITY.md)")
     r.add_argument("--identities", default=None, metavar="DIR",
                    help="with --connect: the access files made for this run id by "
-                   "`orchestrator.py access` (the routers run its router_config.json5)")
+                   "`formation-fleet access` (the routers run its router_config.json5)")
     r.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     r.add_argument("--recorder-arg", dest="recorder_args", action="append", default=[],
                    metavar="ARG", help="pass ARG on to the recorder process, e.g. "
@@ -91,15 +91,41 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    "exec where fork cannot work) or exec a fresh interpreter for each")
 
 
+def _version() -> str:
+    """The installed distribution's version (pyproject.toml), or "unknown" when the tree
+    is run without being installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("formation-fleet")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _add_global_options(p: argparse.ArgumentParser, default: object) -> None:
+    """The options every command takes, before or after its name. default: the value of
+    an option not given (argparse.SUPPRESS in the subcommands, so that an option given
+    before the subcommand is not reset by the subcommand's own default)."""
+    p.add_argument("--log-level", choices=_LOG_LEVELS, default=default, type=str.upper,
+                   help="the orchestrator's own diagnostics on stderr (default WARNING)")
+    p.add_argument("--version", action="version", version=f"formation-fleet {_version()}")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="orchestrator.py",
-        description="Run formations of robots with a CBF safety certificate over Zenoh.",
+        prog="formation-fleet",
+        description="Run formations of robots with a CBF safety certificate over Zenoh "
+        "(docs/CLI.md lists every command and option).",
     )
-    p.add_argument("--log-level", choices=_LOG_LEVELS, default="WARNING", type=str.upper,
-                   help="the orchestrator's own diagnostics on stderr (default WARNING)")
+    _add_global_options(p, "WARNING")
     sub = p.add_subparsers(dest="command", required=True)
+    _add_commands(sub)
+    for command in sub.choices.values():
+        _add_global_options(command, argparse.SUPPRESS)
+    return p
 
+
+def _add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     c = sub.add_parser("check", help="validate a scenario file and summarise it")
     c.add_argument("scenario")
     c.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE")
@@ -166,8 +192,6 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--out", required=True, help="output folder for report.json, figures")
     rp.add_argument("--no-figures", action="store_true", help="numbers only")
 
-    return p
-
 
 def _run_config(args: argparse.Namespace) -> object:
     from orchestration.runner import RunConfig
@@ -187,7 +211,17 @@ def _run_config(args: argparse.Namespace) -> object:
 
 
 def cli(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    """The `formation-fleet` command: parse, run the subcommand, return its exit code."""
+    try:
+        return _dispatch(_parser().parse_args(argv))
+    except BrokenPipeError:
+        # the reader went away (`inspect FILE | head`): no traceback; stdout is redirected so
+        # that the interpreter's final flush does not raise again (Python docs, SIGPIPE)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     # diagnostics only (skipped faults, failures while shutting down); what a user reads
     # of a run is printed, unchanged by the level
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -266,10 +300,4 @@ def cli(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        sys.exit(cli())
-    except BrokenPipeError:
-        # the reader went away (`inspect FILE | head`): no traceback; stdout is redirected so
-        # that the interpreter's final flush does not raise again (Python docs, SIGPIPE)
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        sys.exit(141)
+    sys.exit(cli())

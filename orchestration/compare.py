@@ -20,6 +20,7 @@ from typing import Any
 from analysis.report_model import Report
 from fleet.errors import ConfigError
 from fleet.scenario import load_scenario
+from orchestration.console import run_line, worst_exit
 from orchestration.runner import RunConfig
 from orchestration.runner import main as run_main
 
@@ -101,8 +102,9 @@ def format_table(result: dict[str, Any]) -> str:
     row("  bytes per control step", ia.get("bytes_per_control_step"),
         ib.get("bytes_per_control_step"), ".0f")
     lines.append("safety (ground truth)")
-    for f in ("formation", "obstacle", "group"):
-        row(f"  min h {f}", a["safety"]["min_h"][f], b["safety"]["min_h"][f], ".4g")
+    for f, unit in (("formation", "m^2"), ("obstacle", "m^2 for circles"),
+                    ("group", "no unit")):
+        row(f"  min h {f} [{unit}]", a["safety"]["min_h"][f], b["safety"]["min_h"][f], ".3g")
     row("  violations (episodes)", a["safety"]["violations"], b["safety"]["violations"])
     row("  min inter-group distance [m]", a["safety"]["min_intergroup_distance_m"],
         b["safety"]["min_intergroup_distance_m"], ".4f")
@@ -114,6 +116,7 @@ def format_table(result: dict[str, Any]) -> str:
     row("  final max error [m]", a["goal"]["final_max_error_m"], b["goal"]["final_max_error_m"],
         ".4f")
     row("sim time [s]", a["sim_time_s"], b["sim_time_s"], ".2f")
+    row("exit code", a["exit_code"], b["exit_code"])
     r = result.get("inter_group_ratio")
     if r is not None:
         lines.append(f"all_pairs / leaders inter-group deliveries per control step: {r:.2f}x")
@@ -129,16 +132,18 @@ def run_both(
     schemes: dict[str, Any] = {}
     for scheme in SCHEMES:
         run_dir = out / scheme
+        print(f"compare: {scheme} run into {run_dir}", flush=True)
         rc = runner(RunConfig(
             scenario=cfg.scenario,
             overrides=(*cfg.overrides, f"controller.inter_group={scheme}"),
             out_dir=str(run_dir), record=cfg.record, progress=cfg.progress,
-            lockstep_timeout_s=cfg.lockstep_timeout_s, figures=cfg.figures,
+            lockstep_timeout_s=cfg.lockstep_timeout_s, figures=cfg.figures, console=False,
         ))
         report_path = run_dir / "report.json"
         if not report_path.exists():
             raise ConfigError(f"compare: the {scheme} run wrote no {report_path} (exit {rc})")
         report = Report.model_validate(json.loads(report_path.read_text()))
+        print(f"  {run_line(scheme, report, rc)}", flush=True)
         schemes[scheme] = scheme_summary(report, rc)
     la = (schemes["leaders"]["inter_group"] or {}).get("per_control_step")
     lb = (schemes["all_pairs"]["inter_group"] or {}).get("per_control_step")
@@ -153,8 +158,9 @@ def run_both(
 
 
 def main(cfg: CompareConfig) -> int:
-    """Run both schemes, print the table, write DIR/compare.json. Returns 0 when both runs
-    produced a report (their own exit codes are in compare.json), 2 on bad input."""
+    """Run both schemes, print the table, write DIR/compare.json. Returns the worse of the
+    two runs' exit codes (orchestration.console.worst_exit: 0 when both reached the goal
+    safely), 2 on bad input."""
     for o in cfg.overrides:
         if o.split("=", 1)[0].strip() == "controller.inter_group":
             raise ConfigError(
@@ -174,4 +180,6 @@ def main(cfg: CompareConfig) -> int:
     print(f"compare {sc.name}: leaders vs all_pairs")
     print(format_table(result))
     print(f"written: {out / 'compare.json'}")
-    return 0
+    code = worst_exit(s["exit_code"] for s in result["schemes"].values())
+    print(f"exit {code}: the worse of the two runs' codes")
+    return code

@@ -48,6 +48,7 @@ from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
 from orchestration.children import Children, StartMethod
+from orchestration.console import start_line, summary
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.progress import Progress
@@ -84,6 +85,9 @@ class RunConfig:
     listen: tuple[str, ...] = ()
     record: bool = True
     progress: bool = True
+    # the start line, the "fleet up" line and the summary on stdout (compare and sweep
+    # print one line per run of their own instead)
+    console: bool = True
     lockstep_timeout_s: float = 10.0
     # start-up fails when no further process has come up for this long [s], plus
     # STARTUP_S_PER_PROCESS per process still missing (128 robots take longer than any
@@ -450,7 +454,10 @@ def main(cfg: RunConfig) -> int:
     out = Path(cfg.out_dir) if cfg.out_dir else default_out_dir(scenario)
     out.mkdir(parents=True, exist_ok=True)
     run = Run(cfg, scenario, out)
-    progress = Progress(scenario.duration_s, cfg.progress)
+    say = _Say(cfg.console)
+    say(start_line(run.run_id, scenario, cfg.mode, _fleet_processes(scenario, cfg.record),
+                   out, cfg.rate_factor))
+    progress = Progress(scenario, cfg.progress)
     trajectory = Trajectory()
     if cfg.figures:
         run.observer.on_truth_hooks.append(trajectory.add)
@@ -474,10 +481,14 @@ def main(cfg: RunConfig) -> int:
         run.children.launch()
         try:
             run.wait_up()
+            say(f"fleet up in {time.monotonic() - t0:.1f} s; running (wall-clock budget "
+                f"{run.budget_s:.0f} s)")
         except ProcessFailureError as exc:
             failure = str(exc) + startup_hint(run.access, str(exc))
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
+            say(f"run over at simulated {run.observer.sim_now():.1f} s; stopping the fleet, "
+                "then writing the report and figures")
     finally:
         # 64 robots on 2 cores need more than 5 s to publish metrics and close their
         # sessions; cutting them off loses their metrics (and the traffic they counted).
@@ -497,11 +508,26 @@ def main(cfg: RunConfig) -> int:
                   else None, trajectory.arrays(), figures=cfg.figures)
     _warn_fault_clock(run.observer)
     code = report.exit.code if report.exit is not None else exit_status(report).code
-    _print_summary(report, out, code)
+    for line in summary(report, scenario, out, cfg.figures):
+        say(line)
+    if report.recording is not None and not report.recording.complete:
+        print(f"warning: {describe(report.recording)}", file=sys.stderr)
     hint = silence_hint(data, run.access)
     if hint is not None:
         print(f"warning: {hint}", file=sys.stderr)
     return code
+
+
+class _Say:
+    """Print a console line on stdout (flushed: it is read while the run goes on), or
+    nothing when the caller prints its own."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+
+    def __call__(self, text: str) -> None:
+        if self.enabled:
+            print(text, flush=True)
 
 
 def _warn_fault_clock(obs: Observer) -> None:
@@ -562,29 +588,3 @@ def exit_status(report: Report) -> ExitStatus:
     if not report.goal.reached:
         return ExitStatus(code=EXIT_GOAL_NOT_REACHED, meaning="goal not reached")
     return ExitStatus(code=EXIT_OK, meaning="goal reached, no safety violation")
-
-
-def _print_summary(r: Report, out: Path, code: int) -> None:
-    g, s, q = r.goal, r.safety, r.qp
-    print(f"run {r.run_id} ({r.scenario}, {r.mode}): sim {r.sim_time_s:.2f} s in "
-          f"{r.wall_time_s:.2f} s wall")
-    print(f"  goal reached: {g.reached} at {g.time_s} s, final max error "
-          f"{g.final_max_error_m} m")
-    print(f"  formation max |d - a|: {s.formation_max_abs_error_m} m; min h formation "
-          f"{s.min_h_formation}, obstacle {s.min_h_obstacle}, group {s.min_h_group}; "
-          f"violations: {len(s.violations)}")
-    print(f"  QP: {q.solves} solves, {q.relaxed} relaxed, {q.stopped} stopped, "
-          f"median {q.solve_time_us.median} us")
-    c = r.communication.total
-    print(f"  communication: {c.messages} messages, {c.bytes} bytes")
-    m = r.memory.by_role.get("robot")
-    if m is not None:
-        print(f"  memory per robot process (from outside): peak VmHWM max "
-              f"{m.peak_vmhwm_max_mib} MiB, PSS max {m.pss_max_mib} MiB, USS max "
-              f"{m.uss_max_mib} MiB")
-    if r.recording is not None:
-        print(f"  {describe(r.recording)}")
-        if not r.recording.complete:
-            print(f"warning: {describe(r.recording)}", file=sys.stderr)
-    meaning = f": {r.exit.meaning}" if r.exit is not None else ""
-    print(f"  report: {out / 'report.json'} (exit code {code}{meaning})")

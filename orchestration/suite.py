@@ -33,8 +33,9 @@ from analysis.suite_report import (
     summarise_run,
     truth_from_recording,
 )
-from fleet.errors import ConfigError, FleetError
+from fleet.errors import EXIT_PROCESS_FAILED, ConfigError, FleetError
 from fleet.scenario import Scenario, load_scenario
+from orchestration.console import worst_exit
 from orchestration.runner import RunConfig
 from orchestration.runner import main as run_main
 
@@ -187,7 +188,9 @@ def _progress(k: int, total: int, e: dict[str, Any], t0: float) -> None:
         what += f" (sim {e['sim_time_s']:.1f} s)"
     el = time.monotonic() - t0
     eta = el / k * (total - k)
-    print(f"suite [{k}/{total}] {e['scenario']} {e['rule']} seed {e['seed']}: {what}; "
+    code = "-" if e.get("exit_code") is None else e["exit_code"]
+    print(f"suite [{k}/{total}] {e['scenario']} {e['rule']} seed {e['seed']}: exit {code}, "
+          f"{what}; "
           f"elapsed {el / 60:.1f} min, left ~{eta / 60:.1f} min", file=sys.stderr, flush=True)
 
 
@@ -282,8 +285,9 @@ def write_outputs(out: Path, result: dict[str, Any], figures: bool = True) -> li
 
 
 def main(cfg: SuiteConfig) -> int:
-    """Run the suite; returns 0 when every run left a report (whatever its outcome: the
-    suite measures), 5 when some run left none."""
+    """Run the suite; returns the worst of the runs' exit codes
+    (orchestration.console.worst_exit; a run that left no code counts as 5), 0 when every
+    run reached its goal safely."""
     _check(cfg)
     suite = load_suite(cfg)
     out = Path(cfg.out_dir or f"runs/suite-{time.strftime('%Y%m%d-%H%M%S')}")
@@ -300,4 +304,8 @@ def main(cfg: SuiteConfig) -> int:
     ok = sum(r["successes"] for r in result["rows"])
     print(f"suite: {ok}/{total} run(s) succeeded; written: "
           + ", ".join(str(p) for p in written))
-    return 5 if any("error" in e for e in entries) else 0
+    code = worst_exit(e.get("exit_code") for e in entries)
+    if code == 0 and any("error" in e for e in entries):
+        code = EXIT_PROCESS_FAILED  # a run that left no readable ground truth
+    print(f"exit {code}: the worst of the runs' codes")
+    return code

@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 from analysis.report_model import Report
-from fleet.errors import ConfigError
+from fleet.errors import EXIT_PROCESS_FAILED, ConfigError
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
+from orchestration.console import num, run_line, worst_exit
 from orchestration.runner import RunConfig
 from orchestration.runner import main as run_main
 
@@ -91,11 +92,12 @@ def run_sweep(
             rc = runner(RunConfig(
                 scenario=str(path), overrides=(f"controller.inter_group={scheme}",),
                 out_dir=str(run_dir), record=False, progress=False, figures=False,
-                startup_timeout_s=timeout,
+                startup_timeout_s=timeout, console=False,
             ))
             wall = time.monotonic() - t0
             rp = run_dir / "report.json"
             rep = Report.model_validate(json.loads(rp.read_text())) if rp.exists() else None
+            print(f"  {run_line(f'{c}x{n} {scheme}', rep, rc)}", flush=True)
             ig = rep.communication.inter_group if rep is not None else None
             row["schemes"][scheme] = {
                 "exit_code": rc,
@@ -113,7 +115,8 @@ def run_sweep(
         am = row["schemes"]["all_pairs"]["measured_per_control_step"]
         row["ratio_all_pairs_over_leaders"] = round(am / lm, 3) if lm and am else None
         rows.append(row)
-        print(f"sweep {c}x{n}: leaders {lm} / all_pairs {am} inter-group deliveries per "
+        print(f"sweep {c}x{n}: leaders {num(lm, none='no figure')} / all_pairs "
+              f"{num(am, none='no figure')} inter-group deliveries per "
               f"control step (expected {expected_per_step('leaders', c, n)} / "
               f"{expected_per_step('all_pairs', c, n)})", flush=True)
     return {
@@ -180,16 +183,17 @@ def format_table(result: dict[str, Any]) -> str:
         lv, av = r["schemes"]["leaders"], r["schemes"]["all_pairs"]
         ratio = r.get("ratio_all_pairs_over_leaders")
         lines.append(
-            f"{r['size']:>6} {r['robots']:>4} {lv['measured_per_control_step']!s:>13} "
-            f"{lv['expected_per_control_step']:>9} {av['measured_per_control_step']!s:>15} "
+            f"{r['size']:>6} {r['robots']:>4} {num(lv['measured_per_control_step']):>13} "
+            f"{lv['expected_per_control_step']:>9} {num(av['measured_per_control_step']):>15} "
             f"{av['expected_per_control_step']:>9} {(f'{ratio:.2f}x' if ratio else '-'):>7}"
         )
     return "\n".join(lines)
 
 
 def main(cfg: SweepConfig) -> int:
-    """Run the sweep, write DIR/sweep.json and DIR/sweep.png, print the table. Returns 0
-    when every run produced its numbers, 5 otherwise."""
+    """Run the sweep, write DIR/sweep.json and DIR/sweep.png, print the table. Returns the
+    worst of the runs' exit codes (orchestration.console.worst_exit; the short runs of a
+    sweep usually end before the goal: 4), or 5 when a run left no numbers."""
     out = Path(cfg.out_dir or f"runs/sweep-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     result = run_sweep(cfg, out)
@@ -204,4 +208,8 @@ def main(cfg: SweepConfig) -> int:
         s["measured_per_control_step"] is not None
         for r in result["sizes"] for s in r["schemes"].values()
     )
-    return 0 if complete else 5
+    code = worst_exit(s["exit_code"] for r in result["sizes"] for s in r["schemes"].values())
+    if not complete and code in (0, 3, 4):
+        code = EXIT_PROCESS_FAILED
+    print(f"exit {code}: the worst of the runs' codes")
+    return code

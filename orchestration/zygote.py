@@ -75,6 +75,9 @@ SPAWN_TIMEOUT_S = 30.0
 # Bytes of the zygote's command line kept free for a forked process's own (_set_cmdline);
 # a robot's argv is about 300 bytes (paths of the run folder), with credentials more.
 CMDLINE_ROOM = 4096
+# What ps shows of the zygote itself, written over the placeholder as it starts (the
+# placeholder alone would show as CMDLINE_ROOM `#` characters).
+TITLE = "formation-fleet zygote: fork server of process {ppid}"
 
 
 def thread_count() -> int:
@@ -225,6 +228,8 @@ def main() -> int:
     """The zygote: import PRELOAD, freeze the heap, serve fork requests on stdin/stdout."""
     import importlib
 
+    _set_cmdline([TITLE.format(ppid=os.getppid())])
+
     # before numpy: OpenBLAS would start a worker thread at import (fork needs one thread)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     # keep the protocol off sys.stdout: a child's prints go to its log, never to the pipe
@@ -317,6 +322,11 @@ class ForkServer:
         self._log: IO[bytes] | None = None
         self._ready = False
         self.threads_at_fork: list[int] = []
+
+    @property
+    def pid(self) -> int | None:
+        """The zygote's pid (None before start)."""
+        return self._proc.pid if self._proc is not None else None
 
     def start(self) -> bool:
         """Become a subreaper and launch the zygote. False (nothing started) where that is

@@ -26,9 +26,14 @@ def test_compare_paper_s2_prints_both_schemes(
     code = compare_main(CompareConfig(scenario=str(ROOT / "scenarios" / "paper_s2.toml"),
                                       overrides=("duration_s=2",), out_dir=str(out),
                                       figures=False))
-    assert code == 0
+    # 2 s of simulated time: neither run reaches the goal, so compare exits 4 (the worst
+    # of its runs' codes), and says so per run
+    assert code == 4
     text = capsys.readouterr().out
-    assert "leaders" in text and "all_pairs" in text
+    assert "leaders: exit 4, goal not reached by 2 s (final max error " in text
+    assert "all_pairs: exit 4, goal not reached by 2 s" in text
+    assert "exit 4: the worse of the two runs' codes" in text
+    assert "None" not in text
     assert "deliveries per control step (measured)" in text and "min h group" in text
     result = json.loads((out / "compare.json").read_text())
     lead, ap = result["schemes"]["leaders"], result["schemes"]["all_pairs"]
@@ -59,9 +64,11 @@ def test_compare_rejects_an_inter_group_override(tmp_path: Path) -> None:
 
 def test_sweep_counts_follow_the_formulas(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
+    # 1 s runs never reach the goal: the sweep exits with its runs' worst code, 4
     assert sweep_main(SweepConfig(sizes=((2, 2), (4, 4)), duration_s=1.0,
-                                  out_dir=str(out))) == 0
+                                  out_dir=str(out))) == 4
     result = json.loads((out / "sweep.json").read_text())
+    assert {s["exit_code"] for r in result["sizes"] for s in r["schemes"].values()} == {4}
     assert [r["size"] for r in result["sizes"]] == ["2x2", "4x4"]
     for row in result["sizes"]:
         c, n = row["groups"], row["robots_per_group"]

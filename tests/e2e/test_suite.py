@@ -6,6 +6,7 @@ own report.json; suite.md and the trajectory panels exist. The full suite is one
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -13,6 +14,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from orchestration.console import worst_exit
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.e2e
@@ -44,10 +47,14 @@ def _report(entry: dict[str, Any]) -> dict[str, Any]:
 
 def test_suite_command_writes_json_md_and_panels(suite: tuple[Path, Any]) -> None:
     out, p = suite
-    assert p.returncode == 0, p.stderr[-2000:]
-    for k in range(1, 5):  # one progress line per run
-        assert f"suite [{k}/4]" in p.stderr
     result = json.loads((out / "suite.json").read_text())
+    # the suite exits with its runs' worst code (orchestration.console.worst_exit)
+    codes = [e["exit_code"] for e in result["runs"]]
+    assert p.returncode == worst_exit(codes), (codes, p.stderr[-2000:])
+    assert p.returncode in (0, 3, 4), p.stderr[-2000:]
+    assert f"exit {p.returncode}: the worst of the runs' codes" in p.stdout
+    for k in range(1, 5):  # one progress line per run, with its exit code
+        assert re.search(rf"suite \[{k}/4\] \S+ \S+ seed 1: exit \d+, ", p.stderr), p.stderr
     assert result["seeds"] == [1] and result["rules"] == ["moving", "paper"]
     assert [s["name"] for s in result["scenarios"]] == sorted(SMALL)
     assert all(len(s["tests"]) > 60 for s in result["scenarios"])

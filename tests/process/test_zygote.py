@@ -92,3 +92,15 @@ def test_only_fleet_modules_are_forked() -> None:
     assert forkable(["py", "-m", "plant_sim"])
     assert forkable(["py", "-m", "recorder", "--out", "x"])  # its imports were 0.5 s of CPU
     assert not forkable(["py", "-c", "print(1)"])
+
+
+def test_zygote_shows_a_short_title(zygote: ForkServer, tmp_path: Path) -> None:
+    """ps shows the zygote by a short title naming its orchestrator, not the placeholder of
+    CMDLINE_ROOM `#` characters its argument area is made with."""
+    proc = zygote.spawn(_argv("camera_sim", "--help"), tmp_path / "c.log", child_env())
+    assert proc.wait(timeout=60.0) == 0  # the zygote has answered: it set its title before
+    assert zygote.pid is not None
+    raw = Path(f"/proc/{zygote.pid}/cmdline").read_bytes()
+    shown = raw.rstrip(b"\0").replace(b"\0", b" ").decode()
+    assert shown == f"formation-fleet zygote: fork server of process {os.getpid()}"
+    assert b"#" not in raw
