@@ -5,11 +5,14 @@ Inputs are plain data: the resolved scenario, the ground-truth time series of
 report dictionary (communication, optional `faults.windows`). Figures:
 
 - `trajectories.png`: snapshots of the field at a few times: look-ahead point tracks so far,
-  formation edges, each group's true ellipse, obstacles, goals (Figs. 3-4);
+  each robot named (up to 16 robots), formation edges, each group's true ellipse,
+  obstacles, goals (Figs. 3-4);
 - `distances.png`: inter-robot distances of every formation edge with the desired value and
   the +/- epsilon band (Figs. 5a/6a), or the errors d - a when there are many edges;
-- `h.png`: ground-truth h per family over time, one line per robot (Figs. 5b/6b);
-- `communication.png`: publications and deliveries per second by category.
+- `h.png`: ground-truth h per family over time, one line per robot (Figs. 5b/6b), each
+  panel titled in words (formation upper/lower limit, obstacle, other group) with its unit;
+- `communication.png`: publications and deliveries per second by category (linear bars,
+  each annotated with its value).
 Fault windows (report["faults"]["windows"], {kind, start_s, end_s}) are shaded in time plots.
 """
 
@@ -36,12 +39,19 @@ if TYPE_CHECKING:
 FloatArray = NDArray[np.float64]
 
 _DPI = 100
+# family -> (panel title in words, with the paper's symbol; y-axis label with unit)
 _FAMILY_LABEL = {
-    "formation": ("formation  min(h_fmu, h_fml)", "h [m²]"),
-    "obstacle": ("static obstacles  h_obs", "h [m²] (circles)"),
-    "group": ("other groups' ellipses  h_avf", "h [-]"),
-    "boundary": ("field boundary margin", "margin [m]"),
+    "formation": ("formation band: the tighter of the upper limit d <= a + ε (h_fmu) and "
+                  "the lower limit d >= a - ε (h_fml)", "h = min(h_fmu, h_fml) [m²]"),
+    "obstacle": ("static obstacles: clearance of the nearest obstacle (h_obs = |p - c|² - r² "
+                 "for a circle)", "h_obs [m²]"),
+    "group": ("other groups: margin to the nearest other group's ellipse (h_avf)",
+              "h_avf [no unit]"),
+    "boundary": ("field boundary: distance to the nearest edge of the field",
+                 "margin [m]"),
 }
+# robots labelled by name in the trajectory panels (more would hide the field)
+_LABELLED_ROBOTS = 16
 
 
 @dataclass
@@ -88,6 +98,22 @@ def group_ellipses(sc: Scenario, points: FloatArray) -> list[tuple[FloatArray, f
         theta = ellipse_angle(lead, c, form)
         out.append((c, float(g.ellipse.a or 0.0), float(g.ellipse.b or 0.0), theta))
     return out
+
+
+def _label_robots(ax: Axes, robots: Any, points: FloatArray, index: dict[str, int],
+                  colour: Any) -> None:
+    """Each robot's id next to its look-ahead point (points: (N, 2) [m]), pushed away from
+    its group's centroid so that the labels of a formation do not overlap its edges."""
+    idx = [index[r.id] for r in robots]
+    centre = points[idx].mean(axis=0)
+    for r in robots:
+        p = points[index[r.id]]
+        away = p - centre
+        norm = float(np.hypot(*away))
+        dx, dy = (away / norm * 9.0) if norm > 1e-9 else (6.0, 6.0)
+        ax.annotate(r.id, (float(p[0]), float(p[1])), textcoords="offset points",
+                    xytext=(dx, dy), ha="center", va="center", fontsize=7, color=colour,
+                    fontweight="bold")
 
 
 def _shade_faults(ax: Axes, windows: list[dict[str, Any]]) -> None:
@@ -156,6 +182,8 @@ def plot_trajectories(sc: Scenario, t: FloatArray, poses: FloatArray, path: Path
                     ax.plot([ga[0], gb[0]], [ga[1], gb[1]], ":", color=c, lw=1.0)
             ax.plot(pts[j, idx, 0], pts[j, idx, 1], "o", color=c, ms=4,
                     label=g.id if len(sc.groups) <= 8 else None)
+            if len(index) <= _LABELLED_ROBOTS:
+                _label_robots(ax, g.robots, pts[j], index, c)
             goals = [r.goal for r in g.robots if r.goal is not None]
             if goals:
                 ga_arr = np.asarray(goals)
@@ -182,8 +210,8 @@ def plot_trajectories(sc: Scenario, t: FloatArray, poses: FloatArray, path: Path
         handles, labels = [handles[i] for i in order], [labels[i] for i in order]
         fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8,
                    frameon=False)
-    fig.suptitle(f"{sc.name}: look-ahead point tracks and formations (solid), goal formations "
-                 "(x, dotted); ground truth", fontsize=10)
+    fig.suptitle(f"{sc.name}: look-ahead point tracks and formations (solid, each robot "
+                 "named), goal formations (x, dotted); ground truth", fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(path, dpi=_DPI, bbox_inches="tight")
     return path
@@ -267,28 +295,30 @@ def plot_h(sc: Scenario, series: dict[str, Any], path: Path,
                 else:
                     ax.plot(t, h[:, i], color=cols[gi], lw=0.8, alpha=0.8,
                             label=g.id if r_i == 0 and len(sc.groups) <= 8 else None)
-        ax.axhline(0.0, color="black", ls=":", lw=1.5, label="h = 0 (unsafe below)")
+        ax.axhline(0.0, color="black", ls=":", lw=1.5, label="0: unsafe below")
         finite = h[np.isfinite(h)]
         if finite.size:
             lo, hi = float(min(finite.min(), 0.0)), float(finite.max())
             pad = 0.05 * (hi - lo or 1.0)
             ax.set_ylim(lo - pad, hi + pad)
         title, unit = _FAMILY_LABEL[fam]
-        ax.set_title(title, fontsize=9)
+        ax.set_title(title, fontsize=8.5)
         ax.set_ylabel(unit, fontsize=8)
         ax.tick_params(labelsize=8)
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
         if k == len(fams) - 1:
             ax.set_xlabel("time [s]")
-    fig.suptitle(f"{sc.name}: safety functions per robot (ground truth, min over each "
-                 "robot's constraints)", fontsize=10)
+    fig.suptitle(f"{sc.name}: safety margins per robot on ground truth (each line: the "
+                 "robot's smallest margin of that kind; below 0 is unsafe)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=_DPI, bbox_inches="tight")
     return path
 
 
 def plot_communication(report: dict[str, Any], path: Path) -> Path:
-    """Publications and deliveries per simulated second by category (log scale)."""
+    """Publications and deliveries per simulated second by category: linear bars, each
+    annotated with its value, so that a category of a few messages per run (control,
+    shutdown) is read from its number even where its bar is too short to see."""
     from matplotlib.figure import Figure
 
     comm = report.get("communication", {})
@@ -301,18 +331,20 @@ def plot_communication(report: dict[str, Any], path: Path) -> Path:
     y = np.arange(len(cats))
     ax.barh(y - 0.2, pub, height=0.38, label="published / s", color="tab:blue")
     ax.barh(y + 0.2, dlv, height=0.38, label="delivered / s", color="tab:orange")
+    top = max(pub.max(initial=0.0), dlv.max(initial=0.0)) or 1.0
+    counts = comm.get("by_category", {})
     for yi, (p, dv) in enumerate(zip(pub, dlv, strict=True)):
-        for val, dy in ((p, -0.2), (dv, 0.2)):
-            txt = f"{val:.0f}" if val >= 10 else f"{val:.2g}"
-            ax.text(max(val, 0.1) * 1.08, yi + dy, txt, va="center", fontsize=7)
+        n = counts.get(cats[yi], {})
+        for val, dy, total in ((p, -0.2, n.get("messages")),
+                               (dv, 0.2, n.get("delivered_messages"))):
+            ax.text(val + 0.01 * top, yi + dy, _rate_text(val, total), va="center",
+                    fontsize=7)
     ax.set_yticks(y)
     ax.set_yticklabels(cats, fontsize=8)
     ax.invert_yaxis()
-    if (pub > 0).any() or (dlv > 0).any():
-        ax.set_xscale("log")
-        ax.set_xlim(left=0.1, right=max(pub.max(initial=1), dlv.max(initial=1)) * 4)
-    ax.set_xlabel("messages per second of simulated time (log scale; deliveries to the "
-                  "recorder are not counted)", fontsize=8)
+    ax.set_xlim(0.0, top * 1.15)
+    ax.set_xlabel("messages per second of simulated time (deliveries to the recorder are "
+                  "not counted)", fontsize=8)
     ig = comm.get("inter_group") or {}
     title = f"{report.get('scenario', '')}: communication by category " \
             f"({report.get('inter_group', '?')} scheme)"
@@ -324,6 +356,15 @@ def plot_communication(report: dict[str, Any], path: Path) -> Path:
     fig.tight_layout()
     fig.savefig(path, dpi=_DPI, bbox_inches="tight")
     return path
+
+
+def _rate_text(v: float, total: int | None) -> str:
+    """A bar's annotation [messages/s]: whole numbers from 10 on, 2 significant digits
+    below, with the run's count of messages when under one a second (control: 2 in a run)."""
+    if v >= 10:
+        return f"{v:.0f}/s"
+    text = f"{v:.2g}/s" if v > 0 else "0/s"
+    return f"{text} ({total} in the run)" if v < 1 and total is not None else text
 
 
 def write_figures(out: Path, sc: Scenario, series: dict[str, Any], traj_t: FloatArray,

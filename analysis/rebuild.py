@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from analysis.figures import Trajectory
+from analysis.fmt import num, secs
 from analysis.recording import describe, recording_status
 from analysis.report import (
     Observations,
@@ -118,9 +119,10 @@ def main(cfg: RebuildConfig) -> int:
     (out / "report.json").write_text(json.dumps(data, indent=2))
     written = write_outputs(out, sc, data, series, traj.arrays(), figures=cfg.figures)
     s = report.safety
-    print(f"rebuilt {report.run_id} ({report.scenario}) from {src}: sim "
-          f"{report.sim_time_s:.2f} s, min h formation {s.min_h_formation}, group "
-          f"{s.min_h_group}, violations {len(s.violations)}; "
+    group = num(s.min_h_group, "(no unit)") if len(sc.groups) > 1 else "- (one group)"
+    print(f"rebuilt {report.run_id} ({report.scenario}) from {src}: {secs(report.sim_time_s)} "
+          f"simulated, min h formation {num(s.min_h_formation, 'm^2')}, other groups "
+          f"{group}, {len(s.violations)} violation episode(s); "
           f"{report.communication.total.messages} messages")
     print(f"written: {out / 'report.json'}" + "".join(f", {p.name}" for p in written))
     if report.recording is not None and not report.recording.complete:

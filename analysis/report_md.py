@@ -22,14 +22,18 @@ _CAPTIONS = {
     "obstacles and goals (ground truth).",
     "distances.png": "Inter-robot distances of the formation edges with the desired value "
     "and the ±ε band (ground truth).",
-    "h.png": "Safety functions h per family and robot (ground truth; below 0 is a violation).",
-    "communication.png": "Messages per second of simulated time by category.",
+    "h.png": "Safety margins h per robot on ground truth, one panel per kind: the formation "
+    "band (the tighter of its upper and lower limit, m²), the nearest static obstacle (m² for "
+    "a circle), the nearest other group's ellipse (no unit) and the field boundary (m); below "
+    "0 is a violation.",
+    "communication.png": "Messages per second of simulated time by category (published and "
+    "delivered; a rate under one a second is annotated with its count in the run).",
 }
 
 
-def _v(x: Any, spec: str = ".4g") -> str:
+def _v(x: Any, spec: str = ".4g", none: str = "–") -> str:
     if x is None:
-        return "–"
+        return none
     if isinstance(x, bool):
         return "yes" if x else "no"
     if isinstance(x, float):
@@ -61,7 +65,9 @@ def _header(report: dict[str, Any]) -> list[str]:
 
 
 def _outcome(g: dict[str, Any], s: dict[str, Any], q: dict[str, Any]) -> list[str]:
-    """The outcome table: goal, safety and QP figures."""
+    """The outcome table: goal, safety and QP figures (every row with its unit; `–` where a
+    figure does not exist, e.g. min h group with one group)."""
+    st = q.get("solve_time_us") or {}
     return [
         "## Outcome",
         "",
@@ -72,13 +78,23 @@ def _outcome(g: dict[str, Any], s: dict[str, Any], q: dict[str, Any]) -> list[st
         f"| final max goal error [m] | {_v(g.get('final_max_error_m'))} |",
         f"| formation max abs(d - a) [m] | {_v(s.get('formation_max_abs_error_m'))} |",
         f"| min h formation [m²] | {_v(s.get('min_h_formation'))} |",
-        f"| min h obstacle | {_v(s.get('min_h_obstacle'))} |",
-        f"| min h group [-] | {_v(s.get('min_h_group'))} |",
-        f"| min inter-group distance [m] | {_v(s.get('min_intergroup_distance_m'))} |",
+        f"| min h obstacle [m² for circles; no unit for ellipses] | "
+        f"{_v(s.get('min_h_obstacle'), none='– (no obstacle)')} |",
+        f"| min h group [no unit] | {_v(s.get('min_h_group'), none='– (no other group)')} |",
+        f"| min inter-group distance [m] | "
+        f"{_v(s.get('min_intergroup_distance_m'), none='– (no other group)')} |",
         f"| violation episodes | {len(s.get('violations', []))} |",
         f"| QP solves / relaxed / stopped | {q.get('solves')} / {q.get('relaxed')} / "
         f"{q.get('stopped')} |",
-        f"| QP solve time median [us] | {_v((q.get('solve_time_us') or {}).get('median'))} |",
+        f"| QP solve time median / p99 [µs] | {_v(st.get('median'), '.1f')} / "
+        f"{_v(st.get('p99'), '.1f')} |",
+        "",
+        "The QP solve time is the whole safe_input call of each robot's control tick, "
+        "measured inside the running fleet: the robot's own rows of that tick (they depend on "
+        "the scenario and the situation), while every process of the fleet shares the same "
+        "cores. It is therefore longer than BENCHMARKS.md's \"Safety filter\" figure (median "
+        "39.9 µs; `python -m bench.bench_qp`), which times one fixed scene in a process of "
+        "its own on an idle machine.",
         "",
     ]
 
@@ -94,7 +110,8 @@ def _violations(viol: list[dict[str, Any]]) -> list[str]:
     if not viol:
         return []
     lines = ["### Violations (ground truth h < 0)", "",
-             "| family | who | start [s] | end [s] | worst h |", "|---|---|---:|---:|---:|"]
+             "| family | who | start [s] | end [s] | worst h [unit of its family] |",
+             "|---|---|---:|---:|---:|"]
     for ep in viol[:20]:
         lines.append(f"| {ep['family']} | {ep['who']} | {_v(ep['start_s'], '.2f')} | "
                      f"{_v(ep['end_s'], '.2f')} | {_v(ep['worst'])} |")
@@ -121,9 +138,10 @@ def _communication(c: dict[str, Any]) -> list[str]:
         "## Communication",
         "",
         f"Total: {c['total']['messages']} publications ({c['total']['bytes']} bytes), "
-        f"{c['total'].get('delivered_messages', 0)} deliveries.",
+        f"{c['total'].get('delivered_messages', 0)} deliveries. Rates are per second of "
+        "simulated time; dropped and missing are counts of messages in the run.",
         "",
-        "| category | published/s | delivered/s | bytes/s | dropped | missing |",
+        "| category | published [1/s] | delivered [1/s] | bytes [B/s] | dropped | missing |",
         "|---|---:|---:|---:|---:|---:|",
     ]
     for cat, ps in c.get("per_second", {}).items():
@@ -135,12 +153,15 @@ def _communication(c: dict[str, Any]) -> list[str]:
     if ig:
         lines += [
             "",
-            f"Inter-group traffic ({ig['scheme']}): {_v(ig['per_control_step'], '.2f')} "
+            f"Inter-group traffic (`{ig['scheme']}` scheme): "
+            f"{_v(ig['per_control_step'], '.2f')} "
             f"deliveries per control step (design predicts "
             f"{_v(ig['expected_per_control_step'], '.2f')}), "
             f"{_v(ig['bytes_per_control_step'], '.0f')} bytes per control step, over "
-            f"{ig['control_steps']} control steps; by kind: "
-            + ", ".join(f"{k} {v}" for k, v in ig["deliveries"].items()) + ".",
+            f"{ig['control_steps']} control steps"
+            + ("; by kind: " + ", ".join(f"{k} {v}" for k, v in ig["deliveries"].items())
+               if ig["deliveries"] else "; none (one group: no traffic between groups)")
+            + ".",
         ]
     return [*lines, ""]
 

@@ -15,21 +15,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from analysis.fmt import num, secs, size
 from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
 from analysis.report_model import Report
 from analysis.safety import SafetyMonitor
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.messages import ProcessMetrics, Truth
-from orchestration.console import (
-    EXIT_ORDER,
-    num,
-    run_line,
-    secs,
-    size,
-    start_line,
-    summary,
-    worst_exit,
-)
+from orchestration.console import EXIT_ORDER, run_line, start_line, summary, worst_exit
 from orchestration.progress import BAR, Progress
 from orchestration.runner import exit_status
 from orchestrator import _parser
