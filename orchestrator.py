@@ -73,10 +73,10 @@ def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                    help="no PNG figures (report.md is still written)")
     r.add_argument("--wall-budget", type=float, default=None, metavar="SECONDS",
                    help="stop the run (exit 8) after this much wall-clock time from its "
-                   "start (default: scaled with duration and fleet size, README)")
+                   "start (default: scaled with duration and fleet size, docs/CLI.md)")
     r.add_argument("--live", nargs="?", const="127.0.0.1:8765", default=None,
                    metavar="HOST:PORT", help="stream the run to Foxglove over its WebSocket "
-                   "protocol (default 127.0.0.1:8765; README 'Live view')")
+                   "protocol (default 127.0.0.1:8765; docs/CLI.md 'Live view')")
     r.add_argument("--plant", choices=["sim", "ros2"], default=None,
                    help="what moves the robots (default: the scenario's `plant`): sim, or "
                    "ros2 robots through ros2_bridge, realtime only (docs/ROS2.md)")
@@ -133,7 +133,7 @@ def _add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     _add_run(sub)
 
     ro = sub.add_parser("router", help="run a standalone Zenoh router (one per host of a "
-                        "fleet that spans hosts; README 'Past one machine')")
+                        "fleet that spans hosts; docs/DEPLOY.md)")
     ro.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                     help="where the router listens, e.g. tcp/0.0.0.0:7447 (repeatable)")
     ro.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",

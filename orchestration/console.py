@@ -19,7 +19,7 @@ from fleet.errors import EXIT_OK, EXIT_PROCESS_FAILED
 from fleet.scenario import Scenario
 
 # Which of several exit codes a command that ran several fleets returns: the first of these
-# that any run has (the same order that decides a single run's code, README "Exit codes");
+# that any run has (the same order that decides a single run's code, docs/CLI.md "Exit codes");
 # any other non-zero code (2 bad input, 6 the QP solver failed, 7 a recording unreadable, 1
 # a crash) ranks just after 5: a failure of its own, worse than a run that completed (of
 # two such codes, the lower wins).

@@ -1,5 +1,5 @@
 """`orchestrator.py router`: a standalone Zenoh router (the Python API in router mode; no
-zenohd is needed), for fleets that span hosts (README "Past one machine").
+zenohd is needed), for fleets that span hosts (docs/DEPLOY.md).
 
 One router per host, each listening on an address the others can reach and connected to
 (at least) one other; every fleet process connects as a client to the router of its own

@@ -101,7 +101,7 @@ class RunConfig:
     max_restarts: int = 3
     # passed on to the recorder process (`--recorder-arg`), checked before launch
     recorder_args: tuple[str, ...] = ()
-    # wall-clock budget from Control(start) [s]; None: wall_budget_s's formula (README)
+    # wall-clock budget from Control(start) [s]; None: wall_budget_s's formula (docs/CLI.md)
     wall_budget_s: float | None = None
     # `--plant`: overrides the scenario's `plant` ("sim" or "ros2", docs/ROS2.md)
     plant: Literal["sim", "ros2"] | None = None
@@ -447,7 +447,7 @@ def _load(cfg: RunConfig) -> Scenario:
 
 
 def main(cfg: RunConfig) -> int:
-    """Run a scenario; returns the exit code documented in README (0 ok, 2 bad input,
+    """Run a scenario; returns the exit code documented in docs/CLI.md (0 ok, 2 bad input,
     3 safety violation, 4 goal not reached, 5 a process failed, 8 wall-clock budget
     exceeded, 9 recording incomplete, 130 interrupted)."""
     scenario = _load(cfg)

@@ -208,3 +208,21 @@ def test_version_is_printed(where: list[str]) -> None:
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == f"formation-fleet {version('formation-fleet')}"
+
+
+def test_docs_cli_lists_every_command_and_option() -> None:
+    """docs/CLI.md's reference has a section per command naming each of its options (a new
+    option without documentation fails here)."""
+    import argparse
+
+    text = (ROOT / "docs" / "CLI.md").read_text(encoding="utf-8")
+    sub = next(a for a in _parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for name, command in sub.choices.items():
+        head = f"#### `formation-fleet {name}`"
+        assert head in text, head
+        section = text.split(head, 1)[1].split("\n#### ", 1)[0]
+        for action in command._actions:
+            for opt in action.option_strings:
+                if opt.startswith("--") and opt not in ("--help", "--log-level", "--version"):
+                    assert f"`{opt}" in section, (name, opt)
+    assert "--log-level" in text and "--version" in text
