@@ -65,10 +65,11 @@ class Progress:
         margin = f"{min(margins):+.3g}" if margins else "-"
         worst = f"{float(np.max(err)):.3f} m" if err.size else "-"
         if truth.final:
+            # the goal error is the summary's (the plant's, of its last control tick): the
+            # monitor's sample may be a plant step later and read a different figure
             end = "goal reached" if truth.goal_reached else "time is up"
-            head = f"[{bar:<{BAR}}] {t:5.1f} s, {end}"
-        else:
-            head = f"[{bar:<{BAR}}] {t:5.1f} of {dur:g} s"
+            return f"[{bar:<{BAR}}] {t:5.1f} s, {end}  {at_goal}  min h {margin}"
+        head = f"[{bar:<{BAR}}] {t:5.1f} of {dur:g} s"
         return f"{head}  {at_goal}  goal error {worst}  min h {margin}"
 
     def show(self, truth: Truth | None, sample: SafetySample | None,
