@@ -28,6 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike
 
+# enlarge_ellipse lives in fleet.geometry (the scenario rules use it too); re-exported
+from fleet.geometry import enlarge_ellipse as enlarge_ellipse
 from fleet.geometry import is_rigid
 
 POSE = "pose"
@@ -109,26 +111,6 @@ def rigid_without(
     index = {r: k for k, r in enumerate(ids)}
     kept = [(index[a], index[b]) for a, b in edges if frozenset((a, b)) not in gone]
     return is_rigid(np.asarray(shape, dtype=float), kept)
-
-
-def enlarge_ellipse(
-    centre: tuple[float, float], a: float, b: float, theta: float, margin_m: float
-) -> tuple[tuple[float, float], float, float, float]:
-    """An ellipse (centre [m], a [m], b [m], theta [rad]) that contains every point within
-    margin_m [m] >= 0 of the given one: both semi-axes grown by kappa * margin_m with
-    kappa = (a + b) / (2 sqrt(a b)) >= 1.
-
-    Why kappa: E' contains E + disc(r) iff its support function h'(u) >= h(u) + r for every
-    unit u, h(u) = sqrt(a^2 u1^2 + b^2 u2^2). Growing both axes by d adds
-    2 d (a u1^2 + b u2^2) + d^2 to h^2, and h / (a u1^2 + b u2^2) <= kappa, so d = kappa r
-    suffices (a + r, b + r does not: a thin ellipse's tips need more). kappa = 1.02 for the
-    paper's a = 0.6, b = 0.4."""
-    if margin_m < 0 or not math.isfinite(margin_m):
-        raise ValueError(f"margin_m = {margin_m}: must be finite and >= 0")
-    if margin_m == 0.0:
-        return (centre, a, b, theta)
-    d = margin_m * (a + b) / (2.0 * math.sqrt(a * b))
-    return (centre, a + d, b + d, theta)
 
 
 @dataclass

@@ -83,6 +83,30 @@ def _outcome(g: dict[str, Any], s: dict[str, Any], q: dict[str, Any]) -> list[st
     ]
 
 
+_BODY_LABELS = {"body_obstacle": "obstacle (wheel centre inside)",
+                "body_boundary": "boundary (closer than radius_m to the field edge)",
+                "body_intergroup": "inter-group (wheel centres closer than 2 radius_m)",
+                "body_intragroup": "intra-group (wheel centres closer than 2 radius_m)"}
+
+
+def _bodies(s: dict[str, Any]) -> list[str]:
+    """The body table: worst penetration per family, when and whose (none: no section)."""
+    bodies = s.get("bodies")
+    if not bodies:
+        return []
+    lines = ["### Bodies (discs of robot.radius_m at the wheel centres, ground truth)", "",
+             "| family | counts | min clearance [m] | worst penetration [m] | at [s] | who |",
+             "|---|---|---:|---:|---:|---|"]
+    for fam, label in _BODY_LABELS.items():
+        b = bodies.get(fam)
+        if b is None:
+            continue
+        lines.append(f"| {label} | {_v(b['counts'])} | {_v(b['min_clearance_m'])} | "
+                     f"{_v(b['worst_penetration_m'])} | {_v(b['time_s'], '.2f')} | "
+                     f"{b['who'] or '-'} |")
+    return [*lines, ""]
+
+
 def _ground_truth(plant: dict[str, Any]) -> list[str]:
     """Where the safety figures come from when it is not the simulator (plant = "ros2")."""
     src = plant.get("ground_truth")
@@ -151,6 +175,7 @@ def markdown(report: dict[str, Any], figures: list[str], notes: list[str] | None
     lines = [
         *_header(report),
         *_outcome(report["goal"], s, report.get("qp", {})),
+        *_bodies(s),
         *_ground_truth(report.get("plant") or {}),
         *_violations(s.get("violations", [])),
         *_fault_windows(report),

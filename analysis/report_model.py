@@ -89,7 +89,8 @@ class Goal(_Section):
 
 
 class Violation(_Section):
-    """An episode of ground-truth h < 0: start/end [s] of its negative samples, worst h."""
+    """An episode of ground-truth h < 0: start/end [s] of its negative samples, worst h
+    (a body family's h is its clearance [m], analysis.bodies)."""
 
     family: str
     who: str
@@ -98,8 +99,34 @@ class Violation(_Section):
     worst: float
 
 
+class BodyFamily(_Section):
+    """One body family on ground truth (analysis.bodies): counts = it is a violation family
+    in this run (boundary only with field.boundary_cbf; a family without constraints does
+    not count); min_clearance_m the smallest signed clearance [m] (< 0: a wheel centre
+    inside an obstacle, closer than radius_m to the field edge, or two wheel centres closer
+    than 2 radius_m; None without constraints), worst_penetration_m = max(0, -that) [m],
+    time_s [s] and who (robot/obstacleK, robot or "ri-rj") of that smallest clearance."""
+
+    counts: bool
+    min_clearance_m: float | None
+    worst_penetration_m: float
+    time_s: float | None
+    who: str | None
+
+
+class Bodies(_Section):
+    """Robot bodies (discs of robot.radius_m at the wheel centres) per family."""
+
+    body_obstacle: BodyFamily
+    body_boundary: BodyFamily
+    body_intergroup: BodyFamily
+    body_intragroup: BodyFamily
+
+
 class Safety(_Section):
-    """Ground-truth safety figures (None where the quantity does not exist)."""
+    """Ground-truth safety figures (None where the quantity does not exist). violations
+    holds the look-ahead point families and the body families (worst = smallest clearance
+    [m] for those); bodies is None in a report written before bodies were checked."""
 
     formation_max_abs_error_m: float | None
     min_h_formation: float | None
@@ -107,6 +134,7 @@ class Safety(_Section):
     min_h_group: float | None
     min_intergroup_distance_m: float | None
     violations: list[Violation]
+    bodies: Bodies | None = None
 
 
 class Qp(_Section):

@@ -14,7 +14,9 @@ the TRUE look-ahead points p_i = (x + l cos phi, y + l sin phi) [m] (world frame
   violation family only when `field.boundary_cbf` is on (otherwise leaving the field is
   allowed by the scenario);
 - the minimum distance [m] between look-ahead points of robots in different groups, and each
-  robot's goal error [m].
+  robot's goal error [m];
+- bodies (analysis.bodies.BodyMonitor, on the wheel centres): obstacle, boundary,
+  inter-group and intra-group clearances [m]; their episodes are violations too.
 
 A violation is a ground-truth h < 0; consecutive negative samples of the same constraint form
 one episode.
@@ -29,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from analysis.bodies import BodyMonitor
 from fleet.errors import ConfigError
 from fleet.geometry import ellipse_angles, ellipse_h, lookahead_points
 from fleet.scenario import Scenario
@@ -229,6 +232,7 @@ class SafetyMonitor:
         self._max_err: float | None = None
         self._min_h: dict[str, float | None] = dict.fromkeys(FAMILIES)
         self._min_inter: float | None = None
+        self.bodies = BodyMonitor(scenario)
 
     # -- evaluation (pure functions of pose sets) ------------------------------------------
     def evaluate(self, t: float, poses: ArrayLike) -> SafetySample:
@@ -319,6 +323,7 @@ class SafetyMonitor:
                 f"(at least one), got {q.shape}"
             )
         b = self._evaluate_many(tt, q)
+        self.bodies.update_many(tt, q)
         self._t.extend(b.t)
         self._edge_d.extend(b.edge_distance)
         self._family_min.extend(b.family_min)
@@ -409,9 +414,10 @@ class SafetyMonitor:
     def violations(self) -> list[dict[str, Any]]:
         """Episodes {family, who, start_s, end_s, worst} (closed and still open), by start.
         end_s is the time of the episode's last negative sample; worst its smallest h."""
-        eps = self._closed + list(self._open.values())
-        eps.sort(key=lambda e: (e.start_s, e.family, e.who))
-        return [e.as_dict() for e in eps]
+        eps = [e.as_dict() for e in self._closed + list(self._open.values())]
+        eps += self.bodies.violations()
+        eps.sort(key=lambda e: (e["start_s"], e["family"], e["who"]))
+        return eps
 
     def summary(self) -> dict[str, Any]:
         """The report's safety keys (None where the quantity does not exist)."""
@@ -422,6 +428,7 @@ class SafetyMonitor:
             "min_h_group": self._min_h["group"] if self.n_groups > 1 else None,
             "min_intergroup_distance_m": self._min_inter if self.n_groups > 1 else None,
             "violations": self.violations(),
+            "bodies": self.bodies.summary(),
         }
 
     def time_series(self) -> dict[str, Any]:

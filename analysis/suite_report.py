@@ -28,6 +28,7 @@ from fleet.scenario import Scenario
 FloatArray = NDArray[np.float64]
 
 FAMILIES = ("formation", "obstacle", "group", "boundary")
+BODY_FAMILIES = ("body_obstacle", "body_boundary", "body_intergroup", "body_intragroup")
 
 
 @dataclass(frozen=True)
@@ -194,7 +195,11 @@ def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]
     s, q = report.safety, report.qp
     eps = min(g.epsilon for g in sc.groups)
     err = s.formation_max_abs_error_m
-    fam_viol = {f: sum(1 for v in s.violations if v.family == f) for f in FAMILIES}
+    fam_viol = {f: sum(1 for v in s.violations if v.family == f)
+                for f in (*FAMILIES, *BODY_FAMILIES)}
+    bodies = s.bodies
+    body_pen = {f: getattr(bodies, f).worst_penetration_m if bodies is not None else None
+                for f in BODY_FAMILIES}
     deadlocks = [dict(e, group=gid) for gid, m in motion.items() for e in m["deadlocks"]]
     return {
         "success": bool(report.goal.reached and not s.violations and report.failure is None),
@@ -205,6 +210,7 @@ def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]
         "min_h": {"formation": s.min_h_formation, "obstacle": s.min_h_obstacle,
                   "group": s.min_h_group, "boundary": boundary_m},
         "violations": fam_viol,
+        "body_penetration_m": body_pen,
         "max_abs_edge_error_m": err,
         "band_error_m": round(err - eps, 6) if err is not None else None,
         "qp": {"solves": q.solves, "relaxed": q.relaxed, "stopped": q.stopped,
@@ -239,7 +245,10 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "goal_reached": sum(1 for r in ok if r["goal_reached"]),
         "time_to_goal_s": float(np.median(times)) if times else None,
         "min_h": {f: _min([r["min_h"][f] for r in ok]) for f in FAMILIES},
-        "violations": {f: sum(r["violations"][f] for r in ok) for f in FAMILIES},
+        "violations": {f: sum(r["violations"].get(f, 0) for r in ok)
+                       for f in (*FAMILIES, *BODY_FAMILIES)},
+        "body_penetration_m": {f: _max([r.get("body_penetration_m", {}).get(f) for r in ok])
+                               for f in BODY_FAMILIES},
         "band_error_m": _max([r["band_error_m"] for r in ok]),
         "band_broken_runs": sum(1 for r in ok if (r["band_error_m"] or 0.0) > 0.0),
         "relaxed": sum(r["qp"]["relaxed"] for r in ok),
@@ -265,9 +274,9 @@ def _verdict(row: dict[str, Any]) -> str:
     if row["errors"]:
         return "run error"
     bad = []
-    for fam in ("obstacle", "group", "boundary"):
-        if row["violations"][fam]:
-            bad.append(f"{fam} violated")
+    for fam in ("obstacle", "group", "boundary", *BODY_FAMILIES):
+        if row["violations"].get(fam):
+            bad.append(f"{fam.replace('_', ' ')} violated")
     if row["band_broken_runs"]:
         bad.append("band broken")
     if row.get("folded_runs"):
@@ -281,16 +290,20 @@ def table(result: dict[str, Any]) -> list[str]:
     """The markdown table of suite.md, one line per (scenario, rule)."""
     lines = [
         "| scenario | rule | success | time to goal [s] | min h formation | min h obstacle "
-        "| min h group | min boundary [m] | band error [m] | relaxed | stopped | deadlocks "
+        "| min h group | min boundary [m] | body penetration [m] obstacle / boundary / "
+        "inter / intra | band error [m] | relaxed | stopped | deadlocks "
         "(resolved / stuck) | folded | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         h = r["min_h"]
+        pen = " / ".join(_f(r.get("body_penetration_m", {}).get(f), ".3f")
+                         for f in BODY_FAMILIES)
         lines.append(
             f"| {r['scenario']} | {r['rule']} | {r['successes']}/{r['runs']} | "
             f"{_f(r['time_to_goal_s'], '.1f')} | {_f(h['formation'])} | {_f(h['obstacle'])} | "
-            f"{_f(h['group'])} | {_f(h['boundary'])} | {_f(r['band_error_m'], '+.3f')} | "
+            f"{_f(h['group'])} | {_f(h['boundary'])} | {pen} | "
+            f"{_f(r['band_error_m'], '+.3f')} | "
             f"{r['relaxed']} | {r['stopped']} | {r['deadlocks']} ({r['deadlocks_resolved']} / "
             f"{r['deadlocks_stuck']}) | {r.get('folded_runs', 0)} | {_verdict(r)} |")
     return lines
@@ -331,7 +344,11 @@ def markdown(result: dict[str, Any], figures: list[str]) -> str:
               "seeds that reached every goal, violation or not [s]; min h = the worst "
               "ground-truth value over all seeds "
               "(formation [m²], obstacle [m²] for circles, group [-], boundary = smallest "
-              "distance of a look-ahead point to the field edge [m]; < 0 is a violation); band "
+              "distance of a look-ahead point to the field edge [m]; < 0 is a violation); body "
+              "penetration = the worst depth over all seeds [m] of a wheel centre inside an "
+              "obstacle, closer than robot.radius_m to the field edge, or closer than 2 "
+              "radius_m to another group's / its own group's (> 0 is a violation; boundary "
+              "only with field.boundary_cbf); band "
               "error = worst max |d - a| - epsilon [m] (> 0: the band was broken); relaxed / "
               "stopped = QPs summed over robots and seeds; deadlocks = episodes of a group "
               "still (< 5 mm/s over 1 s) for >= 5 s away from its goal, found on ground "

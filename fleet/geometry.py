@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
+_ELLIPSE_BISECTIONS = 80  # float64 bisection of Eberly's root: exact to rounding
 
 __all__ = [
     "as_positive",
@@ -171,6 +172,80 @@ def ellipse_h(dx: ArrayLike, dy: ArrayLike, a: float, b: float,
     q1 = c * ddx + s * ddy
     q2 = -s * ddx + c * ddy
     return np.asarray((q1 / a) ** 2 + (q2 / b) ** 2 - 1.0)
+
+
+def enlarge_ellipse(
+    centre: tuple[float, float], a: float, b: float, theta: float, margin_m: float
+) -> tuple[tuple[float, float], float, float, float]:
+    """An ellipse (centre [m], a [m], b [m], theta [rad]) that contains every point within
+    margin_m [m] >= 0 of the given one: both semi-axes grown by kappa * margin_m with
+    kappa = (a + b) / (2 sqrt(a b)) >= 1.
+
+    Why kappa: E' contains E + disc(r) iff its support function h'(u) >= h(u) + r for every
+    unit u, h(u) = sqrt(a^2 u1^2 + b^2 u2^2). Growing both axes by d adds
+    2 d (a u1^2 + b u2^2) + d^2 to h^2, and h / (a u1^2 + b u2^2) <= kappa, so d = kappa r
+    suffices (a + r, b + r does not: a thin ellipse's tips need more). kappa = 1.02 for the
+    paper's a = 0.6, b = 0.4."""
+    if margin_m < 0 or not math.isfinite(margin_m):
+        raise ValueError(f"margin_m = {margin_m}: must be finite and >= 0")
+    if margin_m == 0.0:
+        return (centre, a, b, theta)
+    d = margin_m * (a + b) / (2.0 * math.sqrt(a * b))
+    return (centre, a + d, b + d, theta)
+
+
+def _root_first_quadrant(z0: FloatArray, z1: FloatArray, r0: float) -> FloatArray:
+    """The root s of G(s) = (r0 z0 / (s + r0))^2 + (z1 / (s + 1))^2 - 1 (Eberly, "Distance
+    from a point to an ellipse"), z0, z1 > 0 (same shape), r0 = (a / b)^2 >= 1. G decreases
+    on (-1, inf); the root lies in [z1 - 1, max(0, hypot(r0 z0, z1) - 1)]."""
+    g = z0 * z0 + z1 * z1 - 1.0
+    lo = z1 - 1.0
+    hi = np.where(g < 0.0, 0.0, np.hypot(r0 * z0, z1) - 1.0)
+    for _ in range(_ELLIPSE_BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        n0 = r0 * z0 / (mid + r0)
+        n1 = z1 / (mid + 1.0)
+        big = n0 * n0 + n1 * n1 - 1.0 > 0.0
+        lo = np.where(big, mid, lo)
+        hi = np.where(big, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def ellipse_signed_distance(dx: ArrayLike, dy: ArrayLike, a: float, b: float,
+                            theta: float) -> FloatArray:
+    """Signed Euclidean distance [m] from points at offsets (dx, dy) [m] (world frame, from
+    the centre; any equal shapes) to the ellipse with semi-axes a >= b > 0 [m] at angle theta
+    [rad]: > 0 outside, < 0 inside (its magnitude is the penetration depth). Exact to
+    1e-6 b: the closest point on the curve by Eberly's robust bisection, including the
+    inside points near the major axis whose closest point is off the axis."""
+    c, s = math.cos(theta), math.sin(theta)
+    ddx = np.asarray(dx, dtype=float)
+    ddy = np.asarray(dy, dtype=float)
+    y0 = np.abs(c * ddx + s * ddy)  # |u|, |v| in the ellipse frame: first quadrant
+    y1 = np.abs(-s * ddx + c * ddy)
+    e0, e1 = float(a), float(b)
+    r0 = float(np.square(np.float64(e0 / e1)))  # inf (not OverflowError) for absurd shapes
+    # off both axes: Eberly's root (near an axis, closer than 1e-6 of its semi-axis, the
+    # root is ill-conditioned and the axis formula is within that distance of exact)
+    gen = (y0 > 1e-6 * e0) & (y1 > 1e-6 * e1)
+    z0 = np.where(gen, y0 / e0, 1.0)
+    z1 = np.where(gen, y1 / e1, 1.0)
+    sbar = _root_first_quadrant(z0, z1, r0)
+    d_gen = np.hypot(r0 * y0 / (sbar + r0) - y0, y1 / (sbar + 1.0) - y1)
+    # on the minor axis (y0 = 0): the closest point is the co-vertex (a >= b)
+    d_minor = np.abs(y1 - e1)
+    # on the major axis (y1 = 0): off-axis closest point when inside near the centre
+    denom0 = e0 * e0 - e1 * e1
+    xde0 = np.where(e0 * y0 < denom0, e0 * y0 / denom0 if denom0 > 0.0 else 0.0, 1.0)
+    xde0 = np.minimum(xde0, 1.0)
+    d_major = np.where(
+        e0 * y0 < denom0,
+        np.hypot(e0 * xde0 - y0, e1 * np.sqrt(np.maximum(1.0 - xde0 * xde0, 0.0))),
+        np.abs(y0 - e0),
+    )
+    d = np.where(gen, d_gen, np.where(y1 > 1e-6 * e1, d_minor, d_major))
+    inside = (y0 / e0) ** 2 + (y1 / e1) ** 2 < 1.0
+    return np.asarray(np.where(inside, -d, d))
 
 
 def principal_angle(points: ArrayLike) -> float:

@@ -573,6 +573,12 @@ def _print_summary(r: Report, out: Path, code: int) -> None:
     print(f"  formation max |d - a|: {s.formation_max_abs_error_m} m; min h formation "
           f"{s.min_h_formation}, obstacle {s.min_h_obstacle}, group {s.min_h_group}; "
           f"violations: {len(s.violations)}")
+    if s.bodies is not None:
+        b = s.bodies
+        print("  bodies, worst penetration [m]: " + ", ".join(
+            f"{f.removeprefix('body_')} {getattr(b, f).worst_penetration_m:.4g}"
+            for f in ("body_obstacle", "body_boundary", "body_intergroup",
+                      "body_intragroup")))
     print(f"  QP: {q.solves} solves, {q.relaxed} relaxed, {q.stopped} stopped, "
           f"median {q.solve_time_us.median} us")
     c = r.communication.total

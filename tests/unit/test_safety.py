@@ -88,6 +88,7 @@ def test_start_shape_known_answers() -> None:
         "min_h_group",
         "min_intergroup_distance_m",
         "violations",
+        "bodies",
     }
     assert summ["min_h_obstacle"] is None
     assert summ["min_h_formation"] == pytest.approx(0.0475)
