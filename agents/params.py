@@ -17,6 +17,7 @@ from agents.control import DeadlockRule
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
+from fleet.scenario.bodies import BodyGrowth, body_growth
 
 FloatArray = NDArray[np.float64]
 _log = logging.getLogger(__name__)
@@ -30,10 +31,11 @@ def _frozen(a: FloatArray) -> FloatArray:
     return a
 
 
-def _filter(sc: Scenario, group: Group, has_edges: bool, est: float
+def _filter(sc: Scenario, group: Group, has_edges: bool, est: float, body: BodyGrowth
             ) -> tuple[dict[str, float], tuple[float, float, float, float] | None, CbfParams]:
     """(power per family, field box or None, the filter's CbfParams) of a robot of
-    `group`: the band tightened by 2 est [m] on each side, the field by est [m]."""
+    `group`: the band tightened by 2 est [m] on each side, the field shrunk by the body's
+    margin (`body.field_margin_m`, fleet.scenario.bodies) plus est [m]."""
     g, f, ctl = sc.gains, sc.field, sc.controller
     all_pairs = ctl.inter_group == "all_pairs"
     inter = g.robot if all_pairs else g.group
@@ -49,7 +51,7 @@ def _filter(sc: Scenario, group: Group, has_edges: bool, est: float
     cbf = CbfParams(
         group.epsilon - band,
         (g.formation.gamma, g.obstacle.gamma, inter.gamma, g.boundary.gamma),
-        power, ctl.u_box, field, f.margin_m + est, ctl.negative_h_slope,
+        power, ctl.u_box, field, body.field_margin_m + est, ctl.negative_h_slope,
     )
     return power, field, cbf
 
@@ -87,7 +89,10 @@ class RobotParams:
     field: (x0, x1, y0, y1) [m] when the boundary CBF is on; power: exponent per family.
     est_err_m: the bound on the own point's estimate error [m]
     (`Scenario.estimate_error_m`): obstacles above are grown by it, the band rows
-    tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`;
+    tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`; with
+    `controller.body_rows` obstacles, field, ellipses and the all_pairs circles
+    (`robot_avoid_radius_m` [m]) are grown further so that they keep the robot's body clear
+    (fleet.scenario.bodies);
     cbf: the filter's parameters, built once; circulation: the group's circulation rule
     (None: off), goal_centroid (2,) [m]: the mean of the group's goals; shared_rows:
     formation rows with the neighbours' reported velocities."""
@@ -116,6 +121,7 @@ class RobotParams:
     deadlock: DeadlockRule | None  # the nudge's settings, validated once (None: off)
     est_err_m: float
     ellipse_margin_m: float
+    robot_avoid_radius_m: float
     cbf: CbfParams
     circulation: CirculationRule | None
     own_circulation: CirculationRule | None
@@ -150,7 +156,8 @@ class RobotParams:
         est = scenario.estimate_error_m()
         shape = np.array([lookahead_point(r.start, ell) for r in group.robots])
         goals = np.array([r.goal for r in group.robots], dtype=float)
-        power, field, cbf = _filter(scenario, group, bool(neigh), est)
+        body = body_growth(scenario, group)
+        power, field, cbf = _filter(scenario, group, bool(neigh), est, body)
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         return cls(
@@ -175,11 +182,12 @@ class RobotParams:
                 speed_bound_m_s=point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box),
             ),
             shape=_frozen(shape),
-            obstacles=tuple(((o.centre[0], o.centre[1]), float(o.radius or 0.0) + est)
+            obstacles=tuple(((o.centre[0], o.centre[1]),
+                             float(o.radius or 0.0) + est + body.obstacle_m)
                             for o in scenario.obstacles if o.shape == "circle"),
             obstacle_ellipses=tuple(
                 enlarge_ellipse((o.centre[0], o.centre[1]), float(o.a or 0), float(o.b or 0),
-                                o.theta, est)
+                                o.theta, est + body.obstacle_m)
                 for o in scenario.obstacles if o.shape == "ellipse"
             ),
             field=field,
@@ -190,7 +198,9 @@ class RobotParams:
             est_err_m=est,
             # the leader's ellipse is one control period old and its centroid is estimated
             # from noisy points: grown by the point error and one period of motion
-            ellipse_margin_m=est + (speed / hz if est > 0.0 else 0.0),
+            # (+ the body growth: the points of two groups 2 (r + l) apart)
+            ellipse_margin_m=est + (speed / hz if est > 0.0 else 0.0) + body.ellipse_m,
+            robot_avoid_radius_m=body.robot_circle_m,
             cbf=cbf,
             circulation=circ,
             own_circulation=_own_circulation(scenario) if circ is not None else None,

@@ -430,7 +430,7 @@ class Robot:
             slots: dict[Hashable, str] = {s: s.source for s in aps}
             if slots:
                 self._wait(slots, k, 0, deadline, Category.ALL_PAIRS)
-            rad = self.sc.controller.robot_avoid_radius_m
+            rad = self.params.robot_avoid_radius_m  # grown to keep bodies clear
             for slot in aps:
                 m = self.ports.read(slot, k)
                 if m is None:

@@ -9,7 +9,13 @@ paper's safety radius R_s, which already includes the robot's size (R_s = 0.3 m 
 0.2 m obstacle, with a 0.105 m robot), so the body is clear of the physical obstacle when the
 wheel centre is outside the obstacle as written (h >= 0): that is the start body rule. Two
 bodies overlap when their wheel centres are closer than 2 * radius_m. Goals are points only:
-the heading a robot arrives with is not part of the scenario."""
+the heading a robot arrives with is not part of the scenario.
+
+With `controller.body_rows` (fleet.scenario.bodies) the rows the look-ahead point must
+satisfy are grown; start and goal points are checked against the grown rows (obstacles
+grown by lookahead_m, the field shrunk to max(margin_m, radius_m + lookahead_m); starts
+also against the other groups' start ellipses as grown), so that a scenario whose start
+breaks a row, or whose goal no row-abiding point can reach, is an error naming it."""
 
 from __future__ import annotations
 
@@ -17,7 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from fleet.geometry import ellipse_h
+from fleet.geometry import ellipse_h, enlarge_ellipse
+from fleet.scenario.bodies import body_growth
 from fleet.scenario.fail import Fail
 from fleet.scenario.schema import Field2D, Group, Robot, Scenario
 
@@ -29,35 +36,55 @@ def check_placement(scn: Scenario, fail: Fail) -> None:
     bodies clear of every obstacle; starts outside the other groups' start ellipses; no two
     start bodies overlapping. The first broken rule is the error, robot by robot in file
     order. A goal derived from its group's goal is reported against that goal."""
-    box = _inner_box(scn.field)
     ellipses = []
     for g in scn.groups:
         pts = np.array([scn.lookahead_point(r.start) for r in g.robots])
         c = pts.mean(axis=0)
         ellipses.append((g.id, float(c[0]), float(c[1]), g.ellipse))
     for k, g in enumerate(scn.groups):
+        grown = body_growth(scn, g)
+        box = _inner_box(scn.field, grown.field_margin_m)
         for i, rob in enumerate(g.robots):
             rp = f"groups[{k}].robots[{i}]"
             p = scn.lookahead_point(rob.start)
-            _check_point(scn, box, p, ("start", f"{rp}.start", list(rob.start), ""), fail)
             _check_body_obstacles(scn, rob, rp, fail)
+            _check_point(scn, box, p, ("start", f"{rp}.start", list(rob.start), ""), fail)
             if rob.goal is not None:
                 _check_point(scn, box, rob.goal, _goal_source(g, k, i, rob), fail)
             for gid, cx, cy, el in ellipses:
                 if gid == g.id or el.a is None or el.b is None or el.theta0 is None:
                     continue
-                if ellipse_h(p[0] - cx, p[1] - cy, el.a, el.b, el.theta0) < 0:
+                _, ga, gb, _ = enlarge_ellipse((cx, cy), el.a, el.b, el.theta0,
+                                               grown.ellipse_m)
+                if ellipse_h(p[0] - cx, p[1] - cy, ga, gb, el.theta0) < 0:
+                    more = (f" grown by {grown.ellipse_m:.4g} m (controller.body_rows: "
+                            "bodies of different groups kept 2 robot.radius_m apart)"
+                            if grown.ellipse_m > 0.0 else "")
                     raise fail(
                         f"{rp}.start",
                         f"start look-ahead point ({p[0]:.4g}, {p[1]:.4g}) is "
-                        f"inside group {gid!r}'s start ellipse (h_avf < 0)",
+                        f"inside group {gid!r}'s start ellipse{more} (h_avf < 0)",
                         list(rob.start),
                     )
     _check_bodies_apart(scn, fail)
 
 
-def _inner_box(f: Field2D) -> Box:
-    return (f.x[0] + f.margin_m, f.x[1] - f.margin_m, f.y[0] + f.margin_m, f.y[1] - f.margin_m)
+def _inner_box(f: Field2D, margin: float) -> Box:
+    return (f.x[0] + margin, f.x[1] - margin, f.y[0] + margin, f.y[1] - margin)
+
+
+def _grown_h(scn: Scenario, s: int, q: Any) -> float:
+    """h of obstacles[s] grown by the body rows' growth for point q [m] (< 0 inside)."""
+    obs = scn.obstacles[s]
+    g = scn.robot.lookahead_m if scn.controller.body_rows else 0.0
+    if g == 0.0:
+        return obs.h(q)
+    dx, dy = q[0] - obs.centre[0], q[1] - obs.centre[1]
+    if obs.shape == "circle":
+        r = (obs.radius or 0.0) + g
+        return dx * dx + dy * dy - r * r
+    _, a, b, _ = enlarge_ellipse((0.0, 0.0), obs.a or 1.0, obs.b or 1.0, obs.theta, g)
+    return float(ellipse_h(dx, dy, a, b, obs.theta))
 
 
 def _goal_source(g: Group, k: int, i: int, rob: Robot) -> tuple[str, str, Any, str]:
@@ -76,20 +103,27 @@ def _check_point(scn: Scenario, box: Box, q: Any, where: tuple[str, str, Any, st
     (what the point is, the field path to report, its value, a note after the point)."""
     what, path, value, note = where
     x0, x1, y0, y1 = box
+    body = scn.controller.body_rows
     if not (x0 <= q[0] <= x1 and y0 <= q[1] <= y1):
+        why = (f"the larger of field.margin_m = {scn.field.margin_m!r} and, for "
+               f"controller.body_rows, robot.radius_m + robot.lookahead_m = "
+               f"{scn.robot.radius_m + scn.robot.lookahead_m:.4g} m (the body inside)"
+               if body else f"field.margin_m = {scn.field.margin_m!r}")
         raise fail(
             path,
             f"{what} look-ahead point ({q[0]:.4g}, {q[1]:.4g}){note} is outside the field "
-            f"x [{x0:.4g}, {x1:.4g}], y [{y0:.4g}, {y1:.4g}] (field.margin_m = "
-            f"{scn.field.margin_m!r} included)",
+            f"x [{x0:.4g}, {x1:.4g}], y [{y0:.4g}, {y1:.4g}] ({why} included)",
             value,
         )
-    for s, obs in enumerate(scn.obstacles):
-        if obs.h(q) < 0:
+    for s in range(len(scn.obstacles)):
+        if _grown_h(scn, s, q) < 0:
+            grown = (f" grown by robot.lookahead_m = {scn.robot.lookahead_m:g} m "
+                     "(controller.body_rows: the wheel centre must stay outside it)"
+                     if body else "")
             raise fail(
                 path,
                 f"{what} look-ahead point ({q[0]:.4g}, {q[1]:.4g}){note} is inside "
-                f"obstacles[{s}] (h < 0)",
+                f"obstacles[{s}]{grown} (h < 0)",
                 value,
             )
 

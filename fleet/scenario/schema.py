@@ -113,6 +113,7 @@ PAPER_CONTROLLER: dict[str, Any] = {
     "formation_rows": "static",
     "estimate_sigmas": 0.0,
     "negative_h_slope": False,
+    "body_rows": False,
 }
 
 
@@ -158,6 +159,11 @@ class Controller(_Model):
     # recovery for h < 0: beta(h) = min(gamma h^p, slope * h) [row units per s]; None:
     # the flat gamma h^p of the paper
     negative_h_slope: SFloat | None = Field(default=1.0, gt=0)
+    # --- issue 20: bodies, not points (docs/DESIGN.md "Liveness and ground-truth safety") ---
+    # the collision rows on the look-ahead point keep the BODY clear (fleet.scenario.bodies):
+    # obstacles grown by lookahead_m, the field shrunk to radius_m + lookahead_m, other
+    # groups' ellipses and all_pairs circles grown to keep 2 (radius_m + lookahead_m)
+    body_rows: SBool = True
 
     @model_validator(mode="before")
     @classmethod

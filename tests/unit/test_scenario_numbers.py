@@ -294,7 +294,10 @@ def _s1() -> dict[str, Any]:
 def test_overlapping_bodies_are_refused_across_groups() -> None:
     # A one-robot group whose wheel centre is 0.2 m from r1's (< 2 * 0.105), its look-ahead
     # point outside g1's (tight) start ellipse, so the body rule is the one that catches it.
+    # (body_rows off: with them, g1's ellipse is grown to keep bodies 2 r apart and that
+    # rule catches it first, test_grown_ellipse_refuses_a_start_inside_it)
     data = _s1()
+    data["controller"]["body_rows"] = False
     data["groups"][0]["ellipse"] = {"margin": 0.01}
     data["groups"].append({"id": "g2", "ellipse": {"a": 0.05, "b": 0.05},
                            "robots": [{"id": "x1", "start": [-1.16, -0.85, 0.0]}],

@@ -1,0 +1,79 @@
+"""How much the look-ahead point's collision rows are grown so that they keep the robot's BODY
+clear (`controller.body_rows`, docs/DESIGN.md "Liveness and ground-truth safety"). Pure.
+
+A body is the disc of r = `robot.radius_m` around the wheel centre w; the rows act on the
+look-ahead point p = w + l (cos phi, sin phi), l = `robot.lookahead_m`, so |p - w| = l
+exactly, whatever the heading. Hence (exact containment; conservative by at most l):
+- obstacles (their size is R_s, robot size included: the body is clear when w is outside):
+  p outside the obstacle grown by l (a circle R + l, an ellipse enlarged to contain every
+  point within l, `enlarge_ellipse`) => w outside the obstacle;
+- field: p at least r + l inside the field edges => w at least r inside (the body inside);
+  `field.margin_m` already keeps p that far in, so the margin is max(margin_m, r + l);
+- bodies of two robots: |p_i - p_j| >= 2 (r + l) => |w_i - w_j| >= 2 r. Another group's
+  ellipse contains a disc of radius m_g (`disc_radius`) around each of its start look-ahead
+  points, so growing it by max(0, 2 (r + l) - m_g) keeps the own point that far from the
+  other group's points (as long as the group keeps its start shape: the band lets each point
+  drift, see DESIGN); the all_pairs baseline's circles get radius >= 2 (r + l).
+With body_rows off (the paper profile) every growth is 0 and the margin is margin_m.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleet.geometry import ellipse_signed_distance, lookahead_point
+from fleet.scenario.schema import Group, Scenario
+
+
+@dataclass(frozen=True)
+class BodyGrowth:
+    """obstacle_m: every obstacle grown by this for the look-ahead point [m];
+    field_margin_m: the look-ahead point's distance to the field edges [m] (before the
+    estimate-error tightening); ellipse_m: every other group's ellipse enlarged by this on
+    top of the trust margins [m]; robot_circle_m: the all_pairs baseline's radius per
+    other-group robot [m]."""
+
+    obstacle_m: float
+    field_margin_m: float
+    ellipse_m: float
+    robot_circle_m: float
+
+
+def pair_clearance_m(sc: Scenario) -> float:
+    """2 (radius_m + lookahead_m) [m]: look-ahead points this far apart keep the two bodies
+    (wheel centres 2 radius_m apart) clear."""
+    return 2.0 * (sc.robot.radius_m + sc.robot.lookahead_m)
+
+
+def disc_radius(sc: Scenario, group: Group) -> float | None:
+    """The radius [m] of the largest disc around EVERY start look-ahead point of `group` that
+    its ellipse (a, b, theta0 about the start centroid) contains; None when the ellipse is not
+    resolved. For `ellipse = { margin = m }` it is m (to the 64-gon's 0.12 %)."""
+    el = group.ellipse
+    if el.a is None or el.b is None or el.theta0 is None:
+        return None
+    pts = np.array([lookahead_point(r.start, sc.robot.lookahead_m) for r in group.robots])
+    c = pts.mean(axis=0)
+    with np.errstate(all="ignore"):  # absurd but finite shapes: no radius, no growth
+        d = ellipse_signed_distance(pts[:, 0] - c[0], pts[:, 1] - c[1], el.a, el.b,
+                                    el.theta0)
+    m = float(np.min(-d))
+    return m if np.isfinite(m) else None
+
+
+def body_growth(sc: Scenario, group: Group) -> BodyGrowth:
+    """The growths for a robot of `group` (module docstring); all 0 with body_rows off."""
+    ctl, f = sc.controller, sc.field
+    if not ctl.body_rows:
+        return BodyGrowth(0.0, f.margin_m, 0.0, ctl.robot_avoid_radius_m)
+    rl = sc.robot.radius_m + sc.robot.lookahead_m
+    need = pair_clearance_m(sc)
+    grow = 0.0
+    for g in sc.groups:
+        m = disc_radius(sc, g) if g.id != group.id else None
+        if m is not None:
+            grow = max(grow, need - m)
+    return BodyGrowth(sc.robot.lookahead_m, max(f.margin_m, rl), grow,
+                      max(ctl.robot_avoid_radius_m, need))
