@@ -13,7 +13,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from analysis.suite_report import StallRule, aggregate, boundary_margin, group_motion, markdown
+from analysis.suite_report import (
+    StallRule,
+    aggregate,
+    boundary_margin,
+    group_motion,
+    markdown,
+    table,
+)
 from fleet.errors import ConfigError
 from fleet.scenario import Scenario, load_scenario, scenario_from_data
 from fleet.scenario.generate import generate_grid_scenario
@@ -251,3 +258,20 @@ def test_resume_keeps_only_complete_runs(tmp_path: Path) -> None:
     (tmp_path / "report.json").write_text(_json.dumps(
         {"exit": {"code": 0}, "recording": {"complete": False}}))
     assert finished(job) is None  # an incomplete recording is run again
+
+
+def test_body_penetration_is_the_worst_over_seeds_and_names_the_verdict() -> None:
+    clear = {"body_obstacle": 0.0, "body_boundary": 0.0, "body_intergroup": 0.0,
+             "body_intragroup": 0.0}
+    runs = [
+        _entry(True, body_penetration_m=clear),
+        _entry(False, body_penetration_m={**clear, "body_obstacle": 0.025},
+               violations={"formation": 0, "obstacle": 0, "group": 0, "boundary": 0,
+                           "body_obstacle": 1}),
+    ]
+    row = {"scenario": "wall", "rule": "moving", **aggregate(runs)}
+    assert row["body_penetration_m"]["body_obstacle"] == 0.025
+    assert row["violations"]["body_obstacle"] == 1
+    line = next(x for x in table({"rows": [row]}) if x.startswith("| wall "))
+    assert "| 0.025 / 0.000 / 0.000 / 0.000 |" in line
+    assert line.endswith("| body obstacle violated, no goal |")  # (the second seed: no goal)
