@@ -44,11 +44,15 @@ def check_placement(scn: Scenario, fail: Fail) -> None:
     for k, g in enumerate(scn.groups):
         grown = body_growth(scn, g)
         box = _inner_box(scn.field, grown.field_margin_m)
+        plain = _inner_box(scn.field, scn.field.margin_m)
         for i, rob in enumerate(g.robots):
             rp = f"groups[{k}].robots[{i}]"
             p = scn.lookahead_point(rob.start)
+            where = ("start", f"{rp}.start", list(rob.start), "")
+            # the rules as written first (their messages are the plainer), then the grown ones
+            _check_point(scn, plain, p, where, fail, grown=False)
             _check_body_obstacles(scn, rob, rp, fail)
-            _check_point(scn, box, p, ("start", f"{rp}.start", list(rob.start), ""), fail)
+            _check_point(scn, box, p, where, fail)
             if rob.goal is not None:
                 _check_point(scn, box, rob.goal, _goal_source(g, k, i, rob), fail)
             for gid, cx, cy, el in ellipses:
@@ -73,10 +77,11 @@ def _inner_box(f: Field2D, margin: float) -> Box:
     return (f.x[0] + margin, f.x[1] - margin, f.y[0] + margin, f.y[1] - margin)
 
 
-def _grown_h(scn: Scenario, s: int, q: Any) -> float:
-    """h of obstacles[s] grown by the body rows' growth for point q [m] (< 0 inside)."""
+def _grown_h(scn: Scenario, s: int, q: Any, grown: bool) -> float:
+    """h of obstacles[s] for point q [m] (< 0 inside), grown by the body rows' growth when
+    `grown` and controller.body_rows."""
     obs = scn.obstacles[s]
-    g = scn.robot.lookahead_m if scn.controller.body_rows else 0.0
+    g = scn.robot.lookahead_m if grown and scn.controller.body_rows else 0.0
     if g == 0.0:
         return obs.h(q)
     dx, dy = q[0] - obs.centre[0], q[1] - obs.centre[1]
@@ -98,12 +103,13 @@ def _goal_source(g: Group, k: int, i: int, rob: Robot) -> tuple[str, str, Any, s
 
 
 def _check_point(scn: Scenario, box: Box, q: Any, where: tuple[str, str, Any, str],
-                 fail: Fail) -> None:
-    """A look-ahead point q (x, y) [m] inside the box and outside every obstacle; `where` =
-    (what the point is, the field path to report, its value, a note after the point)."""
+                 fail: Fail, grown: bool = True) -> None:
+    """A look-ahead point q (x, y) [m] inside the box and outside every obstacle (grown by
+    the body rows when `grown`); `where` = (what the point is, the field path to report, its
+    value, a note after the point)."""
     what, path, value, note = where
     x0, x1, y0, y1 = box
-    body = scn.controller.body_rows
+    body = grown and scn.controller.body_rows
     if not (x0 <= q[0] <= x1 and y0 <= q[1] <= y1):
         why = (f"the larger of field.margin_m = {scn.field.margin_m!r} and, for "
                f"controller.body_rows, robot.radius_m + robot.lookahead_m = "
@@ -116,7 +122,7 @@ def _check_point(scn: Scenario, box: Box, q: Any, where: tuple[str, str, Any, st
             value,
         )
     for s in range(len(scn.obstacles)):
-        if _grown_h(scn, s, q) < 0:
+        if _grown_h(scn, s, q, grown) < 0:
             grown = (f" grown by robot.lookahead_m = {scn.robot.lookahead_m:g} m "
                      "(controller.body_rows: the wheel centre must stay outside it)"
                      if body else "")
