@@ -123,13 +123,13 @@ def _check_point(scn: Scenario, box: Box, q: Any, where: tuple[str, str, Any, st
         )
     for s in range(len(scn.obstacles)):
         if _grown_h(scn, s, q, grown) < 0:
-            grown = (f" grown by robot.lookahead_m = {scn.robot.lookahead_m:g} m "
-                     "(controller.body_rows: the wheel centre must stay outside it)"
-                     if body else "")
+            how = (f" grown by robot.lookahead_m = {scn.robot.lookahead_m:g} m "
+                   "(controller.body_rows: the wheel centre must stay outside it)"
+                   if body else "")
             raise fail(
                 path,
                 f"{what} look-ahead point ({q[0]:.4g}, {q[1]:.4g}){note} is inside "
-                f"obstacles[{s}]{grown} (h < 0)",
+                f"obstacles[{s}]{how} (h < 0)",
                 value,
             )
 
