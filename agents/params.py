@@ -21,6 +21,7 @@ from agents.route import GroupPlan, Route, RouteSpec, given_plan, map_grid, plan
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
+from fleet.scenario.bodies import BodyGrowth, body_growth
 from planner import DistanceGrid, Footprint, StaticMap, states_valid
 
 FloatArray = NDArray[np.float64]
@@ -37,10 +38,11 @@ def _frozen(a: FloatArray) -> FloatArray:
     return a
 
 
-def _filter(sc: Scenario, group: Group, has_edges: bool, est: float
+def _filter(sc: Scenario, group: Group, has_edges: bool, est: float, body: BodyGrowth
             ) -> tuple[dict[str, float], tuple[float, float, float, float] | None, CbfParams]:
     """(power per family, field box or None, the filter's CbfParams) of a robot of
-    `group`: the band tightened by 2 est [m] on each side, the field by est [m]."""
+    `group`: the band tightened by 2 est [m] on each side, the field shrunk by the body's
+    margin (`body.field_margin_m`, fleet.scenario.bodies) plus est [m]."""
     g, f, ctl = sc.gains, sc.field, sc.controller
     all_pairs = ctl.inter_group == "all_pairs"
     inter = g.robot if all_pairs else g.group
@@ -56,7 +58,7 @@ def _filter(sc: Scenario, group: Group, has_edges: bool, est: float
     cbf = CbfParams(
         group.epsilon - band,
         (g.formation.gamma, g.obstacle.gamma, inter.gamma, g.boundary.gamma),
-        power, ctl.u_box, field, f.margin_m + est, ctl.negative_h_slope,
+        power, ctl.u_box, field, body.field_margin_m + est, ctl.negative_h_slope,
     )
     return power, field, cbf
 
@@ -89,8 +91,15 @@ def _route_spec(sc: Scenario, group: Group, est: float) -> RouteSpec:
     ell = sc.robot.lookahead_m
     base = ell + est
     extra = ctl.planner_clearance_m
+    # the field as the rows keep the point in it: its edges less the rows' margin for the
+    # point (with body rows: the body's radius + l), of which the clearance holds l + est
+    world = StaticMap.from_scenario(sc)
+    inset = max(0.0, body_growth(sc, group).field_margin_m - ell - sc.field.margin_m)
+    x0, x1, y0, y1 = world.field
+    world = StaticMap(world.circles, world.ellipses, (x0 + inset, x1 - inset, y0 + inset,
+                                                      y1 - inset))
     return RouteSpec(
-        world=StaticMap.from_scenario(sc),
+        world=world,
         shape=np.array([lookahead_point(r.start, ell) for r in group.robots]),
         goals=np.array([r.goal for r in group.robots], dtype=float),
         clearances=(base + extra, base + 0.5 * extra, base),
@@ -164,7 +173,10 @@ class RobotParams:
     field: (x0, x1, y0, y1) [m] when the boundary CBF is on; power: exponent per family.
     est_err_m: the bound on the own point's estimate error [m]
     (`Scenario.estimate_error_m`): obstacles above are grown by it, the band rows
-    tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`;
+    tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`; with
+    `controller.body_rows` obstacles, field, ellipses and the all_pairs circles
+    (`robot_avoid_radius_m` [m]) are grown further so that they keep the robot's body clear
+    (fleet.scenario.bodies);
     cbf: the filter's parameters, built once; circulation: the group's circulation rule
     (None: off), goal_centroid (2,) [m]: the mean of the group's goals; shared_rows:
     formation rows with the neighbours' reported velocities; route: the group's planned
@@ -196,6 +208,7 @@ class RobotParams:
     deadlock: DeadlockRule | None  # the nudge's settings, validated once (None: off)
     est_err_m: float
     ellipse_margin_m: float
+    robot_avoid_radius_m: float
     cbf: CbfParams
     circulation: CirculationRule | None
     own_circulation: CirculationRule | None
@@ -233,7 +246,8 @@ class RobotParams:
         est = scenario.estimate_error_m()
         shape = np.array([lookahead_point(r.start, ell) for r in group.robots])
         goals = np.array([r.goal for r in group.robots], dtype=float)
-        power, field, cbf = _filter(scenario, group, bool(neigh), est)
+        body = body_growth(scenario, group)
+        power, field, cbf = _filter(scenario, group, bool(neigh), est, body)
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         route, ylds, yield_routes = _routes(scenario, group, robot_id, neigh_ids, est)
@@ -260,11 +274,12 @@ class RobotParams:
                 speed_bound_m_s=point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box),
             ),
             shape=_frozen(shape),
-            obstacles=tuple(((o.centre[0], o.centre[1]), float(o.radius or 0.0) + est)
+            obstacles=tuple(((o.centre[0], o.centre[1]),
+                             float(o.radius or 0.0) + est + body.obstacle_m)
                             for o in scenario.obstacles if o.shape == "circle"),
             obstacle_ellipses=tuple(
                 enlarge_ellipse((o.centre[0], o.centre[1]), float(o.a or 0), float(o.b or 0),
-                                o.theta, est)
+                                o.theta, est + body.obstacle_m)
                 for o in scenario.obstacles if o.shape == "ellipse"
             ),
             field=field,
@@ -275,7 +290,9 @@ class RobotParams:
             est_err_m=est,
             # the leader's ellipse is one control period old and its centroid is estimated
             # from noisy points: grown by the point error and one period of motion
-            ellipse_margin_m=est + (speed / hz if est > 0.0 else 0.0),
+            # (+ the body growth: the points of two groups 2 (r + l) apart)
+            ellipse_margin_m=est + (speed / hz if est > 0.0 else 0.0) + body.ellipse_m,
+            robot_avoid_radius_m=body.robot_circle_m,
             cbf=cbf,
             circulation=circ,
             own_circulation=_own_circulation(scenario) if circ is not None else None,

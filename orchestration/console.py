@@ -81,6 +81,23 @@ def _safety(r: Report, sc: Scenario) -> str:
             f"groups {group}")
 
 
+def _bodies(r: Report) -> list[str]:
+    """The body line (analysis.bodies): each checked family's smallest clearance [m]."""
+    b = r.safety.bodies
+    if b is None:
+        return []
+    parts = []
+    for fam in ("body_obstacle", "body_boundary", "body_intergroup", "body_intragroup"):
+        f = getattr(b, fam)
+        if f.min_clearance_m is None:
+            continue
+        name = fam.removeprefix("body_")
+        parts.append(f"{name} {num(f.min_clearance_m, 'm')}" + (
+            f" (penetration {num(f.worst_penetration_m, 'm')})"
+            if f.worst_penetration_m > 0 else ""))
+    return [f"  bodies on ground truth, smallest clearance: {', '.join(parts)}"] if parts else []
+
+
 def _circles(sc: Scenario) -> bool:
     """True when every obstacle is a circle (its h is in m^2; an ellipse's has no unit)."""
     return all(o.shape == "circle" for o in sc.obstacles)
@@ -105,6 +122,7 @@ def summary(r: Report, sc: Scenario, out: Path, figures: bool = True) -> list[st
         f"{secs(r.wall_time_s)} of wall time{speed}",
         f"  {_goal(r)}",
         f"  {_safety(r, sc)}",
+        *_bodies(r),
         f"  QP: {q.solves} solves ({q.relaxed} relaxed, {q.stopped} stopped), median solve "
         f"time {num(q.solve_time_us.median, 'us')} (in the fleet, under its load)",
         f"  communication: {c.messages} messages, {size(c.bytes)} published",

@@ -115,6 +115,7 @@ PAPER_CONTROLLER: dict[str, Any] = {
     "estimate_sigmas": 0.0,
     "negative_h_slope": False,
     "planner": "off",
+    "body_rows": False,
 }
 
 
@@ -169,6 +170,11 @@ class Controller(_Model):
     # clearance [m] the path keeps beyond look-ahead offset and estimate error (halved,
     # then dropped, where no path keeps it)
     planner_clearance_m: SFloat = Field(default=0.1, ge=0, le=1.0)
+    # --- issue 20: bodies, not points (docs/DESIGN.md "Liveness and ground-truth safety") ---
+    # the collision rows on the look-ahead point keep the BODY clear (fleet.scenario.bodies):
+    # obstacles grown by lookahead_m, the field shrunk to radius_m + lookahead_m, other
+    # groups' ellipses and all_pairs circles grown to keep 2 (radius_m + lookahead_m)
+    body_rows: SBool = True
 
     @model_validator(mode="before")
     @classmethod
