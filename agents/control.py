@@ -11,6 +11,7 @@ Controlled point: the paper's p_i is the look-ahead point l metres ahead of the 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +23,7 @@ from fleet.geometry import as_vector as _vec
 FloatArray = NDArray[np.float64]
 
 __all__ = [
+    "BandSlowdown",
     "DeadlockRule",
     "deadlock_nudge",
     "nominal_input",
@@ -177,3 +179,57 @@ def deadlock_nudge(
     u_nominal: (2,) [m/s]; point, goal: (2,) [m] world frame. Returns (2,) [m/s]."""
     rule = DeadlockRule(speed_threshold, time_threshold, goal_tolerance, speed_limit, gain)
     return rule.nudge(u_nominal, point, goal, speed=speed, still_s=still_s)
+
+
+# --- the band's slow-down rule (issue 20) -------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class BandSlowdown:
+    """The nominal input's scale from the band's worst edge (docs/DESIGN.md, "Band on
+    ground truth"), validated once.
+
+    epsilon: the band half-width the rows keep [m] (the tightened one, > 0); free: the share
+    of it an edge may use at full nominal speed; floor: the scale at the band's edge. With
+    w = max_j | ||p - p_j|| - a_j | / epsilon over the robot's edges: scale 1 for w <= free,
+    falling linearly to floor at w = 1, and 0 (hold: only what the rows ask for) for w > 1,
+    i.e. while the band is broken on the estimate, until the rows have brought it back.
+    Every member of an edge sees it, so both ends slow; the filter runs after the scale, so
+    it only takes away nominal speed, never a row.
+
+    Raises ValueError naming the field: epsilon finite > 0, 0 <= free < 1, 0 < floor <= 1."""
+
+    epsilon: float
+    free: float = 0.5
+    floor: float = 0.25
+
+    def __post_init__(self) -> None:
+        _positive(self.epsilon, "epsilon")
+        if not 0.0 <= float(self.free) < 1.0:
+            raise ValueError(f"free must be in [0, 1), got {self.free!r}")
+        if not 0.0 < float(self.floor) <= 1.0:
+            raise ValueError(f"floor must be in (0, 1], got {self.floor!r}")
+
+    def used(self, point: FloatArray, neighbours: Sequence[tuple[FloatArray, float]]) -> float:
+        """w: the largest share of the band any edge uses (0 with no neighbour).
+        point: (2,) [m]; neighbours: (point (2,) [m], desired distance [m]) per edge."""
+        px, py = float(point[0]), float(point[1])
+        worst = 0.0
+        for q, a in neighbours:
+            dev = abs(math.hypot(px - float(q[0]), py - float(q[1])) - float(a))
+            worst = max(worst, dev)
+        return worst / self.epsilon
+
+    def scale(self, used: float) -> float:
+        """The nominal input's factor in [0, 1] for a band share `used` (see the class)."""
+        if used <= self.free:
+            return 1.0
+        if used > 1.0:
+            return 0.0
+        return 1.0 - (1.0 - self.floor) * (used - self.free) / (1.0 - self.free)
+
+    def apply(self, u_nominal: ArrayLike, point: FloatArray,
+              neighbours: Sequence[tuple[FloatArray, float]]) -> FloatArray:
+        """u_nominal (2,) [m/s] scaled for the band at `point` (a new array)."""
+        u = _vec(u_nominal, 2, "u_nominal")
+        return u * self.scale(self.used(point, neighbours))

@@ -13,10 +13,11 @@ from numpy.typing import NDArray
 from agents.cbf import CbfParams
 from agents.circulation import CirculationRule, GroupShape
 from agents.consensus import metropolis_weights
-from agents.control import DeadlockRule
+from agents.control import BandSlowdown, DeadlockRule
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
+from fleet.scenario.band import group_band_bound
 
 FloatArray = NDArray[np.float64]
 _log = logging.getLogger(__name__)
@@ -30,24 +31,36 @@ def _frozen(a: FloatArray) -> FloatArray:
     return a
 
 
+def _band(sc: Scenario, group: Group, has_edges: bool, est: float) -> float:
+    """The band rows' tightening [m] on each side: the sum of every truth-versus-estimate
+    error (`fleet.scenario.band.group_band_bound`, controller.band_tightening = "bound") or
+    twice the camera's (`Scenario.estimate_error_m`, "noise"); capped at epsilon / 2, with
+    a warning naming the terms: the rest is left to the band's slow-down rule."""
+    if not has_edges:
+        return 0.0
+    bound = group_band_bound(sc, group) if sc.controller.band_tightening == "bound" else None
+    want = bound.total if bound is not None else 2.0 * est
+    band = min(want, 0.5 * group.epsilon)
+    if band < want:
+        what = bound.terms() if bound is not None else f"2 x {1e3 * est:.3g} mm"
+        _log.warning("group %s: band tightening capped at epsilon / 2 = %.4g m; the bound on "
+                     "the truth-versus-estimate error is %s: the band may break on ground "
+                     "truth by the difference", group.id, band, what)
+    return band
+
+
 def _filter(sc: Scenario, group: Group, has_edges: bool, est: float
             ) -> tuple[dict[str, float], tuple[float, float, float, float] | None, CbfParams]:
     """(power per family, field box or None, the filter's CbfParams) of a robot of
-    `group`: the band tightened by 2 est [m] on each side, the field by est [m]."""
+    `group`: the band tightened by `_band` [m] on each side, the field by est [m]."""
     g, f, ctl = sc.gains, sc.field, sc.controller
     all_pairs = ctl.inter_group == "all_pairs"
     inter = g.robot if all_pairs else g.group
     power = {"formation": g.formation.power, "obstacle": g.obstacle.power,
              "group": inter.power, "field": g.boundary.power}
     field = (f.x[0], f.x[1], f.y[0], f.y[1]) if f.boundary_cbf else None
-    band = min(2.0 * est, 0.5 * group.epsilon) if has_edges else 0.0
-    if band < 2.0 * est:
-        # noisier than the band can absorb: tighten by half the band, and say so
-        _log.warning("group %s: band tightening capped at epsilon / 2 = %.4g m (the estimate "
-                     "error bound 2 x %.4g m is larger): the band may break on ground truth",
-                     group.id, band, est)
     cbf = CbfParams(
-        group.epsilon - band,
+        group.epsilon - _band(sc, group, has_edges, est),
         (g.formation.gamma, g.obstacle.gamma, inter.gamma, g.boundary.gamma),
         power, ctl.u_box, field, f.margin_m + est, ctl.negative_h_slope,
     )
@@ -86,11 +99,12 @@ class RobotParams:
     obstacles / obstacle_ellipses: circles and ellipses as `safe_input` takes them;
     field: (x0, x1, y0, y1) [m] when the boundary CBF is on; power: exponent per family.
     est_err_m: the bound on the own point's estimate error [m]
-    (`Scenario.estimate_error_m`): obstacles above are grown by it, the band rows
-    tightened by twice it, other groups' ellipses grown by `ellipse_margin_m`;
+    (`Scenario.estimate_error_m`): obstacles above are grown by it, other groups'
+    ellipses by `ellipse_margin_m`; the band rows are tightened by `_band`;
     cbf: the filter's parameters, built once; circulation: the group's circulation rule
     (None: off), goal_centroid (2,) [m]: the mean of the group's goals; shared_rows:
-    formation rows with the neighbours' reported velocities."""
+    formation rows with the neighbours' reported velocities; band_slowdown: the nominal
+    input's slow-down on the band's worst edge (None: off, or no edge)."""
 
     sc: Scenario
     id: str
@@ -122,6 +136,7 @@ class RobotParams:
     group_shape: GroupShape
     goal_centroid: FloatArray
     shared_rows: bool
+    band_slowdown: BandSlowdown | None
 
     @property
     def lookahead_m(self) -> float:
@@ -199,4 +214,5 @@ class RobotParams:
                 [r.id for r in group.robots].index(robot_id), rm.radius_m),
             goal_centroid=_frozen(goals.mean(axis=0)),
             shared_rows=ctl.formation_rows == "shared",
+            band_slowdown=BandSlowdown(cbf.epsilon) if ctl.band_slowdown and neigh else None,
         )

@@ -167,6 +167,8 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
                                        still_s=motion.still_s)
         nudged = not np.array_equal(u_nom2, u_nom)
         u_nom = u_nom2
+    if params.band_slowdown is not None:  # slow or hold while the band is strained
+        u_nom = params.band_slowdown.apply(u_nom, p, inputs.neighbours)
     # Holding aims at u = 0 (feasible inside the safe set under the static rule, and it
     # keeps a stale edge rigid: trust.py) but still goes through the filter: when an
     # approaching ellipse (the `moving` rule) or a boundary makes standing still unsafe,

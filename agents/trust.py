@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fleet.geometry import is_rigid
+from fleet.geometry import point_speed_bound as point_speed_bound  # re-exported
 
 POSE = "pose"
 
@@ -45,18 +46,6 @@ def default_max_age(control_hz: float, latency_s: float) -> float:
     """Default trust limit [s]: camera latency plus two control periods (one lost message
     on any link is tolerated without holding, two in a row are not)."""
     return latency_s + 2.0 / control_hz
-
-
-def point_speed_bound(
-    v_max: float, omega_max: float, lookahead_m: float, u_box: float | None
-) -> float:
-    """Largest speed [m/s] of a look-ahead point: |p_dot|^2 = v^2 + (l omega)^2 under the
-    unicycle limits, and |u| <= sqrt(2) u_box when the QP has a box (the command is a scaled
-    copy of u, agents/robot.scale_to_limits)."""
-    s = math.hypot(v_max, lookahead_m * omega_max)
-    if u_box is not None:
-        s = min(s, math.sqrt(2.0) * u_box)
-    return s
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ __all__ = [
     "is_rigid",
     "lookahead_point",
     "lookahead_points",
+    "point_speed_bound",
     "principal_angle",
     "rigidity_rank",
     "to_frame",
@@ -266,3 +267,15 @@ def choose_leader(
         return (-deg[i], sum(hop_distances(ids, edges, i).values()), i)
 
     return min(cands, key=key)
+
+
+def point_speed_bound(
+    v_max: float, omega_max: float, lookahead_m: float, u_box: float | None
+) -> float:
+    """Largest speed [m/s] of a look-ahead point: |p_dot|^2 = v^2 + (l omega)^2 under the
+    unicycle limits, and |u| <= sqrt(2) u_box when the QP has a box (the command is a scaled
+    copy of u, agents/robot.scale_to_limits)."""
+    s = math.hypot(v_max, lookahead_m * omega_max)
+    if u_box is not None:
+        s = min(s, math.sqrt(2.0) * u_box)
+    return s

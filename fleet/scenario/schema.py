@@ -113,6 +113,8 @@ PAPER_CONTROLLER: dict[str, Any] = {
     "formation_rows": "static",
     "estimate_sigmas": 0.0,
     "negative_h_slope": False,
+    "band_tightening": "noise",
+    "band_slowdown": False,
 }
 
 
@@ -155,6 +157,14 @@ class Controller(_Model):
     # the estimate-error bound the collision and band rows are tightened by, in standard
     # deviations of the camera noise (0: no tightening); agents/params.py computes it
     estimate_sigmas: SFloat = Field(default=3.0, ge=0)
+    # the band rows' tightening (issue 20, docs/DESIGN.md "Band on ground truth"): "bound"
+    # sums every truth-versus-estimate error (fleet.scenario.band: camera noise, latency,
+    # one control period, the unicycle's point, sampling), "noise" only twice
+    # `estimate_error_m` (before issue 20; with estimate_sigmas = 0 no tightening at all)
+    band_tightening: Literal["bound", "noise"] = "bound"
+    # the nominal input slows while the band's worst edge uses more than half of the
+    # (tightened) band, and holds while it is broken (agents.control.BandSlowdown)
+    band_slowdown: SBool = True
     # recovery for h < 0: beta(h) = min(gamma h^p, slope * h) [row units per s]; None:
     # the flat gamma h^p of the paper
     negative_h_slope: SFloat | None = Field(default=1.0, gt=0)
