@@ -34,20 +34,24 @@ def _cases(out: Path) -> list[tuple[str, str, tuple[str, ...]]]:
     write_scenario_toml(generate_grid_scenario(4, 4, seed=1, name="grid_4x4", duration_s=240.0,
                                                swap="corners"), grid)
     g = str(grid)
+    pairs = out / "grid_4x4_pairs.toml"
+    write_scenario_toml(generate_grid_scenario(4, 4, seed=1, name="grid_4x4_pairs",
+                                               duration_s=240.0, swap="pairs"), pairs)
     cases: list[tuple[str, str, tuple[str, ...]]] = [
         (f"head_on_squares seed {s}", "scenarios/suite/head_on_squares.toml", (f"seed={s}",))
         for s in (1, 2, 3)
     ]
     cases += [(f"{n} seed 1", f"scenarios/suite/{n}.toml", ("seed=1",))
               for n in ("grid_corners", "crossing_3", "crossing_4", "mixed_sizes")]
-    cases += [
-        ("grid_4x4 noise 0", g, ("noise.position_std_m=0.0", "noise.heading_std_rad=0.0")),
-        ("grid_4x4 noise 0.1 mm", g, ("noise.position_std_m=0.0001",
-                                      "noise.heading_std_rad=0.00025")),
-        ("grid_4x4 noise 2 mm", g, NOISE_2MM),
-        ("grid_4x4 noise 10 mm", g, ("noise.position_std_m=0.01",
-                                     "noise.heading_std_rad=0.025")),
-    ]
+    for label, path in (("grid_4x4_pairs", str(pairs)), ("grid_4x4", g)):
+        cases += [
+            (f"{label} noise 0", path, ("noise.position_std_m=0.0", "noise.heading_std_rad=0.0")),
+            (f"{label} noise 0.1 mm", path, ("noise.position_std_m=0.0001",
+                                             "noise.heading_std_rad=0.00025")),
+            (f"{label} noise 2 mm", path, NOISE_2MM),
+            (f"{label} noise 10 mm", path, ("noise.position_std_m=0.01",
+                                            "noise.heading_std_rad=0.025")),
+        ]
     return cases
 
 
@@ -59,12 +63,17 @@ def _run(name: str, path: str, sets: tuple[str, ...], out: Path) -> dict[str, An
         cmd += ["--set", s]
     t0 = time.monotonic()
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    wall = time.monotonic() - t0
+    return figures(name, path, sets, d, time.monotonic() - t0, proc.stderr)
+
+
+def figures(name: str, path: str, sets: tuple[str, ...], d: Path, wall: float,
+            stderr: str = "") -> dict[str, Any]:
+    """The case's figures from its run folder d (report.json, scenario.resolved.json)."""
     try:
         rep = json.loads((d / "report.json").read_text())
         sc = json.loads((d / "scenario.resolved.json").read_text())
     except (OSError, ValueError):
-        return {"case": name, "error": proc.stderr[-500:], "wall_s": wall}
+        return {"case": name, "error": stderr[-500:], "wall_s": wall}
     eps = min(float(g["epsilon"]) for g in sc["groups"])
     saf, goal = rep["safety"], rep["goal"]
     fmax = saf["formation_max_abs_error_m"]
@@ -111,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", required=True, help="write this run's figures here")
     ap.add_argument("--before", help="an earlier --json to show beside this run")
     ap.add_argument("--write", help="replace the section in this markdown file")
-    ap.add_argument("--only", help="comma-separated case names (prefix match)")
+    ap.add_argument("--only", help="comma-separated case names (exact)")
     ap.add_argument("--out", default="runs/band", help="run folders")
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -120,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = _cases(out)
     if args.only:
         keep = tuple(args.only.split(","))
-        cases = [c for c in cases if c[0].startswith(keep)]
+        cases = [c for c in cases if c[0] in keep]
     results = []
     for name, path, sets in cases:
         r = _run(name, path, sets, out)

@@ -167,3 +167,31 @@ def test_band_slowdown_known_answers() -> None:
 def test_band_slowdown_rejects_bad_settings(kw: dict[str, float], name: str) -> None:
     with pytest.raises(ValueError, match=name):
         BandSlowdown(**kw)
+
+
+def _plan(sc_data: dict[str, Any], neighbour_x: float) -> Any:
+    from agents.cbf import QPWorkspace
+    from agents.robot import Motion, TickInputs, plan_tick
+
+    prm = RobotParams.from_scenario(scenario_from_data(sc_data), "a")
+    p = lookahead_point(prm.start, prm.lookahead_m)
+    nb = [(np.array([p[0] + neighbour_x, p[1]]), 0.5)]
+    inputs = TickInputs(point=p, phi=0.0, hold=False, neighbours=nb, ellipses=[], rates=[])
+    return prm, plan_tick(prm, inputs, Motion(), QPWorkspace())
+
+
+def test_plan_tick_slows_the_nominal_input_on_a_strained_band() -> None:
+    data = _scenario(controller={"circulation": False, "deadlock_resolution": False})
+    prm, calm = _plan(data, 0.5)  # the edge at its desired length: full nominal speed
+    assert prm.band_slowdown is not None
+    eps = prm.cbf.epsilon
+    _, strained = _plan(data, 0.5 + 0.75 * eps)  # three quarters of the band used
+    _, broken = _plan(data, 0.5 + 1.2 * eps)  # beyond the tightened band: hold
+    n0 = np.linalg.norm(calm.u_nominal)
+    assert n0 > 0.05
+    assert np.linalg.norm(strained.u_nominal) == pytest.approx(0.625 * n0, rel=1e-9)
+    assert np.linalg.norm(broken.u_nominal) == 0.0
+    off = _scenario(controller={"circulation": False, "deadlock_resolution": False,
+                                "band_slowdown": False})
+    _, free = _plan(off, 0.5 + 1.2 * eps)
+    assert np.linalg.norm(free.u_nominal) == pytest.approx(n0)
