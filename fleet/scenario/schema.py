@@ -338,8 +338,9 @@ class Scenario(_Model):
         """Bound [m] on the error of a robot's estimate of its own look-ahead point:
         controller.estimate_sigmas x (camera position std + l x heading std), plus the
         distance the point can move during the camera latency at the nominal speed limit.
-        The collision rows are tightened by it and the band rows by twice it (both ends of
-        an edge err), so that they hold on ground truth (docs/DESIGN.md "Liveness")."""
+        The collision rows are tightened by it (docs/DESIGN.md "Liveness"); the band rows
+        by twice it only with controller.band_tightening = "noise", else by the sum of
+        every error source (fleet.scenario.band, docs/DESIGN.md "Band on ground truth")."""
         k = self.controller.estimate_sigmas
         n = self.noise
         if k == 0.0:
