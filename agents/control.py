@@ -200,7 +200,7 @@ class BandSlowdown:
     Raises ValueError naming the field: epsilon finite > 0, 0 <= free < 1, 0 < floor <= 1."""
 
     epsilon: float
-    free: float = 0.5
+    free: float = 0.9
     floor: float = 0.25
 
     def __post_init__(self) -> None:

@@ -162,7 +162,7 @@ class Controller(_Model):
     # one control period, the unicycle's point, sampling), "noise" only twice
     # `estimate_error_m` (before issue 20; with estimate_sigmas = 0 no tightening at all)
     band_tightening: Literal["bound", "noise"] = "bound"
-    # the nominal input slows while the band's worst edge uses more than half of the
+    # the nominal input slows while the band's worst edge uses more than 90 % of the
     # (tightened) band, and holds while it is broken (agents.control.BandSlowdown)
     band_slowdown: SBool = True
     # recovery for h < 0: beta(h) = min(gamma h^p, slope * h) [row units per s]; None:

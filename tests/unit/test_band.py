@@ -143,7 +143,7 @@ def test_capped_tightening_warns_with_the_terms(caplog: pytest.LogCaptureFixture
 
 
 def test_band_slowdown_known_answers() -> None:
-    rule = BandSlowdown(0.02)
+    rule = BandSlowdown(0.02, free=0.5)
     p = np.zeros(2)
     # edge of 0.5 m at 0.505: uses 0.25 of the band: full speed
     assert rule.used(p, [(np.array([0.505, 0.0]), 0.5)]) == pytest.approx(0.25)
@@ -153,6 +153,7 @@ def test_band_slowdown_known_answers() -> None:
     assert rule.scale(1.0) == pytest.approx(0.25)
     # broken (on the estimate): hold
     assert rule.scale(1.01) == 0.0
+    assert BandSlowdown(0.02).scale(0.85) == 1.0  # the default: full speed up to 0.9
     # the worst edge counts; the nominal input scales and is not mutated
     nb = [(np.array([0.5, 0.0]), 0.5), (np.array([0.0, 0.315]), 0.3)]
     u = np.array([0.1, 0.0])
@@ -185,7 +186,8 @@ def test_plan_tick_slows_the_nominal_input_on_a_strained_band() -> None:
     prm, calm = _plan(data, 0.5)  # the edge at its desired length: full nominal speed
     assert prm.band_slowdown is not None
     eps = prm.cbf.epsilon
-    _, strained = _plan(data, 0.5 + 0.75 * eps)  # three quarters of the band used
+    # 95 % of the band used: halfway from free = 0.9 to the edge, scale (1 + 0.25) / 2
+    _, strained = _plan(data, 0.5 + 0.95 * eps)
     _, broken = _plan(data, 0.5 + 1.2 * eps)  # beyond the tightened band: hold
     n0 = np.linalg.norm(calm.u_nominal)
     assert n0 > 0.05
