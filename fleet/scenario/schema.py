@@ -116,6 +116,8 @@ PAPER_CONTROLLER: dict[str, Any] = {
     "negative_h_slope": False,
     "planner": "off",
     "body_rows": False,
+    "band_tightening": "noise",
+    "band_slowdown": False,
 }
 
 
@@ -158,6 +160,14 @@ class Controller(_Model):
     # the estimate-error bound the collision and band rows are tightened by, in standard
     # deviations of the camera noise (0: no tightening); agents/params.py computes it
     estimate_sigmas: SFloat = Field(default=3.0, ge=0)
+    # the band rows' tightening (issue 20, docs/DESIGN.md "Band on ground truth"): "bound"
+    # sums every truth-versus-estimate error (fleet.scenario.band: camera noise, latency,
+    # one control period, the unicycle's point, sampling), "noise" only twice
+    # `estimate_error_m` (before issue 20; with estimate_sigmas = 0 no tightening at all)
+    band_tightening: Literal["bound", "noise"] = "bound"
+    # the nominal input slows while the band's worst edge uses more than 90 % of the
+    # (tightened) band, and holds while it is broken (agents.control.BandSlowdown)
+    band_slowdown: SBool = True
     # recovery for h < 0: beta(h) = min(gamma h^p, slope * h) [row units per s]; None:
     # the flat gamma h^p of the paper
     negative_h_slope: SFloat | None = Field(default=1.0, gt=0)
@@ -355,8 +365,9 @@ class Scenario(_Model):
         """Bound [m] on the error of a robot's estimate of its own look-ahead point:
         controller.estimate_sigmas x (camera position std + l x heading std), plus the
         distance the point can move during the camera latency at the nominal speed limit.
-        The collision rows are tightened by it and the band rows by twice it (both ends of
-        an edge err), so that they hold on ground truth (docs/DESIGN.md "Liveness")."""
+        The collision rows are tightened by it (docs/DESIGN.md "Liveness"); the band rows
+        by twice it only with controller.band_tightening = "noise", else by the sum of
+        every error source (fleet.scenario.band, docs/DESIGN.md "Band on ground truth")."""
         k = self.controller.estimate_sigmas
         n = self.noise
         if k == 0.0:
