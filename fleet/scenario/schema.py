@@ -268,6 +268,13 @@ class Group(_Model):
     route: list[Pose3] | None = None
     route_clearance_m: SFloat | None = Field(default=None, ge=0)
 
+    @field_validator("route")
+    @classmethod
+    def _route_poses(cls, value: list[Pose3] | None) -> list[Pose3] | None:
+        if value is not None and len(value) == 1:
+            raise ValueError("a route needs at least 2 poses (start and goal), or [] for none")
+        return value
+
     def member_ids(self) -> list[str]:
         """Robot ids in file order."""
         return [r.id for r in self.robots]

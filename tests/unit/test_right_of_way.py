@@ -164,3 +164,19 @@ def test_the_float_carrot_is_the_planners(states, cx, cy, theta, progress) -> No
     assert at_end == ref.at_end
     assert math.isclose(s, ref.progress, abs_tol=1e-9)
     np.testing.assert_allclose(pose, ref.pose, atol=1e-9)
+
+
+def test_a_route_of_one_pose_is_refused_with_the_field_named(tmp_path) -> None:
+    from fleet.errors import ScenarioError
+    from fleet.scenario import load_scenario
+
+    f = tmp_path / "r.toml"
+    f.write_text('name = "r"\n[[groups]]\nid = "g"\nroute = [[0.0, 0.0, 0.0]]\n'
+                 'goal = { centre = [1.0, 0.0] }\n[[groups.robots]]\nid = "a"\n'
+                 'start = [0.0, 0.0, 0.0]\n')
+    try:
+        load_scenario(f)
+    except ScenarioError as e:
+        assert "groups[0].route" in str(e) and "at least 2 poses" in str(e)
+    else:
+        raise AssertionError("a one-pose route was accepted")
