@@ -36,14 +36,23 @@ class StallRule:
     less than speed_m_s * window_s over the last window_s [s] (a window, so camera-noise
     jitter of the commands does not count as motion); a deadlock episode is a stretch of
     at least min_duration_s [s] in which the group is still and not at its goal (some member
-    farther than the scenario's goal tolerance from its goal)."""
+    farther than the scenario's goal tolerance from its goal).
+
+    An episode counts as *resolved* only when the group then makes progress towards its
+    goal: within progress_within_s [s] after the episode ends, its look-ahead centroid
+    comes at least progress_m [m] closer to its goal centroid than it was when the episode
+    began, or the group reaches its goal. Moving again without that gain is "no progress"
+    (e.g. two groups jostling in a corridor); still until the run ends is "stuck at end"."""
 
     speed_m_s: float = 0.005
     window_s: float = 1.0
     min_duration_s: float = 5.0
+    progress_m: float = 0.25
+    progress_within_s: float = 60.0
 
     def __post_init__(self) -> None:
-        for name in ("speed_m_s", "window_s", "min_duration_s"):
+        for name in ("speed_m_s", "window_s", "min_duration_s", "progress_m",
+                     "progress_within_s"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"StallRule.{name} = {v!r}: must be a finite number > 0")
@@ -99,12 +108,30 @@ def _episodes(t: FloatArray, since: FloatArray, stuck: NDArray[np.bool_],
     return out
 
 
+def _ending(t: FloatArray, dist: FloatArray, at_goal: NDArray[np.bool_], first: int,
+            last: int, rule: StallRule) -> tuple[str, float]:
+    """How the episode of samples first..last ended, and the progress [m] made: the largest
+    decrease of dist (T,) [m] (centroid to goal centroid) from dist[first] within the rule's
+    window after t[last] (0 if none)."""
+    if last == len(t) - 1:
+        return "stuck at end", 0.0
+    after = slice(last + 1, int(np.searchsorted(t, t[last] + rule.progress_within_s,
+                                                side="right")))
+    gain = max(0.0, float(dist[first] - dist[after].min())) if dist[after].size else 0.0
+    if gain >= rule.progress_m or bool(at_goal[after].any()):
+        return "resolved", gain
+    return "no progress", gain
+
+
 def group_motion(sc: Scenario, t: FloatArray, poses: FloatArray,
                  rule: StallRule | None = None) -> dict[str, dict[str, Any]]:
     """Per group: arrival time [s] (first sample with every member within the goal tolerance;
-    None if never) and deadlock episodes, each {start_s, end_s, duration_s, ended, centre}
-    with ended = "resolved" (the group moved again before the end) or "stuck at end", and
-    centre the group's look-ahead centroid [m] when it stopped. t (T,), poses (T, N, 3)."""
+    None if never) and deadlock episodes, each {start_s, end_s, duration_s, ended,
+    progress_m, centre} with ended = "resolved" (afterwards the group made progress towards
+    its goal, StallRule), "no progress" (it moved again, but not closer to its goal) or
+    "stuck at end", progress_m the centroid's largest approach to its goal [m] within the
+    rule's window after the episode, and centre the group's look-ahead centroid [m] when it
+    stopped. t (T,), poses (T, N, 3)."""
     rule = rule or StallRule()
     out: dict[str, dict[str, Any]] = {}
     if t.size == 0:
@@ -117,6 +144,7 @@ def group_motion(sc: Scenario, t: FloatArray, poses: FloatArray,
         p = pts[:, idx, :]
         err = np.linalg.norm(p - goals[None, :, :], axis=2).max(axis=1)  # (T,)
         at_goal = err <= sc.goal_tolerance_m
+        dist = np.linalg.norm(p.mean(axis=1) - goals.mean(axis=0), axis=1)  # (T,) [m]
         moved = np.linalg.norm(p - p[back], axis=2).mean(axis=1)  # (T,) [m]
         full = (t - t[0]) >= rule.window_s  # a whole window behind: speed is defined
         still = full & (moved / span < rule.speed_m_s)
@@ -124,10 +152,11 @@ def group_motion(sc: Scenario, t: FloatArray, poses: FloatArray,
         for k, j in _episodes(t, t[back], still & ~at_goal, rule):
             start = float(t[back[k]])  # the group has been still since the window began
             c = p[back[k]].mean(axis=0)
+            ended, gain = _ending(t, dist, at_goal, int(back[k]), j, rule)
             episodes.append({
                 "start_s": round(start, 3), "end_s": round(float(t[j]), 3),
                 "duration_s": round(float(t[j]) - start, 3),
-                "ended": "stuck at end" if j == len(t) - 1 else "resolved",
+                "ended": ended, "progress_m": round(gain, 3),
                 "centre": [round(float(c[0]), 3), round(float(c[1]), 3)],
             })
         hit = np.flatnonzero(at_goal)
@@ -184,6 +213,30 @@ def boundary_margin(sc: Scenario, poses: FloatArray) -> float | None:
     return round(float(m.min()), 6)
 
 
+FAILURE_KINDS = ("stall", "band", "obstacle", "boundary", "group", "timeout", "process")
+
+
+def failure_kinds(entry: dict[str, Any]) -> list[str]:
+    """What went wrong in one run (a summarise_run entry), in FAILURE_KINDS order: stall =
+    goal not reached and some deadlock episode not resolved (no progress, or stuck at the
+    end); band = a formation violation or the band broken on ground truth (band_error_m >
+    0); obstacle, boundary, group = a violation of that family on ground truth; timeout =
+    goal not reached without a stall (still moving when the time ran out); process = a
+    process failure. Empty for a success."""
+    kinds = []
+    unresolved = any(d["ended"] != "resolved" for d in entry["deadlocks"])
+    if not entry["goal_reached"] and unresolved:
+        kinds.append("stall")
+    if entry["violations"]["formation"] or (entry["band_error_m"] or 0.0) > 0.0:
+        kinds.append("band")
+    kinds += [f for f in ("obstacle", "boundary", "group") if entry["violations"][f]]
+    if not entry["goal_reached"] and not unresolved:
+        kinds.append("timeout")
+    if entry.get("failure") is not None:
+        kinds.append("process")
+    return kinds
+
+
 def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]],
                   boundary_m: float | None,
                   folds: list[dict[str, Any]] | None = None) -> dict[str, Any]:
@@ -196,7 +249,7 @@ def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]
     err = s.formation_max_abs_error_m
     fam_viol = {f: sum(1 for v in s.violations if v.family == f) for f in FAMILIES}
     deadlocks = [dict(e, group=gid) for gid, m in motion.items() for e in m["deadlocks"]]
-    return {
+    entry: dict[str, Any] = {
         "success": bool(report.goal.reached and not s.violations and report.failure is None),
         "goal_reached": report.goal.reached,
         "time_to_goal_s": report.goal.time_s,
@@ -213,6 +266,8 @@ def summarise_run(sc: Scenario, report: Report, motion: dict[str, dict[str, Any]
         "folds": folds or [],
         "failure": report.failure,
     }
+    entry["failure_kinds"] = failure_kinds(entry)
+    return entry
 
 
 def _min(vals: list[Any]) -> float | None:
@@ -233,6 +288,7 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
     ok = [r for r in runs if "error" not in r]
     times = sorted(r["time_to_goal_s"] for r in ok if r["goal_reached"])
     dl = [e for r in ok for e in r["deadlocks"]]
+    kinds_of = [failure_kinds(r) for r in ok]
     return {
         "runs": len(runs),
         "successes": sum(1 for r in ok if r["success"]),
@@ -246,7 +302,10 @@ def aggregate(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "stopped": sum(r["qp"]["stopped"] for r in ok),
         "deadlocks": len(dl),
         "deadlocks_resolved": sum(1 for e in dl if e["ended"] == "resolved"),
-        "deadlocks_stuck": sum(1 for e in dl if e["ended"] != "resolved"),
+        "deadlocks_no_progress": sum(1 for e in dl if e["ended"] == "no progress"),
+        "deadlocks_stuck": sum(1 for e in dl if e["ended"] == "stuck at end"),
+        "failure_kinds": {k: sum(1 for kinds in kinds_of if k in kinds)
+                          for k in FAILURE_KINDS},
         "folded_runs": sum(1 for r in ok if r.get("folds")),
         "errors": [r["error"] for r in runs if "error" in r],
     }
@@ -273,8 +332,15 @@ def _verdict(row: dict[str, Any]) -> str:
     if row.get("folded_runs"):
         bad.append("folded")
     if row["goal_reached"] < row["runs"]:
-        bad.append("stall" if row["deadlocks_stuck"] else "no goal")
+        unresolved = row["deadlocks_stuck"] + row.get("deadlocks_no_progress", 0)
+        bad.append("stall" if unresolved else "no goal")
     return ", ".join(bad) if bad else "ok"
+
+
+def _kinds(row: dict[str, Any]) -> str:
+    """'stall 2, band 1' from a row's failure_kinds counts; '-' when none."""
+    counts = row.get("failure_kinds") or {}
+    return ", ".join(f"{k} {n}" for k, n in counts.items() if n) or "-"
 
 
 def table(result: dict[str, Any]) -> list[str]:
@@ -282,8 +348,8 @@ def table(result: dict[str, Any]) -> list[str]:
     lines = [
         "| scenario | rule | success | time to goal [s] | min h formation | min h obstacle "
         "| min h group | min boundary [m] | band error [m] | relaxed | stopped | deadlocks "
-        "(resolved / stuck) | folded | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "(resolved / no progress / stuck) | folded | failures (runs) | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result["rows"]:
         h = r["min_h"]
@@ -292,7 +358,8 @@ def table(result: dict[str, Any]) -> list[str]:
             f"{_f(r['time_to_goal_s'], '.1f')} | {_f(h['formation'])} | {_f(h['obstacle'])} | "
             f"{_f(h['group'])} | {_f(h['boundary'])} | {_f(r['band_error_m'], '+.3f')} | "
             f"{r['relaxed']} | {r['stopped']} | {r['deadlocks']} ({r['deadlocks_resolved']} / "
-            f"{r['deadlocks_stuck']}) | {r.get('folded_runs', 0)} | {_verdict(r)} |")
+            f"{r.get('deadlocks_no_progress', 0)} / {r['deadlocks_stuck']}) | "
+            f"{r.get('folded_runs', 0)} | {_kinds(r)} | {_verdict(r)} |")
     return lines
 
 
@@ -302,7 +369,9 @@ def _deadlock_lines(result: dict[str, Any]) -> list[str]:
         for d in e.get("deadlocks", []):
             lines.append(f"- {e['scenario']} / {e['rule']} / seed {e['seed']}: group "
                          f"{d['group']} still from {d['start_s']:.1f} s to {d['end_s']:.1f} s "
-                         f"at ({d['centre'][0]:.2f}, {d['centre'][1]:.2f}) m: {d['ended']}")
+                         f"at ({d['centre'][0]:.2f}, {d['centre'][1]:.2f}) m: {d['ended']}"
+                         + (f" ({d['progress_m']:.2f} m closer within the window)"
+                            if "progress_m" in d and d["ended"] != "stuck at end" else ""))
     return lines or ["- none"]
 
 
@@ -335,7 +404,12 @@ def markdown(result: dict[str, Any], figures: list[str]) -> str:
               "error = worst max |d - a| - epsilon [m] (> 0: the band was broken); relaxed / "
               "stopped = QPs summed over robots and seeds; deadlocks = episodes of a group "
               "still (< 5 mm/s over 1 s) for >= 5 s away from its goal, found on ground "
-              "truth, resolved (it moved again) or stuck at the end of the run; folded = "
+              "truth: resolved (within 60 s after it the group's centroid came >= 0.25 m "
+              "closer to its goal, or the group arrived), no progress (it moved again, but "
+              "not that much closer) or stuck at the end of the run; failures = runs per "
+              "failure kind (stall: goal missed with an unresolved deadlock; timeout: goal "
+              "missed without one; band, obstacle, boundary, group: ground-truth "
+              "violations; process: a process failed); folded = "
               "seeds in which a triangle of a group's graph became its mirror image on "
               "ground truth (signed area flipped by more than 1e-3 m²).", "",
               "## Scenarios", ""]

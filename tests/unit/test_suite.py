@@ -251,3 +251,53 @@ def test_resume_keeps_only_complete_runs(tmp_path: Path) -> None:
     (tmp_path / "report.json").write_text(_json.dumps(
         {"exit": {"code": 0}, "recording": {"complete": False}}))
     assert finished(job) is None  # an incomplete recording is run again
+
+
+def test_moving_again_without_getting_closer_is_no_progress() -> None:
+    """Two groups jostling in a corridor: the pair stops at x = 0.5, then rocks 0.2 m back
+    and forth for 80 s (it moves, so the episode ends) but never gets closer to x = 2."""
+    legs: list[tuple[float, float]] = [(5.0, 0.1), (8.0, 0.0)]
+    legs += [(2.0, -0.1), (2.0, 0.1)] * 20
+    t, poses = _drive(*legs)
+    d = group_motion(_pair(), t, poses)["g"]["deadlocks"][0]
+    assert d["ended"] == "no progress"
+    assert d["progress_m"] == pytest.approx(0.0, abs=0.01)
+
+
+def test_backing_out_then_driving_on_within_the_window_is_resolved() -> None:
+    """Backing 0.5 m out (farther from the goal) and then driving on: the centroid comes
+    0.25 m closer than where it stopped within 60 s, so the stall was resolved."""
+    t, poses = _drive((5.0, 0.1), (8.0, 0.0), (5.0, -0.1), (20.0, 0.0), (15.0, 0.1))
+    eps = group_motion(_pair(), t, poses)["g"]["deadlocks"]
+    assert eps[0]["ended"] == "resolved" and eps[0]["progress_m"] >= 0.25
+    # the same, but the group waits 60 s before driving on: the first stop made no progress
+    # within the window (the second one, the long wait, is then resolved by the drive)
+    t, poses = _drive((5.0, 0.1), (8.0, 0.0), (5.0, -0.1), (60.0, 0.0), (25.0, 0.1))
+    eps = group_motion(_pair(), t, poses)["g"]["deadlocks"]
+    assert [e["ended"] for e in eps] == ["no progress", "resolved"]
+
+
+def test_a_stall_next_to_the_goal_resolves_by_arriving() -> None:
+    """Stopped 0.15 m short of the goal (a 0.25 m gain is impossible): arriving counts."""
+    t, poses = _drive((18.5, 0.1), (8.0, 0.0), (10.0, 0.1))
+    eps = group_motion(_pair(), t, poses)["g"]["deadlocks"]
+    assert [e["ended"] for e in eps] == ["resolved"]
+
+
+def test_failure_kinds_name_what_went_wrong() -> None:
+    from analysis.suite_report import failure_kinds
+
+    ok = _entry(True)
+    assert failure_kinds(ok) == []
+    stalled = _entry(False, goal_reached=False,
+                     deadlocks=[{"ended": "resolved"}, {"ended": "no progress"}])
+    assert failure_kinds(stalled) == ["stall"]
+    slow = _entry(False, goal_reached=False, deadlocks=[{"ended": "resolved"}])
+    assert failure_kinds(slow) == ["timeout"]
+    broken = _entry(False, goal_reached=True, time_to_goal_s=60.0, band_error_m=0.004,
+                    violations={"formation": 0, "obstacle": 1, "group": 2, "boundary": 0})
+    assert failure_kinds(broken) == ["band", "obstacle", "group"]
+    row = aggregate([ok, stalled, slow, broken])
+    assert row["failure_kinds"] == {"stall": 1, "band": 1, "obstacle": 1, "boundary": 0,
+                                    "group": 1, "timeout": 1, "process": 0}
+    assert row["deadlocks_no_progress"] == 1 and row["deadlocks_stuck"] == 0
