@@ -21,8 +21,13 @@ _LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 def _add_suite(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     su = sub.add_parser("suite", help="run every scenario of a folder x seed x group-"
                         "avoidance rule; write suite.json, suite.md and trajectory panels")
-    su.add_argument("directory", nargs="?", default="scenarios/suite", metavar="DIR",
+    su.add_argument("directory", nargs="?", default=None, metavar="DIR",
                     help="folder of scenario TOMLs (default scenarios/suite)")
+    su.add_argument("--random", type=int, default=None, metavar="K",
+                    help="instead of DIR: K seeded random scenarios, solvable by construction,"
+                    " written to OUT/scenarios/ and run")
+    su.add_argument("--seed", type=int, default=0, metavar="S",
+                    help="seed of --random's scenarios (default 0)")
     su.add_argument("--seeds", type=int, default=1, metavar="N",
                     help="seeds 1..N per scenario and rule (camera noise; default 1)")
     su.add_argument("--set", dest="overrides", action="append", default=[],
@@ -245,7 +250,8 @@ def cli(argv: Sequence[str] | None = None) -> int:
             return suite_main(SuiteConfig(
                 directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
                 rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
-                figures=not args.no_figures, resume=args.resume))
+                figures=not args.no_figures, resume=args.resume, random=args.random,
+                random_seed=args.seed))
         if args.command == "inspect":
             from analysis.inspect import InspectConfig
             from analysis.inspect import main as inspect_main

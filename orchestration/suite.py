@@ -8,6 +8,10 @@ deadlock episodes and arrival times (analysis.suite_report). Afterwards OUT/suit
 every run and one row per (scenario, rule), OUT/suite.md the table and verdict, and
 OUT/suite_<rule>.png the trajectory panels.
 
+`--random K --seed S` first writes K seeded random scenarios, solvable by construction
+(fleet.scenario.random_suite), into OUT/scenarios/ and then runs that folder like any other:
+a user can rerun one of them from its file.
+
 Lockstep keeps each run deterministic whatever else the machine does, so `--jobs J` runs J
 fleets at once (separate processes and routers) only to use spare cores; on 2 cores keep 1.
 """
@@ -48,9 +52,11 @@ class SuiteConfig:
     controller.group_avoidance are set by the suite); rules: group-avoidance rules; out_dir:
     default runs/suite-<time>; jobs: fleets run at once; figures: draw suite_<rule>.png;
     resume: keep the runs of an earlier (interrupted) suite into the same out_dir that left
-    a report.json and a complete recording, run only the others."""
+    a report.json and a complete recording, run only the others; random: instead of a
+    folder, generate this many random scenarios (seeded by random_seed) into
+    out_dir/scenarios and run those (directory must then be None)."""
 
-    directory: str = "scenarios/suite"
+    directory: str | None = None
     seeds: int = 1
     overrides: tuple[str, ...] = ()
     rules: tuple[str, ...] = RULES
@@ -58,6 +64,11 @@ class SuiteConfig:
     jobs: int = 1
     figures: bool = True
     resume: bool = False
+    random: int | None = None
+    random_seed: int = 0
+
+
+DEFAULT_DIR = "scenarios/suite"
 
 
 @dataclass(frozen=True)
@@ -89,12 +100,20 @@ def _check(cfg: SuiteConfig) -> None:
         key = o.split("=", 1)[0].strip()
         if key in ("seed", "controller.group_avoidance"):
             raise ConfigError(f"--set {o}: {key} is set by the suite (--seeds, --rules)")
+    if cfg.random is not None:
+        if cfg.random < 1:
+            raise ConfigError(f"--random = {cfg.random}: must be >= 1")
+        if cfg.directory is not None:
+            raise ConfigError(f"suite directory {cfg.directory} with --random {cfg.random}: "
+                              "give one or the other (--random writes its own folder)")
+    if cfg.random_seed < 0:
+        raise ConfigError(f"--seed = {cfg.random_seed}: must be >= 0")
 
 
 def load_suite(cfg: SuiteConfig) -> list[tuple[str, Scenario]]:
     """(path, resolved scenario) of every *.toml in the folder, sorted by file name; each is
     validated with the user's overrides before anything runs."""
-    folder = Path(cfg.directory)
+    folder = Path(cfg.directory or DEFAULT_DIR)
     if not folder.is_dir():
         raise ConfigError(f"suite directory {folder}: not a directory")
     paths = sorted(folder.glob("*.toml"))
@@ -242,7 +261,8 @@ def build_result(cfg: SuiteConfig, suite: list[tuple[str, Scenario]],
             mine = [e for e in entries if e["scenario"] == sc.name and e["rule"] == rule]
             rows.append({"scenario": sc.name, "rule": rule, **aggregate(mine)})
     return {
-        "directory": cfg.directory,
+        "directory": cfg.directory or DEFAULT_DIR,
+        "random": None if cfg.random is None else {"k": cfg.random, "seed": cfg.random_seed},
         "seeds": list(range(1, cfg.seeds + 1)),
         "rules": list(cfg.rules),
         "overrides": list(cfg.overrides),
@@ -285,8 +305,16 @@ def main(cfg: SuiteConfig) -> int:
     """Run the suite; returns 0 when every run left a report (whatever its outcome: the
     suite measures), 5 when some run left none."""
     _check(cfg)
-    suite = load_suite(cfg)
     out = Path(cfg.out_dir or f"runs/suite-{time.strftime('%Y%m%d-%H%M%S')}")
+    if cfg.random is not None:
+        from fleet.scenario.random_suite import write_random_suite
+
+        # the same K and seed write the same files, so --resume finds its runs again
+        paths = write_random_suite(cfg.random, cfg.random_seed, out / "scenarios")
+        print(f"suite: {len(paths)} random scenario(s) of seed {cfg.random_seed} written to "
+              f"{out / 'scenarios'}", file=sys.stderr, flush=True)
+        cfg = replace(cfg, directory=str(out / "scenarios"))
+    suite = load_suite(cfg)
     out.mkdir(parents=True, exist_ok=True)
     total = len(suite) * len(cfg.rules) * cfg.seeds
     print(f"suite: {len(suite)} scenario(s) x {len(cfg.rules)} rule(s) x {cfg.seeds} seed(s)"
