@@ -199,8 +199,8 @@ def test_rules_and_suite_options_are_checked() -> None:
 SUITE = sorted((ROOT / "scenarios" / "suite").glob("*.toml"))
 
 
-def test_the_suite_has_at_least_12_scenarios() -> None:
-    assert len(SUITE) >= 12
+def test_the_suite_has_at_least_20_scenarios() -> None:
+    assert len(SUITE) >= 20
 
 
 @pytest.mark.parametrize("path", SUITE, ids=lambda p: p.stem)
@@ -212,6 +212,12 @@ def test_suite_scenario_validates_and_says_what_it_tests(path: Path) -> None:
     w = np.array([r.start[:2] for g in s.groups for r in g.robots])
     d = np.linalg.norm(w[:, None] - w[None], axis=2) + np.eye(len(w)) * 1e9
     assert d.min() > 2 * s.robot.radius_m
+    # time for every group's trip twice at the speed limit (the straight line: a lower
+    # bound of any path's length)
+    for g in s.groups:
+        a = np.array([r.start[:2] for r in g.robots]).mean(axis=0)
+        b = np.array([r.goal for r in g.robots]).mean(axis=0)
+        assert s.duration_s >= 2.0 * float(np.linalg.norm(b - a)) / s.controller.speed_limit
 
 
 def test_formation_folds_finds_a_reflected_triangle() -> None:
