@@ -9,7 +9,8 @@ goals, rates, noise, faults).
 - `resolve`: the cross-field rules and every derived field, one small function per step
   (with `placement` (points and bodies), `fault_checks`, `margin` and `fail`, the error
   shape);
-- `generate`: generated grid scenarios (TOML-shaped data and a TOML writer)."""
+- `generate`: generated grid scenarios (TOML-shaped data and a TOML writer);
+- `random_suite`: seeded random scenarios solvable by construction (`suite --random K`)."""
 
 from fleet.scenario.fault_checks import check_faults
 from fleet.scenario.load import (
