@@ -34,7 +34,9 @@ FAMILIES = ("formation", "obstacle", "group", "boundary")
 class StallRule:
     """A group is *still* at time t when its members' look-ahead points moved on average
     less than speed_m_s * window_s over the last window_s [s] (a window, so camera-noise
-    jitter of the commands does not count as motion); a deadlock episode is a stretch of
+    jitter of the commands does not count as motion: over 1 s, the jitter of two triangles
+    wedged in corridor_head_on, 2 mm camera noise, was 7 mm, more than 5 mm/s x 1 s, with
+    0.3 mm of net motion in 10 s; 2 s is the default since); a deadlock episode is a stretch of
     at least min_duration_s [s] in which the group is still and not at its goal (some member
     farther than the scenario's goal tolerance from its goal).
 
@@ -45,7 +47,7 @@ class StallRule:
     (e.g. two groups jostling in a corridor); still until the run ends is "stuck at end"."""
 
     speed_m_s: float = 0.005
-    window_s: float = 1.0
+    window_s: float = 2.0
     min_duration_s: float = 5.0
     progress_m: float = 0.25
     progress_within_s: float = 60.0
@@ -403,7 +405,7 @@ def markdown(result: dict[str, Any], figures: list[str]) -> str:
               "distance of a look-ahead point to the field edge [m]; < 0 is a violation); band "
               "error = worst max |d - a| - epsilon [m] (> 0: the band was broken); relaxed / "
               "stopped = QPs summed over robots and seeds; deadlocks = episodes of a group "
-              "still (< 5 mm/s over 1 s) for >= 5 s away from its goal, found on ground "
+              "still (< 5 mm/s over 2 s) for >= 5 s away from its goal, found on ground "
               "truth: resolved (within 60 s after it the group's centroid came >= 0.25 m "
               "closer to its goal, or the group arrived), no progress (it moved again, but "
               "not that much closer) or stuck at the end of the run; failures = runs per "
