@@ -88,7 +88,8 @@ def test_suite_runs_agree_with_their_reports(suite: tuple[Path, Any]) -> None:
         # 25 s of a 150-180 s trip: nobody arrives; every group moved from its start
         assert e["arrival_s"] and all(v is None for v in e["arrival_s"].values())
         for d in e["deadlocks"]:
-            assert d["ended"] in ("resolved", "no progress", "stuck at end") and d["duration_s"] >= 5.0
+            assert d["ended"] in ("resolved", "no progress", "stuck at end")
+            assert d["duration_s"] >= 5.0
     for row in result["rows"]:
         mine = [e for e in result["runs"]
                 if (e["scenario"], e["rule"]) == (row["scenario"], row["rule"])]
