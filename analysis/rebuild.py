@@ -75,9 +75,12 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
         if msg.final:
             final = msg
     metrics: dict[str, ProcessMetrics] = {}
-    for _topic, m in rec.iter_messages(category=Category.METRICS):
-        if isinstance(m, ProcessMetrics):
-            metrics[m.name] = m
+    for topic, m in rec.iter_messages(category=Category.METRICS):
+        # as the orchestrator does (orchestration.observer): each process's first account
+        # on its own key and naming itself; a later one cannot replace it
+        if (isinstance(m, ProcessMetrics) and m.sender == m.name
+                and topic.rsplit("/", 1)[-1] == m.name):
+            metrics.setdefault(m.name, m)
     ctl = [r for r in rec.iter_raw(rec.topics(Category.CONTROL))]
     own = [TrafficCount(direction="sent", category=Category.CONTROL, peer="all",
                         messages=len(ctl), bytes=sum(len(r.data) for r in ctl))] if ctl else []

@@ -235,6 +235,12 @@ class Children:
             return None
         return ch.proc.pid
 
+    def pid_of(self, name: str) -> int | None:
+        """The pid of process `name`'s latest incarnation launched here (None: not launched
+        here, e.g. --external, or not yet)."""
+        ch = self._by_name.get(name)
+        return None if ch is None or ch.proc is None else ch.proc.pid
+
     def newly_dead(self) -> list[Child]:
         """Children that exited since the last call (their exit code and why are set)."""
         out = []

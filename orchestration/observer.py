@@ -46,7 +46,15 @@ class Seen:
     lock: threading.Lock = field(default_factory=threading.Lock)
     alive: set[str] = field(default_factory=set)
     ever_alive: set[str] = field(default_factory=set)
+    # Each process's first valid account after Control(stop) (its final one), else its first
+    # valid one from before (a process that failed during the run): never "last wins", so
+    # a stolen identity cannot replace the genuine account once it is in (issue 22). Later
+    # ones are counted in `duplicates`, a wrong pid in `wrong_pid`.
     metrics: dict[str, ProcessMetrics] = field(default_factory=dict)
+    early: dict[str, ProcessMetrics] = field(default_factory=dict)
+    stop_sent: bool = False
+    duplicates: dict[str, int] = field(default_factory=dict)
+    wrong_pid: dict[str, int] = field(default_factory=dict)
     final: Truth | None = None
     last_truth: Truth | None = None
     # truths not yet fed to the safety monitor (drained by the main loop in batches)
@@ -124,6 +132,7 @@ class Observer:
         self._node: Node | None = None
         self._live_sub: Any = None
         self.access: RunAccess | None = None
+        self._pid_of: Callable[[str], int | None] = lambda _name: None
 
     # -- Zenoh --------------------------------------------------------------------------
     def open(self, connect: tuple[str, ...], listen: tuple[str, ...],
@@ -168,14 +177,19 @@ class Observer:
             raise RuntimeError("Observer.log_publishes before open")
         self._node.publish_log = PublishLog(directory, ORCHESTRATOR)
 
-    def expect(self, processes: dict[str, str | None]) -> None:
+    def expect(self, processes: dict[str, str | None],
+               pid_of: Callable[[str], int | None] | None = None) -> None:
         """Accept the final metrics of these processes (name -> role, None: any role),
         each only on its own key and naming itself (fleet.wire.checks.metrics_check):
         one process cannot pass its account off as another's. Metrics are not counted as
-        traffic (they are the account itself). Call once, before the children start."""
+        traffic (they are the account itself). `pid_of(name)`: the pid of a process this
+        orchestrator launched (None: not known, e.g. --external); an account naming
+        another pid is refused. Call once, before the children start."""
         node = self._node
         if node is None:
             raise RuntimeError("Observer.expect before open")
+        if pid_of is not None:
+            self._pid_of = pid_of
         b = Bounds.from_scenario(self.sc)
         for name, role in processes.items():
             node.subscribe(self.keys.metrics(name), ProcessMetrics, Category.METRICS, name,
@@ -211,9 +225,18 @@ class Observer:
         st.changed.set()
 
     def _on_metrics(self, m: ProcessMetrics) -> None:
-        with self.state.lock:
-            self.state.metrics[m.name] = m
-        self.state.changed.set()
+        st = self.state
+        pid = self._pid_of(m.name)
+        with st.lock:
+            if pid is not None and m.pid != pid:
+                st.wrong_pid[m.name] = st.wrong_pid.get(m.name, 0) + 1
+                return
+            kept = st.metrics if st.stop_sent else st.early
+            if m.name in kept:
+                st.duplicates[m.name] = st.duplicates.get(m.name, 0) + 1
+                return
+            kept[m.name] = m
+        st.changed.set()
 
     def _on_truth(self, msg: Truth) -> None:
         st = self.state
@@ -286,10 +309,14 @@ class Observer:
         with self.state.lock:
             return want - self.state.alive
 
-    def metrics(self) -> dict[str, ProcessMetrics]:
-        """A copy of the final metrics received so far, by process name."""
+    def metrics(self, final_only: bool = False) -> dict[str, ProcessMetrics]:
+        """A copy of the metrics received so far, by process name: each process's final
+        account (the first after Control(stop)), else (unless `final_only`) its first
+        account from before the stop."""
         with self.state.lock:
-            return dict(self.state.metrics)
+            if final_only:
+                return dict(self.state.metrics)
+            return {**self.state.early, **self.state.metrics}
 
     def wait(self, timeout_s: float) -> None:
         """Block until a callback reports something or timeout_s [s] passes."""
@@ -300,6 +327,9 @@ class Observer:
         self.state.changed.set()
 
     def control(self, command: Literal["start", "stop", "fault", "ack"], **payload: Any) -> None:
+        if command == "stop":
+            with self.state.lock:  # before the put: every answer to it is a final account
+                self.state.stop_sent = True
         msg = Control(seq=self._ctl_pub.next_seq(), stamp=0.0, sender="orchestrator",
                       command=command, payload=payload)
         self._ctl_pub.put(msg)
@@ -317,6 +347,12 @@ class Observer:
         if self._node is not None:
             self.own_traffic = self._node.traffic()
             self.rejected = self._node.rejected()
+            with self.state.lock:
+                for reason, counts in (("duplicate", self.state.duplicates),
+                                       ("pid", self.state.wrong_pid)):
+                    for name, n in counts.items():
+                        by = self.rejected.setdefault(self.keys.metrics(name), {})
+                        by[reason] = by.get(reason, 0) + n
             try:
                 self._live_sub.undeclare()
             except Exception:  # closing at exit: nothing left to lose but the message

@@ -228,7 +228,8 @@ class Run:
         self.observer.expect({**{ch.name: _metrics_role(ch.name, ch.role)
                                  for ch in self.children},
                               **{n: _metrics_role(n, r)  # --external: started elsewhere
-                                 for n, r in self.children.external.items()}})
+                                 for n, r in self.children.external.items()}},
+                             pid_of=self.children.pid_of)
 
     def wait_up(self) -> None:
         """Block until every child's liveliness token is seen, or one dies, or none more
@@ -321,7 +322,7 @@ class Run:
         self.memory.shutting_down()
         acked: set[str] = set()
         while time.monotonic() < deadline:
-            fresh = sorted(set(obs.metrics()) - acked)
+            fresh = sorted(set(obs.metrics(final_only=True)) - acked)
             if fresh:
                 try:
                     obs.ack(fresh)
@@ -339,7 +340,7 @@ class Run:
         want = self.children.exited_cleanly() | set(self.children.external)
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
-            if want <= set(obs.metrics()):
+            if want <= set(obs.metrics(final_only=True)):
                 break
             obs.wait(0.05)
 

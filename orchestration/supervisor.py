@@ -170,8 +170,9 @@ def survival_report(
         for src, a in r["max_data_age_s"].items():
             kind = src.split(":", 1)[0]
             longest[kind] = max(longest.get(kind, 0.0), float(a))
-    limits = [float(m.extra["trust"]["max_age_limit_s"]) for m in metrics.values()
-              if isinstance(m.extra.get("trust"), dict) and "max_age_limit_s" in m.extra["trust"]]
+    # extra is typed at decode (fleet.wire.messages.MetricsExtra): a limit is a number or None
+    limits = [float(lim) for m in metrics.values() if isinstance(m.extra.get("trust"), dict)
+              and (lim := m.extra["trust"].get("max_age_limit_s")) is not None]
     return Survival.model_validate({
         "restart_policy": restart_mode,
         "max_data_age_limit_s": max(limits) if limits else None,

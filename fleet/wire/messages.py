@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, TypedDict, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
 
 from fleet.errors import TransportError
 
@@ -216,12 +216,100 @@ class TrafficCount(BaseModel):
     bytes: NonNeg = 0
 
 
+# -- the typed part of ProcessMetrics.extra --------------------------------------------
+# Every key of `extra` that some reader (orchestrator, report, `report run.mcap`) looks at
+# has a type here; a message whose known key has another type is a schema error at decode,
+# so no reader ever meets a string where it adds numbers (issue 22, case 1). Keys nobody
+# reads stay free JSON (the plant's extras go into report.json as they came).
+_EXTRA = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True)
+NonNegFloat = Annotated[float, Field(ge=0)]
+
+
+class TrustExtra(BaseModel):
+    """A robot's trust summary (agents.trust): longest age [s] per data source, time [s]
+    and episodes holding, the age limit [s]."""
+
+    model_config = _EXTRA
+
+    max_data_age_s: dict[str, NonNegFloat] = {}
+    holding_s: NonNegFloat = 0.0
+    hold_episodes: NonNeg = 0
+    max_age_limit_s: NonNegFloat | None = None
+
+
+class LeaderChangeExtra(BaseModel):
+    """One re-election (agents.leadership.LeaderChange; "from" is a keyword)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False, strict=True,
+                              populate_by_name=True, serialize_by_alias=True)
+
+    group: str
+    from_: str | None = Field(default=None, alias="from")
+    to: str | None = None
+    tick: int | None = None
+    sim_time_s: float | None = None
+
+
+class FaultStatExtra(BaseModel):
+    """One active fault's counts in one process (fleet.faults.FaultInjector.stats)."""
+
+    model_config = _EXTRA
+
+    index: NonNeg
+    kind: str
+    spec: str
+    start_s: float | None = None
+    considered: NonNeg = 0
+    dropped: NonNeg = 0
+    delayed: NonNeg = 0
+    recent: list[Annotated[list[float], Field(min_length=4, max_length=4)]] = []
+
+
+class GoalExtra(BaseModel):
+    """The plant's (or bridge's) goal figures."""
+
+    model_config = _EXTRA
+
+    reached: bool = False
+    time_s: NonNegFloat | None = None
+    final_max_error_m: NonNegFloat | None = None
+
+
+class MetricsExtra(BaseModel):
+    """The keys of `ProcessMetrics.extra` that are read, each with its type (all optional:
+    each role fills its own). Other keys are allowed, as free JSON."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False, strict=True)
+
+    # every process (fleet.runtime): rejected messages key -> reason -> n, fault counts
+    rejected: dict[str, dict[str, NonNeg]] = {}
+    faults: list[FaultStatExtra] = []
+    # robots
+    max_slack: NonNegFloat = 0.0
+    max_slack_by_family: dict[str, NonNegFloat] = {}
+    leader: bool = False
+    trust: TrustExtra | None = None
+    leader_changes: list[LeaderChangeExtra] = []
+    group: str = ""
+    dissemination: str = ""
+    # plant / ROS 2 bridge
+    goal: GoalExtra | None = None
+    sim_time_s: NonNegFloat | None = None
+    mode: str = ""
+
+
+def _typed_extra(v: Any) -> dict[str, Any]:
+    """`extra` checked against MetricsExtra; returned as the dict it is read as (the keys
+    that were sent, nested models as plain JSON)."""
+    return MetricsExtra.model_validate(v).model_dump(exclude_unset=True, by_alias=True)
+
+
 class ProcessMetrics(Message):
     """A process's final account, published once on its metrics key when it stops.
 
     traffic: counts by direction/category/peer; samples: named lists of raw samples
     (e.g. 'qp_solve_us', 'control_latency_ms'); counters: named integers (e.g. 'qp_relaxed');
-    extra: role-specific JSON."""
+    extra: role-specific JSON, every key that is read typed by `MetricsExtra`."""
 
     name: str
     role: str
@@ -229,7 +317,7 @@ class ProcessMetrics(Message):
     traffic: list[TrafficCount]
     samples: dict[str, list[float]] = {}
     counters: dict[str, int] = {}
-    extra: dict[str, Any] = {}
+    extra: Annotated[dict[str, Any], AfterValidator(_typed_extra)] = {}
 
 
 M = TypeVar("M", bound=BaseModel)
