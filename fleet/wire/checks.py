@@ -60,6 +60,11 @@ RATE_SLACK = 10.0
 # resumed after SIGSTOP skips the ticks it slept through): one forged far-future tick is
 # rejected, a real gap resynchronises within RESYNC messages.
 RESYNC = 3
+# How far ahead of the receiver's own clock [s of simulated time] a peer's message may be,
+# beyond the longest freeze fault of the scenario (a resumed process receives its
+# neighbours' messages of the ticks it slept through before its own clock has moved on):
+# anything later is a forgery or a broken clock, never data a receiver will need.
+PEER_FUTURE_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -70,7 +75,9 @@ class Bounds:
     groups: group id -> member ids; dt: control period [s]; max_tick: the last control
     tick of the run (with one spare); past_ticks: how old [ticks] a peer's message may be
     (the trust policy's age limit: older data would only make the robot hold);
-    max_substeps: plant steps carried by one Truth."""
+    max_substeps: plant steps carried by one Truth; future_ticks: how far ahead of the
+    receiver's clock [ticks] a peer's message may be (PEER_FUTURE_S beyond the longest
+    freeze fault)."""
 
     box: tuple[float, float, float, float]
     v_max: float
@@ -82,6 +89,7 @@ class Bounds:
     max_tick: int
     past_ticks: int
     max_substeps: int
+    future_ticks: int = 0
 
     @classmethod
     def from_scenario(cls, sc: Any, max_age_s: float | None = None) -> Bounds:
@@ -93,6 +101,8 @@ class Bounds:
         rm, rates = sc.robot, sc.rates
         dt = 1.0 / rates.control_hz
         age = 1.0 if max_age_s is None else max_age_s
+        frozen = max((float(f.duration_s) for f in sc.faults
+                      if getattr(f, "kind", None) == "freeze"), default=0.0)
         return cls(
             box=(fx[0] - wx, fx[1] + wx, fy[0] - wy, fy[1] + wy),
             v_max=rm.v_max, omega_max=rm.omega_max,
@@ -103,6 +113,7 @@ class Bounds:
             max_tick=math.ceil(sc.duration_s / dt) + 1,
             past_ticks=max(2, math.ceil(age / dt) + 1),
             max_substeps=max(1, round(rates.plant_hz / rates.camera_hz)),
+            future_ticks=math.ceil((frozen + PEER_FUTURE_S) / dt),
         )
 
     @property
@@ -229,7 +240,16 @@ class WireCheck(Generic[M]):
             prev = self._last.get(msg.sender)
             if prev is not None and msg.seq <= prev[0] and msg.tick <= prev[1]:
                 return "seq"
-            self._last[msg.sender] = (msg.seq, msg.tick)
+            # Only a message of the receiver's present or past (its clock's tick or before)
+            # moves the sender's (seq, tick) on: one accepted message from the future (a
+            # stolen identity's seq 10^9 at a tick still to come) would otherwise make every
+            # genuine message up to that tick a "seq" reject (issue 22: a lockstep fleet
+            # froze). A far-future one is refused by the tick window already; a forgery of
+            # the present tick costs the genuine message of that one tick at most.
+            clock = self.clock
+            now = None if clock is None else clock.tick
+            if clock is None or (now is not None and msg.tick <= now):
+                self._last[msg.sender] = (msg.seq, msg.tick)
         return None
 
 
@@ -348,7 +368,8 @@ def _peer_tick(b: Bounds, clock: TickClock) -> Callable[[int], str | None]:
     # neighbours' states of the ticks it slept through before its own backlog of poses has
     # moved its clock on; with a one-tick window they were rejected and it waited for them
     # until the lockstep timeout (longer than the rest of a short run).
-    return lambda t: clock.window(t, b.past_ticks, future=b.max_tick)
+    # Bounded all the same (Bounds.future_ticks): past it, a tick is no lag but a forgery.
+    return lambda t: clock.window(t, b.past_ticks, future=max(b.future_ticks, b.past_ticks))
 
 
 def state_check(b: Bounds, clock: TickClock, robot: str) -> WireCheck[State]:

@@ -265,11 +265,12 @@ def test_ticks_far_from_the_receivers_clock_are_rejected(name: str, offset: int)
     assert clock is not None
     reason = _screen(name, _dump(d), chk)
     # the time source (pose, truth) may be one tick ahead, a command none; a peer's message
-    # any later tick of the run (the receiver reads it only once its own clock is there)
+    # up to Bounds.future_ticks ahead (the receiver reads it only once its own clock is
+    # there; a resumed process gets its neighbours' ticks before its own clock moves on)
     peer = name in ("state", "consensus", "ellipse", "dissemination", "all_pairs")
-    future = 0 if name == "command" else 1
+    future = (max(B.future_ticks, B.past_ticks) if peer else 0 if name == "command" else 1)
     past = 0 if name in ("pose", "truth") else B.past_ticks
-    if tick > (B.max_tick if peer else NOW + future):
+    if tick > min(B.max_tick, NOW + future) or tick > B.max_tick:
         assert reason == "tick_future"
     elif tick < NOW - past:
         assert reason == "tick_past"
