@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fleet.files import save_figure
 from fleet.geometry import ellipse_angle, lookahead_points
 from fleet.scenario import Scenario
 from fleet.wire.messages import Truth
@@ -185,7 +186,7 @@ def plot_trajectories(sc: Scenario, t: FloatArray, poses: FloatArray, path: Path
     fig.suptitle(f"{sc.name}: look-ahead point tracks and formations (solid), goal formations "
                  "(x, dotted); ground truth", fontsize=10)
     fig.tight_layout(rect=(0, 0.05, 1, 1))
-    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    save_figure(fig, path, dpi=_DPI, bbox_inches="tight")
     return path
 
 
@@ -236,7 +237,7 @@ def plot_distances(sc: Scenario, series: dict[str, Any], path: Path,
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
-    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    save_figure(fig, path, dpi=_DPI, bbox_inches="tight")
     return path
 
 
@@ -283,7 +284,7 @@ def plot_h(sc: Scenario, series: dict[str, Any], path: Path,
     fig.suptitle(f"{sc.name}: safety functions per robot (ground truth, min over each "
                  "robot's constraints)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    save_figure(fig, path, dpi=_DPI, bbox_inches="tight")
     return path
 
 
@@ -322,7 +323,7 @@ def plot_communication(report: dict[str, Any], path: Path) -> Path:
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    fig.savefig(path, dpi=_DPI, bbox_inches="tight")
+    save_figure(fig, path, dpi=_DPI, bbox_inches="tight")
     return path
 
 

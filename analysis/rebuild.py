@@ -35,6 +35,7 @@ from analysis.report_md import write_outputs
 from analysis.report_model import RebuiltReport
 from analysis.safety import SafetyMonitor, SafetySample
 from fleet.errors import ConfigError, RecordingError, RecordingIncompleteError
+from fleet.files import write_atomic
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
@@ -118,7 +119,7 @@ def main(cfg: RebuildConfig) -> int:
     report, sc, series, traj = rebuild(cfg.file)
     out.mkdir(parents=True, exist_ok=True)
     data = report.model_dump()
-    (out / "report.json").write_text(json.dumps(data, indent=2))
+    write_atomic(out / "report.json", json.dumps(data, indent=2))
     written = write_outputs(out, sc, data, series, traj.arrays(), figures=cfg.figures)
     s = report.safety
     print(f"rebuilt {report.run_id} ({report.scenario}) from {src}: sim "

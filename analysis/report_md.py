@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fleet.files import write_atomic
 from fleet.scenario import Scenario
 
 _CAPTIONS = {
@@ -193,7 +194,7 @@ def write_outputs(
             traceback.print_exc(file=sys.stderr)
     try:
         md = out / "report.md"
-        md.write_text(markdown(report, names, notes), encoding="utf-8")
+        write_atomic(md, markdown(report, names, notes))
         written.append(md)
     except Exception as exc:
         print(f"warning: report.md not written: {exc!r}", file=sys.stderr)

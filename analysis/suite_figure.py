@@ -16,6 +16,7 @@ import numpy as np
 
 from analysis.suite_report import truth_from_recording
 from fleet.errors import FleetError
+from fleet.files import save_figure
 from fleet.geometry import lookahead_points
 from fleet.scenario import Scenario, load_scenario
 
@@ -101,5 +102,5 @@ def plot_grid(result: dict[str, Any], rule: str, path: Path) -> Path | None:
                  "truth), start / final formations (thin / thick), goals (x), deadlocks (red)",
                  fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / (3.4 * nrows)))
-    fig.savefig(path, dpi=90)
+    save_figure(fig, path, dpi=90)
     return path

@@ -51,6 +51,14 @@ class RecordingError(FleetError):
     exit_code = 7
 
 
+class OutputError(RecordingError):
+    """An output of a run (report.json, report.md, a publish log, a figure) cannot be
+    written: no space left, a read-only place. Exit 7, as for a recording; what could be
+    written is kept (each file is written whole or not at all: `fleet.files`)."""
+
+    exit_code = 7
+
+
 class WallClockBudgetError(FleetError):
     """A run was stopped because it took longer in wall-clock time than its budget (which
     scales with the simulated duration and the number of processes: README, "Exit codes").

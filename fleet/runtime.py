@@ -416,12 +416,21 @@ class ProcessRuntime:
             extra={**(extra or {}),
                    **({"faults": self.faults.stats()} if self.faults is not None else {}),
                    # messages dropped at decode and failed callbacks: key -> reason -> n
-                   "rejected": self.node.rejected()},
+                   "rejected": self.node.rejected(),
+                   **self._publish_log_error()},
         )
         self._metrics_pub.put(msg)
         # Closing the session right after the put could lose the message in flight; the
         # orchestrator acknowledges what it received (bounded wait: it may be gone).
         self._acked.wait(ack_timeout_s)
+
+
+    def _publish_log_error(self) -> dict[str, Any]:
+        """{"publish_log": {"error", "lost"}} when the publish log stopped (a full disk)."""
+        plog = self.node.publish_log
+        if plog is None or not plog.error:
+            return {}
+        return {"publish_log": {"error": plog.error, "lost": plog.lost}}
 
 
 def _max_rss_kb() -> int:

@@ -19,6 +19,7 @@ from typing import Any
 
 from analysis.report_model import Report
 from fleet.errors import ConfigError
+from fleet.files import write_atomic
 from fleet.scenario import load_scenario
 from orchestration.runner import RunConfig
 from orchestration.runner import main as run_main
@@ -169,7 +170,7 @@ def main(cfg: CompareConfig) -> int:
     out = Path(cfg.out_dir or f"runs/compare-{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     result = run_both(cfg, out)
-    (out / "compare.json").write_text(json.dumps(result, indent=2))
+    write_atomic(out / "compare.json", json.dumps(result, indent=2))
     print()
     print(f"compare {sc.name}: leaders vs all_pairs")
     print(format_table(result))

@@ -29,27 +29,31 @@ from types import FrameType
 from typing import TYPE_CHECKING, Literal
 
 from analysis.figures import Trajectory
-from analysis.recording import check_recording, describe
+from analysis.recording import check_recording
 from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
 from analysis.report_md import write_outputs
-from analysis.report_model import ExitStatus, FailedProcess, RecordingStatus, Report
+from analysis.report_model import FailedProcess, RecordingStatus, Report
 from fleet.errors import (
-    EXIT_GOAL_NOT_REACHED,
     EXIT_INTERRUPTED,
-    EXIT_OK,
     EXIT_PROCESS_FAILED,
-    EXIT_RECORDING_INCOMPLETE,
-    EXIT_SAFETY_VIOLATION,
-    EXIT_WALL_CLOCK_BUDGET,
     ConfigError,
+    OutputError,
     ProcessFailureError,
 )
+from fleet.files import write_atomic
 from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
 from orchestration.children import Children, StartMethod
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
+from orchestration.outcome import (  # exit_status: also this module's API (tests, tools)
+    exit_status,
+    only_output_failures,
+    output_errors,
+    print_summary,
+    warn_fault_clock,
+)
 from orchestration.progress import Progress
 from orchestration.security import (
     RunAccess,
@@ -137,6 +141,7 @@ class Run:
         self.keys = Keys(self.run_id)
         self.interrupted = threading.Event()
         self.children = Children(out / "logs", cfg.start)
+        self.startup_failed: list[FailedProcess] = []  # processes dead in start-up
         self.observer = Observer(scenario, self.keys, self._on_token)
         self.supervisor = Supervisor(scenario, RestartPolicy(cfg.restart, cfg.max_restarts),
                                      self.children, self.observer.sim_now)
@@ -205,7 +210,7 @@ class Run:
     def plan(self, endpoints: ZenohEndpoints) -> None:
         """Decide every child process and its command line."""
         scen_json = self.out / "scenario.resolved.json"
-        scen_json.write_text(self.sc.model_dump_json(indent=1))
+        write_atomic(scen_json, self.sc.model_dump_json(indent=1))
         cfg = self.cfg
         common = [
             "--run", self.run_id, "--scenario-json", str(scen_json), "--mode", cfg.mode,
@@ -247,6 +252,7 @@ class Run:
                 deadline = time.monotonic() + self._startup_window_s(left)
             dead = self.children.newly_dead()
             if dead:
+                self.startup_failed = [d.failed() for d in dead]
                 raise ProcessFailureError(
                     "; ".join(f"{d.name} exited during start-up: {d.why}" for d in dead)
                 )
@@ -477,6 +483,7 @@ def main(cfg: RunConfig) -> int:
             run.wait_up()
         except ProcessFailureError as exc:
             failure = str(exc) + startup_hint(run.access, str(exc))
+            failed = run.startup_failed
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
     finally:
@@ -492,25 +499,30 @@ def main(cfg: RunConfig) -> int:
     run.check_recording()
     report = run.report(time.monotonic() - t0, failure, failed)
     data = report.model_dump()
-    (out / "report.json").write_text(json.dumps(data, indent=2))
+    lost = output_errors(run.observer.metrics(), report)
+    try:
+        write_atomic(out / "report.json", json.dumps(data, indent=2))
+    except OutputError as exc:
+        lost.insert(0, str(exc))
     # after report.json: a figure that fails to draw is a warning, never a lost report
     write_outputs(out, scenario, data, run.observer.monitor.time_series() if cfg.figures
                   else None, trajectory.arrays(), figures=cfg.figures)
-    _warn_fault_clock(run.observer)
+    warn_fault_clock(run.observer)
     code = report.exit.code if report.exit is not None else exit_status(report).code
-    _print_summary(report, out, code)
+    print_summary(report, out, code)
     hint = silence_hint(data, run.access)
     if hint is not None:
         print(f"warning: {hint}", file=sys.stderr)
-    return code
-
-
-def _warn_fault_clock(obs: Observer) -> None:
-    clock = obs.fault_clock
-    if clock is not None and clock.failures:
-        print(f"warning: the kill/freeze fault clock failed on {clock.failures} ground-truth "
-              f"message(s) (first: {clock.first_error}); kill/freeze faults may have fired "
-              "late or not at all", file=sys.stderr)
+    if not lost:
+        return code
+    # no space (or no write access) for the run's outputs: what could be written is kept;
+    # exit 7 unless the run was interrupted or a process failed for another reason
+    print(f"error: {lost[0]}" + (f" (and {len(lost) - 1} more)" if len(lost) > 1 else ""),
+          file=sys.stderr)
+    if code == EXIT_INTERRUPTED or (code == EXIT_PROCESS_FAILED
+                                    and not only_output_failures(report)):
+        return code
+    return OutputError.exit_code
 
 
 # wall-clock seconds of start-up allowed per process still to come up (an exec'd 32x4 fleet,
@@ -543,49 +555,3 @@ def wall_budget_s(mode: Mode, rate_factor: float, duration_s: float, processes: 
     if mode == "realtime":
         return duration_s / rate_factor * 1.5 + 30.0 + 0.5 * processes
     return 60.0 + duration_s * max(2.0, LOCKSTEP_S_PER_PROCESS * processes)
-
-
-def exit_status(report: Report) -> ExitStatus:
-    """The exit code of a run and its meaning: the first that applies of interrupted (130),
-    a process failed (5), wall-clock budget exceeded (8), recording incomplete (9), safety
-    violation (3), goal not reached (4), ok (0)."""
-    rec = report.recording
-    if report.interrupted:
-        return ExitStatus(code=EXIT_INTERRUPTED, meaning="interrupted")
-    if report.failure and not report.wall_budget_exceeded:
-        return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
-    if report.wall_budget_exceeded:
-        return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")
-    if rec is not None and not rec.complete:
-        return ExitStatus(code=EXIT_RECORDING_INCOMPLETE, meaning="recording incomplete")
-    if report.safety.violations:
-        return ExitStatus(code=EXIT_SAFETY_VIOLATION, meaning="safety violation")
-    if not report.goal.reached:
-        return ExitStatus(code=EXIT_GOAL_NOT_REACHED, meaning="goal not reached")
-    return ExitStatus(code=EXIT_OK, meaning="goal reached, no safety violation")
-
-
-def _print_summary(r: Report, out: Path, code: int) -> None:
-    g, s, q = r.goal, r.safety, r.qp
-    print(f"run {r.run_id} ({r.scenario}, {r.mode}): sim {r.sim_time_s:.2f} s in "
-          f"{r.wall_time_s:.2f} s wall")
-    print(f"  goal reached: {g.reached} at {g.time_s} s, final max error "
-          f"{g.final_max_error_m} m")
-    print(f"  formation max |d - a|: {s.formation_max_abs_error_m} m; min h formation "
-          f"{s.min_h_formation}, obstacle {s.min_h_obstacle}, group {s.min_h_group}; "
-          f"violations: {len(s.violations)}")
-    print(f"  QP: {q.solves} solves, {q.relaxed} relaxed, {q.stopped} stopped, "
-          f"median {q.solve_time_us.median} us")
-    c = r.communication.total
-    print(f"  communication: {c.messages} messages, {c.bytes} bytes")
-    m = r.memory.by_role.get("robot")
-    if m is not None:
-        print(f"  memory per robot process (from outside): peak VmHWM max "
-              f"{m.peak_vmhwm_max_mib} MiB, PSS max {m.pss_max_mib} MiB, USS max "
-              f"{m.uss_max_mib} MiB")
-    if r.recording is not None:
-        print(f"  {describe(r.recording)}")
-        if not r.recording.complete:
-            print(f"warning: {describe(r.recording)}", file=sys.stderr)
-    meaning = f": {r.exit.meaning}" if r.exit is not None else ""
-    print(f"  report: {out / 'report.json'} (exit code {code}{meaning})")

@@ -34,6 +34,7 @@ from analysis.suite_report import (
     truth_from_recording,
 )
 from fleet.errors import ConfigError, FleetError
+from fleet.files import write_atomic
 from fleet.scenario import Scenario, load_scenario
 from orchestration.runner import RunConfig
 from orchestration.runner import main as run_main
@@ -262,7 +263,7 @@ def write_outputs(out: Path, result: dict[str, Any], figures: bool = True) -> li
     from analysis.suite_report import markdown
 
     written = [out / "suite.json"]
-    written[0].write_text(json.dumps(result, indent=2))
+    write_atomic(written[0], json.dumps(result, indent=2))
     pngs: list[str] = []
     if figures:
         try:
@@ -276,7 +277,7 @@ def write_outputs(out: Path, result: dict[str, Any], figures: bool = True) -> li
         except Exception as exc:  # the numbers are written; a drawing failure is a warning
             print(f"warning: suite figures not drawn: {exc!r}", file=sys.stderr)
     md = out / "suite.md"
-    md.write_text(markdown(result, pngs), encoding="utf-8")
+    write_atomic(md, markdown(result, pngs))
     written.append(md)
     return written
 

@@ -23,6 +23,7 @@ from typing import Any
 
 from analysis.report_model import Report
 from fleet.errors import ConfigError
+from fleet.files import save_figure, write_atomic
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
 from orchestration.runner import RunConfig
 from orchestration.runner import main as run_main
@@ -169,7 +170,7 @@ def plot_sweep(result: dict[str, Any], path: Path) -> Path:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    fig.savefig(path, dpi=100, bbox_inches="tight")
+    save_figure(fig, path, dpi=100, bbox_inches="tight")
     return path
 
 
@@ -193,7 +194,7 @@ def main(cfg: SweepConfig) -> int:
     out = Path(cfg.out_dir or f"runs/sweep-{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
     result = run_sweep(cfg, out)
-    (out / "sweep.json").write_text(json.dumps(result, indent=2))
+    write_atomic(out / "sweep.json", json.dumps(result, indent=2))
     try:
         plot_sweep(result, out / "sweep.png")
     except Exception as exc:  # the numbers are written; a drawing failure is a warning

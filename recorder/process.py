@@ -34,7 +34,7 @@ from typing import Any, Literal
 
 import zenoh
 
-from fleet.errors import ConfigError, RecordingError, TransportError
+from fleet.errors import ConfigError, OutputError, RecordingError, TransportError
 from fleet.runtime import ProcessConfig, ProcessRuntime
 from fleet.scenario import Scenario
 from fleet.wire.keys import ROS2_BRIDGE, Category
@@ -448,8 +448,16 @@ class Recorder:
 
 def main(config: RecorderConfig) -> int:
     """Record the run until Control(stop), SIGINT, SIGTERM or the orchestrator's token
-    going. Returns 0, or the RecordingError exit code if the writer failed (the file is
-    finalised either way)."""
+    going. Returns 0; a writer that failed is a RecordingError, one that found no space (or
+    no write access) an OutputError (both exit 7; the file is finalised as far as it can
+    be)."""
+    try:
+        return _record(config)
+    except OSError as exc:
+        raise OutputError(f"{config.path}: cannot be written: {exc.strerror or exc}") from exc
+
+
+def _record(config: RecorderConfig) -> int:
     pc = config.process
     scenario = pc.load_scenario()
     check_settings(scene_hz=config.scene_hz, linger=config.linger_s, quiet=config.quiet_s,
@@ -475,7 +483,8 @@ def main(config: RecorderConfig) -> int:
         )
         _session(config, scenario, rt, rec)
     if rec.error is not None:
-        raise RecordingError(f"recorder: writing {config.path} failed: {rec.error!r}")
+        kind = OutputError if isinstance(rec.error, OSError) else RecordingError
+        raise kind(f"recorder: writing {config.path} failed: {rec.error!r}")
     return 0
 
 

@@ -21,7 +21,14 @@ Layout (little-endian): the magic `MAGIC`, then records, each
 - kind 2, a message: ``u16 key_id | i64 log_ns | f64 stamp | payload``: log_ns = wall-clock
   time of the put [ns since the Unix epoch], stamp = the message's simulated stamp [s] (NaN:
   none), payload = the bytes put on the wire, as they were.
-The file grows by doubling (ftruncate, then a new mapping); its unused tail is zeros.
+The file grows by doubling (posix_fallocate, then a new mapping); its unused tail is zeros.
+
+Full disk: the file's blocks are allocated (posix_fallocate) before they are mapped, so a
+store into the mapping never meets a page the file system cannot back (with ftruncate
+alone a full disk killed every fleet process with SIGBUS, issue 22). An allocation that
+fails is an `OutputError` at open; while the run goes on, it stops the log instead (the
+process keeps running, `error` says why, `lost` counts the records not logged) and the
+recording made from it is then incomplete (exit 9, or 7 when report.json cannot be written).
 
 One writer per file (a process's publishers share one `PublishLog` under a lock: puts come
 from several threads); files are named `<process>-<pid>.plog` so that a restarted process
@@ -30,6 +37,7 @@ never writes into its predecessor's file.
 
 from __future__ import annotations
 
+import errno
 import math
 import mmap
 import os
@@ -39,6 +47,8 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+from fleet.errors import OutputError
 
 MAGIC = b"FFPLOG1\n"
 SUFFIX = ".plog"
@@ -61,11 +71,18 @@ class PublishLog:
     def __init__(self, directory: str | os.PathLike[str], name: str,
                  initial_bytes: int = _INITIAL_BYTES) -> None:
         d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
         self.path = d / f"{name}-{os.getpid()}{SUFFIX}"
-        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
         self._size = max(initial_bytes, 4096)
-        os.ftruncate(self._fd, self._size)
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o600)
+        except OSError as exc:
+            raise OutputError(f"{self.path}: cannot be written: {exc.strerror or exc}") from exc
+        try:
+            _allocate(self._fd, self._size)
+        except OSError as exc:
+            os.close(self._fd)
+            raise OutputError(f"{self.path}: cannot be written: {exc.strerror or exc}") from exc
         self._mm = mmap.mmap(self._fd, self._size, flags=mmap.MAP_SHARED)
         self._mm[:len(MAGIC)] = MAGIC
         self._off = len(MAGIC)
@@ -73,6 +90,8 @@ class PublishLog:
         self._lock = threading.Lock()
         self.closed = False
         self.records = 0
+        self.error = ""  # why the log stopped early (a failed allocation), "" if it did not
+        self.lost = 0  # records not logged since
 
     def append(self, key: str, payload: bytes, stamp: float | None) -> None:
         """Log one message put on `key` now (thread-safe; after `close`, a no-op)."""
@@ -80,30 +99,43 @@ class PublishLog:
         with self._lock:
             if self.closed:
                 return
+            if self.error:
+                self.lost += 1
+                return
             kid = self._keys.get(key)
             if kid is None:
                 kid = self._keys[key] = len(self._keys)
                 self._write(_KEY_HEAD.pack(KIND_KEY, kid) + key.encode())
             st = math.nan if stamp is None else stamp
-            self._write(_MSG_HEAD.pack(KIND_MSG, kid, now, st) + payload)
-            self.records += 1
+            if self._write(_MSG_HEAD.pack(KIND_MSG, kid, now, st) + payload):
+                self.records += 1
 
-    def _write(self, body: bytes) -> None:
+    def _write(self, body: bytes) -> bool:
+        """Append one record; False (and the log stopped) when the file cannot grow."""
+        if self.error:
+            self.lost += 1
+            return False
         n = len(body)
         end = self._off + _LEN.size + n
         if end + _LEN.size > self._size:
-            self._grow(end + _LEN.size)
+            try:
+                self._grow(end + _LEN.size)
+            except OSError as exc:
+                self.error = f"{self.path}: cannot grow: {exc.strerror or exc}"
+                self.lost += 1
+                return False
         mm, off = self._mm, self._off
         mm[off + _LEN.size:end] = body
         # the length last: a reader that sees it sees the whole body (module docstring)
         mm[off:off + _LEN.size] = _LEN.pack(n)
         self._off = end
+        return True
 
     def _grow(self, need: int) -> None:
         size = self._size
         while size < need:
             size *= 2
-        os.ftruncate(self._fd, size)
+        _allocate(self._fd, size)
         old, self._mm = self._mm, mmap.mmap(self._fd, size, flags=mmap.MAP_SHARED)
         old.close()
         self._size = size
@@ -116,6 +148,21 @@ class PublishLog:
             self.closed = True
             self._mm.close()
             os.close(self._fd)
+
+
+def _allocate(fd: int, size: int) -> None:
+    """Make the file `size` bytes long with every block allocated (OSError, e.g. ENOSPC,
+    if the file system cannot); where posix_fallocate is not supported, write zeros."""
+    try:
+        os.posix_fallocate(fd, 0, size)
+        return
+    except OSError as exc:
+        if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+            raise
+    have = os.fstat(fd).st_size
+    zeros = bytes(1 << 16)
+    while have < size:
+        have += os.pwrite(fd, zeros[:min(len(zeros), size - have)], have)
 
 
 @dataclass(frozen=True)

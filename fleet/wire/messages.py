@@ -275,6 +275,15 @@ class GoalExtra(BaseModel):
     final_max_error_m: NonNegFloat | None = None
 
 
+class PublishLogExtra(BaseModel):
+    """Why a process's publish log stopped early (fleet.net.publog), and what it lost."""
+
+    model_config = _EXTRA
+
+    error: str
+    lost: NonNeg = 0
+
+
 class MetricsExtra(BaseModel):
     """The keys of `ProcessMetrics.extra` that are read, each with its type (all optional:
     each role fills its own). Other keys are allowed, as free JSON."""
@@ -284,6 +293,7 @@ class MetricsExtra(BaseModel):
     # every process (fleet.runtime): rejected messages key -> reason -> n, fault counts
     rejected: dict[str, dict[str, NonNeg]] = {}
     faults: list[FaultStatExtra] = []
+    publish_log: PublishLogExtra | None = None
     # robots
     max_slack: NonNegFloat = 0.0
     max_slack_by_family: dict[str, NonNegFloat] = {}

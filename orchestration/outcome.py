@@ -1,0 +1,99 @@
+"""How a run ends, after its report is built: the exit code and its meaning, the summary
+printed on the terminal, and the warnings and errors about outputs that were lost (a full
+disk) or faults that may not have fired."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from analysis.recording import describe
+from analysis.report_model import ExitStatus, Report
+from fleet.errors import (
+    EXIT_GOAL_NOT_REACHED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PROCESS_FAILED,
+    EXIT_RECORDING_INCOMPLETE,
+    EXIT_SAFETY_VIOLATION,
+    EXIT_WALL_CLOCK_BUDGET,
+    OutputError,
+)
+from fleet.wire.messages import ProcessMetrics
+from orchestration.observer import Observer
+
+
+def output_errors(metrics: dict[str, ProcessMetrics], report: Report) -> list[str]:
+    """Outputs that could not be written (a full disk, a read-only place), one line each:
+    processes that failed with the output error's exit code (7; `why` holds the last line
+    of their log) when no process failed otherwise, and publish logs that stopped early."""
+    out = []
+    if only_output_failures(report):
+        for f in report.failed_processes:
+            out.append(f"{f.name}: {f.why}")
+    for name, m in sorted(metrics.items()):
+        pl = m.extra.get("publish_log")
+        if isinstance(pl, dict) and pl.get("error"):
+            out.append(f"{name}: publish log {pl['error']} ({pl.get('lost', 0)} messages "
+                       "not logged)")
+    return out
+
+
+def only_output_failures(report: Report) -> bool:
+    """Some process failed, and every one that did failed to write an output (exit 7)."""
+    failed = report.failed_processes
+    return bool(failed) and all(f.exit_code == OutputError.exit_code for f in failed)
+
+
+def warn_fault_clock(obs: Observer) -> None:
+    clock = obs.fault_clock
+    if clock is not None and clock.failures:
+        print(f"warning: the kill/freeze fault clock failed on {clock.failures} ground-truth "
+              f"message(s) (first: {clock.first_error}); kill/freeze faults may have fired "
+              "late or not at all", file=sys.stderr)
+
+
+def exit_status(report: Report) -> ExitStatus:
+    """The exit code of a run and its meaning: the first that applies of interrupted (130),
+    a process failed (5), wall-clock budget exceeded (8), recording incomplete (9), safety
+    violation (3), goal not reached (4), ok (0)."""
+    rec = report.recording
+    if report.interrupted:
+        return ExitStatus(code=EXIT_INTERRUPTED, meaning="interrupted")
+    if report.failure and not report.wall_budget_exceeded:
+        return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
+    if report.wall_budget_exceeded:
+        return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")
+    if rec is not None and not rec.complete:
+        return ExitStatus(code=EXIT_RECORDING_INCOMPLETE, meaning="recording incomplete")
+    if report.safety.violations:
+        return ExitStatus(code=EXIT_SAFETY_VIOLATION, meaning="safety violation")
+    if not report.goal.reached:
+        return ExitStatus(code=EXIT_GOAL_NOT_REACHED, meaning="goal not reached")
+    return ExitStatus(code=EXIT_OK, meaning="goal reached, no safety violation")
+
+
+def print_summary(r: Report, out: Path, code: int) -> None:
+    g, s, q = r.goal, r.safety, r.qp
+    print(f"run {r.run_id} ({r.scenario}, {r.mode}): sim {r.sim_time_s:.2f} s in "
+          f"{r.wall_time_s:.2f} s wall")
+    print(f"  goal reached: {g.reached} at {g.time_s} s, final max error "
+          f"{g.final_max_error_m} m")
+    print(f"  formation max |d - a|: {s.formation_max_abs_error_m} m; min h formation "
+          f"{s.min_h_formation}, obstacle {s.min_h_obstacle}, group {s.min_h_group}; "
+          f"violations: {len(s.violations)}")
+    print(f"  QP: {q.solves} solves, {q.relaxed} relaxed, {q.stopped} stopped, "
+          f"median {q.solve_time_us.median} us")
+    c = r.communication.total
+    print(f"  communication: {c.messages} messages, {c.bytes} bytes")
+    m = r.memory.by_role.get("robot")
+    if m is not None:
+        print(f"  memory per robot process (from outside): peak VmHWM max "
+              f"{m.peak_vmhwm_max_mib} MiB, PSS max {m.pss_max_mib} MiB, USS max "
+              f"{m.uss_max_mib} MiB")
+    if r.recording is not None:
+        print(f"  {describe(r.recording)}")
+        if not r.recording.complete:
+            print(f"warning: {describe(r.recording)}", file=sys.stderr)
+    meaning = f": {r.exit.meaning}" if r.exit is not None else ""
+    print(f"  report: {out / 'report.json'} (exit code {code}{meaning})")
