@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.cbf import CbfScene, QPWorkspace, build_rows
-from agents.cbf.qp import nominal, solve_from
+from agents.cbf.qp import CbfError, nominal, solve_from
 from agents.consensus_state import ConsensusState, dissemination_references
 from agents.control import (
     nominal_input,
@@ -45,6 +45,7 @@ from agents.ports import (
     state_slot,
 )
 from agents.trust import POSE, ellipse_source, enlarge_ellipse, neighbour_source
+from fleet.errors import SolverError
 from fleet.geometry import lookahead_point
 from fleet.net import Slot
 from fleet.scenario import Scenario
@@ -178,7 +179,12 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
         inputs.rates if ctl.group_avoidance == "moving" else None, params.obstacle_ellipses,
         inputs.velocities if params.shared_rows else None,
     )
-    res = solve_from(build_rows(params.cbf, scene), hx, hy, solver, t0)
+    try:
+        res = solve_from(build_rows(params.cbf, scene), hx, hy, solver, t0)
+    except CbfError as exc:
+        # the maths raises its own error (it may not import the CLI's tree); here it becomes
+        # the run's: exit 6, "the QP solver failed" (README)
+        raise SolverError(f"robot {params.id}: the QP solver failed: {exc}") from exc
     u = np.asarray(res.u)
     ell = sc.robot.lookahead_m
     v, om = unicycle_from_point_velocity(u, inputs.phi, ell)

@@ -18,6 +18,7 @@ from fleet.errors import (
     EXIT_SAFETY_VIOLATION,
     EXIT_WALL_CLOCK_BUDGET,
     OutputError,
+    SolverError,
 )
 from fleet.wire.messages import ProcessMetrics
 from orchestration.observer import Observer
@@ -55,12 +56,16 @@ def warn_fault_clock(obs: Observer) -> None:
 
 def exit_status(report: Report) -> ExitStatus:
     """The exit code of a run and its meaning: the first that applies of interrupted (130),
-    a process failed (5), wall-clock budget exceeded (8), recording incomplete (9), safety
+    a process failed (5; 6 when every failed process is a robot whose QP solver failed),
+    wall-clock budget exceeded (8), recording incomplete (9), safety
     violation (3), goal not reached (4), ok (0)."""
     rec = report.recording
     if report.interrupted:
         return ExitStatus(code=EXIT_INTERRUPTED, meaning="interrupted")
     if report.failure and not report.wall_budget_exceeded:
+        failed = report.failed_processes
+        if failed and all(f.exit_code == SolverError.exit_code for f in failed):
+            return ExitStatus(code=SolverError.exit_code, meaning="the QP solver failed")
         return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
     if report.wall_budget_exceeded:
         return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")
