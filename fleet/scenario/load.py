@@ -149,8 +149,70 @@ def _check_path(parts: list[str], data: Any) -> list[str | int]:
     return out
 
 
+# A scenario file is a page of TOML (a generated 64 x 8 = 512-robot one is 62 KiB, nesting
+# 2 levels deep):
+# past these it is no scenario but a mistake or an attack, refused before it is parsed
+# (tomllib reads the whole text, and recurses once per nesting level: 1,000 levels were
+# a RecursionError traceback, an endless file read until the kernel killed the process).
+MAX_SCENARIO_BYTES = 1 << 20
+MAX_NESTING = 32
+
+
+def nesting_depth(text: str) -> int:
+    """The deepest nesting of arrays and inline tables ([ and {) in TOML or JSON `text`,
+    outside strings and comments (a table header's brackets count too: 1 or 2)."""
+    depth = deepest = 0
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c in "\"'":
+            q3 = text[i:i + 3]
+            if q3 in ('"""', "'''"):
+                end = text.find(q3, i + 3)
+                i = n if end < 0 else end + 3
+                continue
+            j = i + 1
+            while j < n and text[j] != c and text[j] != "\n":
+                j += 2 if c == '"' and text[j] == "\\" else 1
+            i = j + 1
+            continue
+        if c == "#":
+            end = text.find("\n", i)
+            i = n if end < 0 else end + 1
+            continue
+        if c in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif c in "]}":
+            depth = max(0, depth - 1)
+        i += 1
+    return deepest
+
+
+def check_nesting(text: str, where: str) -> None:
+    """ScenarioError when `text` nests deeper than MAX_NESTING."""
+    d = nesting_depth(text)
+    if d > MAX_NESTING:
+        raise ScenarioError(f"{where}: nested {d} levels deep: must be at most {MAX_NESTING}")
+
+
+def read_scenario_bytes(path: str | Path, source: str) -> bytes:
+    """The file's bytes, at most MAX_SCENARIO_BYTES (read no further: a FIFO or /dev/zero
+    must not fill memory); ScenarioError naming the file and the limit."""
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(MAX_SCENARIO_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
+    if len(raw) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{source}: larger than {MAX_SCENARIO_BYTES} bytes (1 MiB): not "
+                            "a scenario file")
+    return raw
+
+
 def _parse_value(text: str) -> Any:
     """An override VALUE: a TOML value when it parses as one, else the plain string."""
+    check_nesting(text, f"--set value {text[:40]!r}")
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
@@ -208,12 +270,11 @@ def load_scenario(
     faults (fleet.faults.parse_spec), validate, derive.
     Every problem is a ScenarioError naming the file, the field, the value and the rule."""
     source = str(path)
+    raw = read_scenario_bytes(path, source)
     try:
-        raw = Path(path).read_bytes()
-    except OSError as exc:
-        raise ScenarioError(f"{source}: cannot read: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        text = raw.decode("utf-8")
+        check_nesting(text, source)
+        data = tomllib.loads(text)
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{source}: not UTF-8 text: {exc.reason}") from None
     except tomllib.TOMLDecodeError as exc:

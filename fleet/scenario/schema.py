@@ -44,6 +44,11 @@ Pose3 = tuple[SFloat, SFloat, SFloat]
 # Simple key chunk: ids become parts of Zenoh key expressions and file names.
 Ident = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]+$")]
 Pos = Annotated[float, Strict(), Field(gt=0)]
+# Bounds of the run's size in time (issue 22, case 6): one day of simulated time [s], and
+# rates [Hz] no plant or camera of this project comes near.
+MAX_DURATION_S = 86400.0
+MAX_PLANT_HZ = 10000.0
+MAX_LOOP_HZ = 1000.0
 
 # A leader closer than this to its centroid cannot define the ellipse angle [m].
 LEADER_CENTROID_MIN_M = 1e-3
@@ -82,9 +87,11 @@ class Field2D(_Model):
 class Rates(_Model):
     """[Hz]. plant_hz must be an integer multiple of camera_hz, camera_hz of control_hz."""
 
-    plant_hz: SFloat = Field(default=100.0, gt=0)
-    camera_hz: SFloat = Field(default=20.0, gt=0)
-    control_hz: SFloat = Field(default=20.0, gt=0)
+    # Finite but absurd rates are refused with the bound named (issue 22): a plant past
+    # MAX_PLANT_HZ or a camera / control loop past MAX_LOOP_HZ is no robot this runs.
+    plant_hz: SFloat = Field(default=100.0, gt=0, le=MAX_PLANT_HZ)
+    camera_hz: SFloat = Field(default=20.0, gt=0, le=MAX_LOOP_HZ)
+    control_hz: SFloat = Field(default=20.0, gt=0, le=MAX_LOOP_HZ)
 
 
 class Noise(_Model):
@@ -280,7 +287,8 @@ class Scenario(_Model):
     name: str
     description: str = ""
     seed: SInt = Field(default=0, ge=0)
-    duration_s: SFloat = Field(default=120.0, gt=0)
+    # at most one day of simulated time (MAX_DURATION_S): 1e300 passed `check` at 65c3a39
+    duration_s: SFloat = Field(default=120.0, gt=0, le=MAX_DURATION_S)
     goal_tolerance_m: SFloat = Field(default=0.05, gt=0)
     field: Field2D = Field2D()
     rates: Rates = Rates()

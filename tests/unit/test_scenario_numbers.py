@@ -255,7 +255,7 @@ def _cli(*args: str, tmp: Path) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.mark.parametrize(("args", "field"), [
-    (["--set", "duration_s=inf"], "duration_s = inf: must be a finite number > 0 [s]"),
+    (["--set", "duration_s=inf"], "duration_s = inf: must be a finite number > 0 and <= 86400 [s]"),
     (["--set", "groups.0.goal.centre.1=nan"], "(groups[0].goal.centre[1] is nan)"),
     (["--set", "rates.plant_hz=inf"], "rates.plant_hz = inf"),
     (["--set", "groups.0.robots.0.start.2=-inf"], "(groups[0].robots[0].start[2] is -inf)"),
@@ -281,7 +281,8 @@ def test_check_reads_inf_from_the_file_too(tmp_path: Path) -> None:
     bad.write_text(text)
     proc = _cli("check", str(bad), tmp=tmp_path)
     assert proc.returncode == 2
-    assert proc.stderr.strip() == f"error: {bad}: duration_s = inf: must be a finite number > 0 [s]"
+    assert proc.stderr.strip() == (f"error: {bad}: duration_s = inf: must be a finite number "
+                                   "> 0 and <= 86400 [s]")
 
 
 # ------------------------------------------------------------------------------ bodies
