@@ -193,6 +193,9 @@ def cli(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
     try:
+        from orchestration.cli_checks import check_args
+
+        check_args(args)  # every value and path, before anything is launched or written
         if args.command == "check":
             from analysis.check import CheckConfig
             from analysis.check import main as check_main

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import secrets
 import signal
@@ -45,6 +44,7 @@ from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
 from orchestration.children import Children, StartMethod
+from orchestration.cli_checks import check_run_config
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
 from orchestration.outcome import (  # exit_status: also this module's API (tests, tools)
@@ -416,12 +416,8 @@ def _metrics_role(name: str, role: str) -> str | None:
 
 def _load(cfg: RunConfig) -> Scenario:
     """The scenario, with the options checked before anything is launched."""
-    if not cfg.rate_factor > 0 or not math.isfinite(cfg.rate_factor):
-        raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be a finite number > 0")
-    if cfg.wall_budget_s is not None and not (cfg.wall_budget_s > 0
-                                              and math.isfinite(cfg.wall_budget_s)):
-        raise ConfigError(f"--wall-budget = {cfg.wall_budget_s}: must be a finite number "
-                          "of seconds > 0")
+    check_run_config(cfg)  # the command line's rules (orchestration.cli_checks), also
+    # for compare, sweep and suite, which build a RunConfig themselves
     if cfg.identities is not None and (cfg.insecure or not cfg.connect):
         raise ConfigError(f"--identities {cfg.identities}: only with --connect (routers "
                           "started with its router_config.json5) and without --insecure; the "

@@ -208,9 +208,9 @@ def main(cfg: AccessConfig) -> int:
     """Write the files and say where they are (never what is in them); 0, or a
     FleetError (exit 2) for a bad scenario or run id."""
     from fleet.scenario import load_scenario
+    from orchestration.cli_checks import check_run_id
 
-    if not cfg.run_id or any(c in cfg.run_id for c in "/*$?#"):
-        raise ConfigError(f"--run-id {cfg.run_id!r}: must be one key chunk (no / * $ ? #)")
+    check_run_id(cfg.run_id)  # the rule of `run --run-id` too (orchestration.cli_checks)
     scenario = load_scenario(cfg.scenario, cfg.overrides)
     access = write_access(scenario, Keys(cfg.run_id), Path(cfg.out_dir), cfg.listen,
                           cfg.routers)
