@@ -64,7 +64,9 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     final: Truth | None = None
     last: Truth | None = None
     last_sample: SafetySample | None = None
-    for _topic, msg in rec.iter_messages(category=Category.TRUTH):
+    # a junk record (recorded by a subscriber from a forger) is counted and skipped
+    bad: dict[str, dict[str, int]] = {}
+    for _topic, msg in rec.iter_messages(category=Category.TRUTH, bad=bad):
         if not isinstance(msg, Truth):
             continue
         if last is not None and msg.stamp <= last.stamp:
@@ -76,7 +78,7 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
         if msg.final:
             final = msg
     metrics: dict[str, ProcessMetrics] = {}
-    for topic, m in rec.iter_messages(category=Category.METRICS):
+    for topic, m in rec.iter_messages(category=Category.METRICS, bad=bad):
         # as the orchestrator does (orchestration.observer): each process's first account
         # on its own key and naming itself; a later one cannot replace it
         if (isinstance(m, ProcessMetrics) and m.sender == m.name
@@ -90,6 +92,7 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     mode = str(plant.extra["mode"]) if plant is not None and "mode" in plant.extra else "unknown"
     seen = Observations(monitor=monitor, metrics=metrics, final=final, last_truth=last,
                         last_sample=last_sample, orchestrator_traffic=own,
+                        reader_rejected=bad,
                         recording=recording_status(rec, _plant_end(plant),
                                                    1.0 / sc.rates.camera_hz))
     built = build_report(sc, RunInfo(run_id=rec.run or "?", mode=mode, rate_factor=None),

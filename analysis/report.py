@@ -306,6 +306,9 @@ class Observations:
     orchestrator_traffic: list[TrafficCount] | None = None
     # the orchestrator's own rejected messages: key -> reason -> count
     orchestrator_rejected: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
+    # records a report rebuilt from a recording skipped as junk: topic -> reason -> count
+    # (under `rejected.by_process.report`)
+    reader_rejected: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
     injected: Sequence[tuple[AnyFault, float]] = ()
     outside_memory: Mapping[str, OutsideMemory] = field(default_factory=dict)
     memory_period_s: float | None = None
@@ -405,7 +408,8 @@ def _rejected(seen: Observations) -> Rejected:
     orchestrator."""
     per: dict[str, dict[str, dict[str, int]]] = {}
     sources = [(n, m.extra.get("rejected") or {}) for n, m in seen.metrics.items()]
-    for name, by_key in [*sources, ("orchestrator", seen.orchestrator_rejected)]:
+    for name, by_key in [*sources, ("orchestrator", seen.orchestrator_rejected),
+                         ("report", seen.reader_rejected)]:
         if by_key:
             per[name] = {k: {r: int(n) for r, n in v.items()} for k, v in by_key.items()}
     reasons: dict[str, int] = defaultdict(int)

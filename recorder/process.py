@@ -28,6 +28,7 @@ import queue
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -44,6 +45,7 @@ from recorder.logs_intake import LogIntake
 from recorder.mcap_io import RecordingWriter, sim_ns
 from recorder.priority import lower_priority, raise_priority
 from recorder.progress import ProgressFile, State
+from recorder.screen import RecordScreen
 
 RECORDING_NAME = "run.mcap"
 # A Zenoh callback waits at most this long for room in a full queue before dropping [s]:
@@ -139,6 +141,9 @@ class Recorder:
         self.writer = writer
         # (sched, nice) the writer thread lowers itself to (lower_priority), and the result
         self._lower = lower
+        # checks a subscribed sample before it is recorded (recorder.screen); None: record
+        # everything (the publish-log intake: each log is its publisher's own)
+        self.screen: Callable[[str, bytes], str | None] | None = None
         self.priority = "unchanged"
         self.progress = progress
         self.state: State = "recording"
@@ -285,6 +290,9 @@ class Recorder:
                stamp: float | None = None) -> None:
         """Record one received message and whatever views it triggers (writer thread).
         `stamp`: its simulated stamp [s] when known (publish logs), else read from it."""
+        screen = self.screen
+        if screen is not None and screen(key, payload) is not None:
+            return  # not what the fleet accepts from the key's writer (recorder.screen)
         if stamp is None:
             stamp = stamp_of(payload)
         cat = self.writer.write_sample(key, payload, log_ns, stamp)
@@ -499,6 +507,8 @@ def _session(config: RecorderConfig, scenario: Scenario, rt: ProcessRuntime,
     writing = config.intake != "discard"
     at_stop = "unchanged"
     try:
+        if config.intake != "logs":  # subscribed: anyone the router lets in may write
+            rec.screen = RecordScreen(scenario, rt.keys, rt.node.rejects.add)
         if config.intake == "callback":
             rec.start()
             rt.node.subscribe_raw(rt.keys.everything(), rec.on_sample)

@@ -390,10 +390,10 @@ def test_other_process_dying_does_not_stop_the_recorder(
     victim.wait(timeout=5)
     assert proc.poll() is None, "recorder exited when another process died"
     feed = Feed(router.session)
-    after = Truth(
-        seq=0,
+    after = Truth(  # a new plant's first truth (a recorder that subscribes records only
+        seq=0,      # what the key's writer, the plant, sends: recorder.screen)
         stamp=9.0,
-        sender="plant2",
+        sender="plant",
         robots=["r1"],
         poses=[(0.0, 0.0, 0.0)],
         commands=[(0.0, 0.0)],
