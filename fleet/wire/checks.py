@@ -65,6 +65,8 @@ RESYNC = 3
 # neighbours' messages of the ticks it slept through before its own clock has moved on):
 # anything later is a forgery or a broken clock, never data a receiver will need.
 PEER_FUTURE_S = 5.0
+# Reject reasons of payloads that are no message of the key's model (WireCheck.rejected).
+NO_CLAIM = frozenset({"size", "json", "schema"})
 
 
 @dataclass(frozen=True)
@@ -213,7 +215,13 @@ class WireCheck(Generic[M]):
         return reason
 
     def rejected(self, reason: str) -> None:
-        """Book a reject of this subscription (also those of the parse and size checks)."""
+        """Book a reject of this subscription for the trust policy (also those of the parse
+        checks). Payloads that are no message of the key's model at all (NO_CLAIM: too big,
+        not JSON, wrong shape) are not booked: they say nothing of the sender's state and
+        anyone holding its identity can send them, so they must not make its neighbours
+        hold (issue 22); a message that parses and claims implausible values is booked."""
+        if reason in NO_CLAIM:
+            return
         clock = self.clock
         with self._lock:
             self.rejected_at.append(-1 if clock is None or clock.tick is None else clock.tick)

@@ -28,6 +28,7 @@ from fleet.net.node import screen
 from fleet.scenario import Scenario, load_scenario
 from fleet.testing import FakeRuntime
 from fleet.wire.checks import (
+    NO_CLAIM,
     RESYNC,
     Bounds,
     TickClock,
@@ -140,7 +141,8 @@ def _screen(name: str, payload: bytes, check: WireCheck[Any] | None = None) -> s
     msg, reason = screen(model, payload, chk)
     if msg is None:
         assert reason in KNOWN_REASONS
-        assert len(chk.rejected_at) == before + 1  # booked: the trust policy sees it
+        # booked for the trust policy, unless the payload was no message at all
+        assert len(chk.rejected_at) == before + (reason not in NO_CLAIM)
     else:
         assert reason == "" and isinstance(msg, model)
     return reason
