@@ -17,9 +17,12 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from pydantic import BaseModel, ValidationError
 
 from analysis.figures import Trajectory
 from analysis.recording import describe, recording_status
@@ -66,7 +69,7 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     last_sample: SafetySample | None = None
     # a junk record (recorded by a subscriber from a forger) is counted and skipped
     bad: dict[str, dict[str, int]] = {}
-    for _topic, msg in rec.iter_messages(category=Category.TRUTH, bad=bad):
+    for _topic, msg in _decoded(rec, Category.TRUTH, bad):
         if not isinstance(msg, Truth):
             continue
         if last is not None and msg.stamp <= last.stamp:
@@ -78,7 +81,7 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
         if msg.final:
             final = msg
     metrics: dict[str, ProcessMetrics] = {}
-    for topic, m in rec.iter_messages(category=Category.METRICS, bad=bad):
+    for topic, m in _decoded(rec, Category.METRICS, bad):
         # as the orchestrator does (orchestration.observer): each process's first account
         # on its own key and naming itself; a later one cannot replace it
         if (isinstance(m, ProcessMetrics) and m.sender == m.name
@@ -101,6 +104,24 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     report = RebuiltReport(**dict(built), rebuilt_from=str(Path(file)),
                            recording_finalised=rec.finalised)
     return report, sc, monitor.time_series(), traj
+
+
+def _decoded(rec: Any, category: str,
+             bad: dict[str, dict[str, int]]) -> Iterator[tuple[str, BaseModel]]:
+    """(topic, message) of the recording's `category` channels (a `Recording`); a record
+    that does not decode into its model is skipped and counted in `bad` (topic -> reason
+    -> n): a recording made by a subscriber may hold a forger's junk."""
+    from recorder.mcap_io import MODEL_BY_SCHEMA
+
+    topics = [t for t, c in rec.channels.items()
+              if c.category == category and c.schema in MODEL_BY_SCHEMA]
+    for raw in rec.iter_raw(topics) if topics else ():
+        try:
+            yield raw.topic, MODEL_BY_SCHEMA[rec.channels[raw.topic].schema].model_validate_json(
+                raw.data)
+        except ValidationError:
+            by = bad.setdefault(raw.topic, {})
+            by["schema"] = by.get("schema", 0) + 1
 
 
 def _plant_end(plant: ProcessMetrics | None) -> float | None:

@@ -403,13 +403,11 @@ class Recording:
             raise RecordingError(f"{self.path}: cannot read messages: {exc}") from exc
 
     def iter_messages(
-        self, *, topic: str | None = None, category: str | None = None,
-        bad: dict[str, dict[str, int]] | None = None,
+        self, *, topic: str | None = None, category: str | None = None
     ) -> Iterator[tuple[str, Message]]:
         """(topic, decoded fleet message) for the fleet channels of `topic` or `category`
-        (default: all fleet channels). A message that does not decode into its model raises
-        RecordingError, or, given `bad`, is skipped and counted there (topic -> reason ->
-        n: a recording made by a subscriber may hold a forger's junk)."""
+        (default: all fleet channels). Raises RecordingError on a message that does not
+        decode into its model."""
         selected = [
             t
             for t, c in self.channels.items()
@@ -423,16 +421,11 @@ class Recording:
         for raw in self.iter_raw(selected):
             model = models[raw.topic]
             try:
-                msg = model.model_validate_json(raw.data)
+                yield raw.topic, model.model_validate_json(raw.data)
             except ValidationError as exc:
-                if bad is not None:
-                    by = bad.setdefault(raw.topic, {})
-                    by["schema"] = by.get("schema", 0) + 1
-                    continue
                 raise RecordingError(
                     f"{self.path}: bad {model.__name__} message on {raw.topic}: {exc}"
                 ) from exc
-            yield raw.topic, msg
 
     def iter_json(self, topic: str) -> Iterator[tuple[int, Any]]:
         """(log_time ns, parsed JSON) of a derived channel such as "/scene"."""
