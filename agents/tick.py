@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.cbf import CbfScene, QPWorkspace, build_rows
-from agents.cbf.qp import nominal, solve_from
+from agents.cbf.qp import CbfError, nominal, solve_from
 from agents.control import (
     nominal_input,
     point_velocity_from_unicycle,
@@ -27,6 +27,7 @@ from agents.group_nominal import group_nominal
 from agents.params import EllipseSpec, RobotParams
 from agents.right_of_way import hold_at
 from agents.route import reference
+from fleet.errors import SolverError
 
 FloatArray = NDArray[np.float64]
 Rate = tuple[tuple[float, float], float]  # centre velocity [m/s], theta rate [rad/s]
@@ -156,7 +157,12 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
         inputs.rates if ctl.group_avoidance == "moving" else None, params.obstacle_ellipses,
         inputs.velocities if params.shared_rows else None,
     )
-    res = solve_from(build_rows(params.cbf, scene), hx, hy, solver, t0)
+    try:
+        res = solve_from(build_rows(params.cbf, scene), hx, hy, solver, t0)
+    except CbfError as exc:
+        # the maths raises its own error (it may not import the CLI's tree); here it becomes
+        # the run's: exit 6, "the QP solver failed" (README)
+        raise SolverError(f"robot {params.id}: the QP solver failed: {exc}") from exc
     u = np.asarray(res.u)
     ell = sc.robot.lookahead_m
     v, om = unicycle_from_point_velocity(u, inputs.phi, ell)

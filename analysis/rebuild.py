@@ -17,9 +17,12 @@ from __future__ import annotations
 
 import json
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from pydantic import BaseModel, ValidationError
 
 from analysis.figures import Trajectory
 from analysis.fmt import num, secs
@@ -36,6 +39,7 @@ from analysis.report_md import write_outputs
 from analysis.report_model import RebuiltReport
 from analysis.safety import SafetyMonitor, SafetySample
 from fleet.errors import ConfigError, RecordingError, RecordingIncompleteError
+from fleet.files import write_atomic
 from fleet.scenario import Scenario
 from fleet.wire.keys import Category
 from fleet.wire.messages import ProcessMetrics, TrafficCount, Truth
@@ -64,7 +68,9 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     final: Truth | None = None
     last: Truth | None = None
     last_sample: SafetySample | None = None
-    for _topic, msg in rec.iter_messages(category=Category.TRUTH):
+    # a junk record (recorded by a subscriber from a forger) is counted and skipped
+    bad: dict[str, dict[str, int]] = {}
+    for _topic, msg in _decoded(rec, Category.TRUTH, bad):
         if not isinstance(msg, Truth):
             continue
         if last is not None and msg.stamp <= last.stamp:
@@ -76,9 +82,12 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
         if msg.final:
             final = msg
     metrics: dict[str, ProcessMetrics] = {}
-    for _topic, m in rec.iter_messages(category=Category.METRICS):
-        if isinstance(m, ProcessMetrics):
-            metrics[m.name] = m
+    for topic, m in _decoded(rec, Category.METRICS, bad):
+        # as the orchestrator does (orchestration.observer): each process's first account
+        # on its own key and naming itself; a later one cannot replace it
+        if (isinstance(m, ProcessMetrics) and m.sender == m.name
+                and topic.rsplit("/", 1)[-1] == m.name):
+            metrics.setdefault(m.name, m)
     ctl = [r for r in rec.iter_raw(rec.topics(Category.CONTROL))]
     own = [TrafficCount(direction="sent", category=Category.CONTROL, peer="all",
                         messages=len(ctl), bytes=sum(len(r.data) for r in ctl))] if ctl else []
@@ -87,6 +96,7 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     mode = str(plant.extra["mode"]) if plant is not None and "mode" in plant.extra else "unknown"
     seen = Observations(monitor=monitor, metrics=metrics, final=final, last_truth=last,
                         last_sample=last_sample, orchestrator_traffic=own,
+                        reader_rejected=bad,
                         recording=recording_status(rec, _plant_end(plant),
                                                    1.0 / sc.rates.camera_hz))
     built = build_report(sc, RunInfo(run_id=rec.run or "?", mode=mode, rate_factor=None),
@@ -95,6 +105,24 @@ def rebuild(file: str) -> tuple[RebuiltReport, Scenario, dict[str, Any], Traject
     report = RebuiltReport(**dict(built), rebuilt_from=str(Path(file)),
                            recording_finalised=rec.finalised)
     return report, sc, monitor.time_series(), traj
+
+
+def _decoded(rec: Any, category: str,
+             bad: dict[str, dict[str, int]]) -> Iterator[tuple[str, BaseModel]]:
+    """(topic, message) of the recording's `category` channels (a `Recording`); a record
+    that does not decode into its model is skipped and counted in `bad` (topic -> reason
+    -> n): a recording made by a subscriber may hold a forger's junk."""
+    from recorder.mcap_io import MODEL_BY_SCHEMA
+
+    topics = [t for t, c in rec.channels.items()
+              if c.category == category and c.schema in MODEL_BY_SCHEMA]
+    for raw in rec.iter_raw(topics) if topics else ():
+        try:
+            yield raw.topic, MODEL_BY_SCHEMA[rec.channels[raw.topic].schema].model_validate_json(
+                raw.data)
+        except ValidationError:
+            by = bad.setdefault(raw.topic, {})
+            by["schema"] = by.get("schema", 0) + 1
 
 
 def _plant_end(plant: ProcessMetrics | None) -> float | None:
@@ -116,7 +144,7 @@ def main(cfg: RebuildConfig) -> int:
     report, sc, series, traj = rebuild(cfg.file)
     out.mkdir(parents=True, exist_ok=True)
     data = report.model_dump()
-    (out / "report.json").write_text(json.dumps(data, indent=2))
+    write_atomic(out / "report.json", json.dumps(data, indent=2))
     written = write_outputs(out, sc, data, series, traj.arrays(), figures=cfg.figures)
     s = report.safety
     group = num(s.min_h_group, "(no unit)") if len(sc.groups) > 1 else "- (one group)"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import secrets
 import signal
@@ -32,25 +31,29 @@ from analysis.figures import Trajectory
 from analysis.recording import check_recording, describe
 from analysis.report import Observations, Outcome, RunInfo, WallTimes, build_report
 from analysis.report_md import write_outputs
-from analysis.report_model import ExitStatus, FailedProcess, RecordingStatus, Report
+from analysis.report_model import FailedProcess, RecordingStatus, Report
 from fleet.errors import (
-    EXIT_GOAL_NOT_REACHED,
     EXIT_INTERRUPTED,
-    EXIT_OK,
     EXIT_PROCESS_FAILED,
-    EXIT_RECORDING_INCOMPLETE,
-    EXIT_SAFETY_VIOLATION,
-    EXIT_WALL_CLOCK_BUDGET,
     ConfigError,
+    OutputError,
     ProcessFailureError,
 )
+from fleet.files import write_atomic
 from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
 from orchestration.children import Children, StartMethod
+from orchestration.cli_checks import check_run_config
 from orchestration.console import start_line, summary
 from orchestration.memory import MemorySampler
 from orchestration.observer import Observer
+from orchestration.outcome import (  # exit_status: also this module's API (tests, tools)
+    exit_status,
+    only_output_failures,
+    output_errors,
+    warn_fault_clock,
+)
 from orchestration.progress import Progress
 from orchestration.routes import with_routes
 from orchestration.security import (
@@ -142,6 +145,7 @@ class Run:
         self.keys = Keys(self.run_id)
         self.interrupted = threading.Event()
         self.children = Children(out / "logs", cfg.start)
+        self.startup_failed: list[FailedProcess] = []  # processes dead in start-up
         self.observer = Observer(scenario, self.keys, self._on_token)
         self.supervisor = Supervisor(scenario, RestartPolicy(cfg.restart, cfg.max_restarts),
                                      self.children, self.observer.sim_now)
@@ -210,7 +214,7 @@ class Run:
     def plan(self, endpoints: ZenohEndpoints) -> None:
         """Decide every child process and its command line."""
         scen_json = self.out / "scenario.resolved.json"
-        scen_json.write_text(self.sc.model_dump_json(indent=1))
+        write_atomic(scen_json, self.sc.model_dump_json(indent=1))
         cfg = self.cfg
         common = [
             "--run", self.run_id, "--scenario-json", str(scen_json), "--mode", cfg.mode,
@@ -233,7 +237,8 @@ class Run:
         self.observer.expect({**{ch.name: _metrics_role(ch.name, ch.role)
                                  for ch in self.children},
                               **{n: _metrics_role(n, r)  # --external: started elsewhere
-                                 for n, r in self.children.external.items()}})
+                                 for n, r in self.children.external.items()}},
+                             pid_of=self.children.pid_of)
 
     def wait_up(self) -> None:
         """Block until every child's liveliness token is seen, or one dies, or none more
@@ -251,6 +256,7 @@ class Run:
                 deadline = time.monotonic() + self._startup_window_s(left)
             dead = self.children.newly_dead()
             if dead:
+                self.startup_failed = [d.failed() for d in dead]
                 raise ProcessFailureError(
                     "; ".join(f"{d.name} exited during start-up: {d.why}" for d in dead)
                 )
@@ -326,7 +332,7 @@ class Run:
         self.memory.shutting_down()
         acked: set[str] = set()
         while time.monotonic() < deadline:
-            fresh = sorted(set(obs.metrics()) - acked)
+            fresh = sorted(set(obs.metrics(final_only=True)) - acked)
             if fresh:
                 try:
                     obs.ack(fresh)
@@ -344,7 +350,7 @@ class Run:
         want = self.children.exited_cleanly() | set(self.children.external)
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
-            if want <= set(obs.metrics()):
+            if want <= set(obs.metrics(final_only=True)):
                 break
             obs.wait(0.05)
 
@@ -414,12 +420,8 @@ def _metrics_role(name: str, role: str) -> str | None:
 
 def _load(cfg: RunConfig) -> Scenario:
     """The scenario, with the options checked before anything is launched."""
-    if not cfg.rate_factor > 0 or not math.isfinite(cfg.rate_factor):
-        raise ConfigError(f"--rate-factor = {cfg.rate_factor}: must be a finite number > 0")
-    if cfg.wall_budget_s is not None and not (cfg.wall_budget_s > 0
-                                              and math.isfinite(cfg.wall_budget_s)):
-        raise ConfigError(f"--wall-budget = {cfg.wall_budget_s}: must be a finite number "
-                          "of seconds > 0")
+    check_run_config(cfg)  # the command line's rules (orchestration.cli_checks), also
+    # for compare, sweep and suite, which build a RunConfig themselves
     if cfg.identities is not None and (cfg.insecure or not cfg.connect):
         raise ConfigError(f"--identities {cfg.identities}: only with --connect (routers "
                           "started with its router_config.json5) and without --insecure; the "
@@ -486,6 +488,7 @@ def main(cfg: RunConfig) -> int:
                 f"{run.budget_s:.0f} s)")
         except ProcessFailureError as exc:
             failure = str(exc) + startup_hint(run.access, str(exc))
+            failed = run.startup_failed
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
             say(f"run over at simulated {run.observer.sim_now():.1f} s; stopping the fleet, "
@@ -500,23 +503,7 @@ def main(cfg: RunConfig) -> int:
             run.live.close()
         for s, h in old.items():
             signal.signal(s, h)
-    run.check_recording()
-    report = run.report(time.monotonic() - t0, failure, failed)
-    data = report.model_dump()
-    (out / "report.json").write_text(json.dumps(data, indent=2))
-    # after report.json: a figure that fails to draw is a warning, never a lost report
-    write_outputs(out, scenario, data, run.observer.monitor.time_series() if cfg.figures
-                  else None, trajectory.arrays(), figures=cfg.figures)
-    _warn_fault_clock(run.observer)
-    code = report.exit.code if report.exit is not None else exit_status(report).code
-    for line in summary(report, scenario, out, cfg.figures):
-        say(line)
-    if report.recording is not None and not report.recording.complete:
-        print(f"warning: {describe(report.recording)}", file=sys.stderr)
-    hint = silence_hint(data, run.access)
-    if hint is not None:
-        print(f"warning: {hint}", file=sys.stderr)
-    return code
+    return _finish(run, time.monotonic() - t0, failure, failed, trajectory, say)
 
 
 class _Say:
@@ -530,13 +517,41 @@ class _Say:
         if self.enabled:
             print(text, flush=True)
 
-
-def _warn_fault_clock(obs: Observer) -> None:
-    clock = obs.fault_clock
-    if clock is not None and clock.failures:
-        print(f"warning: the kill/freeze fault clock failed on {clock.failures} ground-truth "
-              f"message(s) (first: {clock.first_error}); kill/freeze faults may have fired "
-              "late or not at all", file=sys.stderr)
+def _finish(run: Run, wall_s: float, failure: str | None, failed: list[FailedProcess],
+            trajectory: Trajectory, say: _Say) -> int:
+    """After the fleet has stopped: the report (report.json first, then report.md and the
+    figures), the summary, and the exit code (7 when an output could not be written)."""
+    cfg, scenario, out = run.cfg, run.sc, run.out
+    run.check_recording()
+    report = run.report(wall_s, failure, failed)
+    data = report.model_dump()
+    lost = output_errors(run.observer.metrics(), report)
+    try:
+        write_atomic(out / "report.json", json.dumps(data, indent=2))
+    except OutputError as exc:
+        lost.insert(0, str(exc))
+    # after report.json: a figure that fails to draw is a warning, never a lost report
+    write_outputs(out, scenario, data, run.observer.monitor.time_series() if cfg.figures
+                  else None, trajectory.arrays(), figures=cfg.figures)
+    warn_fault_clock(run.observer)
+    code = report.exit.code if report.exit is not None else exit_status(report).code
+    for line in summary(report, scenario, out, cfg.figures):
+        say(line)
+    if report.recording is not None and not report.recording.complete:
+        print(f"warning: {describe(report.recording)}", file=sys.stderr)
+    hint = silence_hint(data, run.access)
+    if hint is not None:
+        print(f"warning: {hint}", file=sys.stderr)
+    if not lost:
+        return code
+    # no space (or no write access) for the run's outputs: what could be written is kept;
+    # exit 7 unless the run was interrupted or a process failed for another reason
+    print(f"error: {lost[0]}" + (f" (and {len(lost) - 1} more)" if len(lost) > 1 else ""),
+          file=sys.stderr)
+    if code == EXIT_INTERRUPTED or (code == EXIT_PROCESS_FAILED
+                                    and not only_output_failures(report)):
+        return code
+    return OutputError.exit_code
 
 
 # wall-clock seconds of start-up allowed per process still to come up (an exec'd 32x4 fleet,
@@ -569,23 +584,3 @@ def wall_budget_s(mode: Mode, rate_factor: float, duration_s: float, processes: 
     if mode == "realtime":
         return duration_s / rate_factor * 1.5 + 30.0 + 0.5 * processes
     return 60.0 + duration_s * max(2.0, LOCKSTEP_S_PER_PROCESS * processes)
-
-
-def exit_status(report: Report) -> ExitStatus:
-    """The exit code of a run and its meaning: the first that applies of interrupted (130),
-    a process failed (5), wall-clock budget exceeded (8), recording incomplete (9), safety
-    violation (3), goal not reached (4), ok (0)."""
-    rec = report.recording
-    if report.interrupted:
-        return ExitStatus(code=EXIT_INTERRUPTED, meaning="interrupted")
-    if report.failure and not report.wall_budget_exceeded:
-        return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
-    if report.wall_budget_exceeded:
-        return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")
-    if rec is not None and not rec.complete:
-        return ExitStatus(code=EXIT_RECORDING_INCOMPLETE, meaning="recording incomplete")
-    if report.safety.violations:
-        return ExitStatus(code=EXIT_SAFETY_VIOLATION, meaning="safety violation")
-    if not report.goal.reached:
-        return ExitStatus(code=EXIT_GOAL_NOT_REACHED, meaning="goal not reached")
-    return ExitStatus(code=EXIT_OK, meaning="goal reached, no safety violation")

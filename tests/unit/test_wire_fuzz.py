@@ -28,6 +28,7 @@ from fleet.net.node import screen
 from fleet.scenario import Scenario, load_scenario
 from fleet.testing import FakeRuntime
 from fleet.wire.checks import (
+    NO_CLAIM,
     RESYNC,
     Bounds,
     TickClock,
@@ -140,7 +141,8 @@ def _screen(name: str, payload: bytes, check: WireCheck[Any] | None = None) -> s
     msg, reason = screen(model, payload, chk)
     if msg is None:
         assert reason in KNOWN_REASONS
-        assert len(chk.rejected_at) == before + 1  # booked: the trust policy sees it
+        # booked for the trust policy, unless the payload was no message at all
+        assert len(chk.rejected_at) == before + (reason not in NO_CLAIM)
     else:
         assert reason == "" and isinstance(msg, model)
     return reason
@@ -265,11 +267,12 @@ def test_ticks_far_from_the_receivers_clock_are_rejected(name: str, offset: int)
     assert clock is not None
     reason = _screen(name, _dump(d), chk)
     # the time source (pose, truth) may be one tick ahead, a command none; a peer's message
-    # any later tick of the run (the receiver reads it only once its own clock is there)
+    # up to Bounds.future_ticks ahead (the receiver reads it only once its own clock is
+    # there; a resumed process gets its neighbours' ticks before its own clock moves on)
     peer = name in ("state", "consensus", "ellipse", "dissemination", "all_pairs")
-    future = 0 if name == "command" else 1
+    future = (max(B.future_ticks, B.past_ticks) if peer else 0 if name == "command" else 1)
     past = 0 if name in ("pose", "truth") else B.past_ticks
-    if tick > (B.max_tick if peer else NOW + future):
+    if tick > min(B.max_tick, NOW + future) or tick > B.max_tick:
         assert reason == "tick_future"
     elif tick < NOW - past:
         assert reason == "tick_past"
