@@ -37,6 +37,7 @@ from agents.ports import (
 )
 from agents.tick import (
     Motion,
+    Rate,
     SolveResult,
     TickInputs,
     TickPlan,
@@ -63,7 +64,6 @@ from fleet.wire.messages import (
 from leader.role import unpack
 
 FloatArray = NDArray[np.float64]
-Rate = tuple[tuple[float, float], float]  # centre velocity [m/s], theta rate [rad/s]
 # With shared rows a robot holds while a neighbour's newest State is older than this many
 # control ticks (a link down rather than a lost message).
 OUTAGE_TICKS = 3

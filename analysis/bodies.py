@@ -35,7 +35,10 @@ BODY_FAMILIES = ("body_obstacle", "body_boundary", "body_intergroup", "body_intr
 
 
 @dataclass
-class _Episode:
+class Episode:
+    """A violation episode on ground truth: a family, whose (robot, or robot/object), its
+    start and end [s] and its worst value (h, or a clearance [m])."""
+
     family: str
     who: str
     start_s: float
@@ -89,8 +92,8 @@ class BodyMonitor:
         self.counts = {f: bool(self.names[f]) for f in BODY_FAMILIES}
         self.counts["body_boundary"] = bool(scenario.field.boundary_cbf)
         self._worst = {f: _Worst() for f in BODY_FAMILIES}
-        self._open: dict[tuple[str, str], _Episode] = {}
-        self._closed: list[_Episode] = []
+        self._open: dict[tuple[str, str], Episode] = {}
+        self._closed: list[Episode] = []
 
     def clearances(self, poses: ArrayLike) -> dict[str, FloatArray]:
         """Per family the signed clearance [m] of every constraint, (T, K_family), for
@@ -143,7 +146,7 @@ class BodyMonitor:
                 seen.add(key)
                 ep = self._open.get(key)
                 if ep is None:
-                    self._open[key] = _Episode(fam, names[col], float(tt[k]), float(tt[k]),
+                    self._open[key] = Episode(fam, names[col], float(tt[k]), float(tt[k]),
                                                float(c[k, col]))
                 else:
                     ep.end_s = float(tt[k])

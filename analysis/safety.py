@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from analysis.bodies import BodyMonitor
+from analysis.bodies import BodyMonitor, Episode
 from fleet.errors import ConfigError
 from fleet.geometry import ellipse_angles, ellipse_h, lookahead_points
 from fleet.scenario import Scenario
@@ -89,23 +89,6 @@ class _Growing:
     def view(self) -> FloatArray:
         return self._buf[: self.n].copy()
 
-
-@dataclass
-class _Episode:
-    family: str
-    who: str
-    start_s: float
-    end_s: float
-    worst: float
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "family": self.family,
-            "who": self.who,
-            "start_s": self.start_s,
-            "end_s": self.end_s,
-            "worst": self.worst,
-        }
 
 
 def _min_or_none(values: FloatArray) -> float | None:
@@ -227,8 +210,8 @@ class SafetyMonitor:
         self._robot_h = {f: _Growing((self.n,)) for f in FAMILIES}
         self._goal_err = _Growing((self.n,))
         self._inter = _Growing(())
-        self._open: dict[tuple[str, str], _Episode] = {}
-        self._closed: list[_Episode] = []
+        self._open: dict[tuple[str, str], Episode] = {}
+        self._closed: list[Episode] = []
         self._max_err: float | None = None
         self._min_h: dict[str, float | None] = dict.fromkeys(FAMILIES)
         self._min_inter: float | None = None
@@ -399,7 +382,7 @@ class SafetyMonitor:
             seen.add(key)
             ep = self._open.get(key)
             if ep is None:
-                self._open[key] = _Episode(fam, who, s.t, s.t, h)
+                self._open[key] = Episode(fam, who, s.t, s.t, h)
             else:
                 ep.end_s = s.t
                 ep.worst = min(ep.worst, h)
