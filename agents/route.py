@@ -255,21 +255,42 @@ def carrot_of(route: Route, cx: float, cy: float, theta: float, progress: float
     return _pose_at(route, s + lead), s, False
 
 
-def reference(route: Route, centroid: FloatArray | None, points: FloatArray | None,
-              progress: float, hold: Yield | None = None) -> Reference:
-    """The reference of this tick from the group's consensus centroid (2,) [m] (None: not
-    known this tick; the reference stays where progress left it), the own and neighbours'
-    points (m + 1, 2) [m] (`rotation`; None: the path's rotation is assumed), the
-    progress [m] of the previous tick, and hold: the right of way that holds the group
-    this tick (agents/right_of_way.py; None: none): the reference then stops at its wait
-    point, and once the group has come that far (within the reference's lead) the robot
-    waits at the siding."""
-    if centroid is None:
-        cx, cy, th = _pose_at(route, progress)
-    else:
-        cx, cy = float(centroid[0]), float(centroid[1])
-        fit = None if points is None else rotation(route, points)
-        th = _pose_at(route, progress)[2] if fit is None else fit
+def formation_pose(route: Route, points: FloatArray) -> tuple[float, float, float] | None:
+    """The formation's pose (centroid x [m], y [m], rotation [rad]) from this robot's own
+    and its neighbours' points (m + 1, 2) [m] (own first, then RobotParams.neigh order):
+    the rigid fit of their start offsets (`rotation`), the centroid where that fit puts
+    it. Local data of this tick only: unlike the consensus estimate, it neither lags nor
+    drifts when messages are lost (paper_s1 under 20 % loss on every link stalled on the
+    consensus centroid, measured). None with no neighbour; a group of one robot gives its
+    point and rotation nan (the route's)."""
+    n = len(points)
+    if n == 1 and len(route.fit) == 1:  # a group of one: its point, the route's rotation
+        ox, oy = route.fit_offset
+        return (float(points[0][0]) - ox, float(points[0][1]) - oy, math.nan)
+    th = rotation(route, points)
+    if th is None:
+        return None
+    mx = sum(float(q[0]) for q in points) / n
+    my = sum(float(q[1]) for q in points) / n
+    idx = [route.me, *route.neighbours]
+    ox = sum(float(route.group.offsets[i, 0]) for i in idx) / n
+    oy = sum(float(route.group.offsets[i, 1]) for i in idx) / n
+    co, si = math.cos(th), math.sin(th)
+    return (mx - (co * ox - si * oy), my - (si * ox + co * oy), th)
+
+
+def reference(route: Route, points: FloatArray | None, progress: float,
+              hold: Yield | None = None) -> Reference:
+    """The reference of this tick from the own and neighbours' points (m + 1, 2) [m] of
+    this tick (`formation_pose`; None, or a neighbour missing: the reference stays where
+    progress left it), the progress [m] of the previous tick, and hold: the right of way
+    that holds the group this tick (agents/right_of_way.py; None: none): the reference
+    then stops at its wait point, and once the group has come that far (within the
+    reference's lead) the robot waits at the siding."""
+    here = None if points is None else formation_pose(route, points)
+    cx, cy, th = _pose_at(route, progress) if here is None else here
+    if math.isnan(th):
+        th = _pose_at(route, progress)[2]
     pose, progress, at_end = carrot_of(route, cx, cy, th, progress)
     if at_end and hold is None:
         return Reference(route.goal, np.array(pose[:2]), progress, True)

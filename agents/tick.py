@@ -130,10 +130,12 @@ def plan_tick(params: RobotParams, inputs: TickInputs, motion: Motion,
     goal, progress = params.goal, motion.progress
     target = None
     if params.route is not None:
-        pts = np.array([p, *(q for q, _ in inputs.neighbours)]) if inputs.neighbours else None
+        # every neighbour heard from (the list is in RobotParams.neigh order only then)
+        whole = len(inputs.neighbours) == len(params.neigh_ids)
+        pts = np.array([p, *(q for q, _ in inputs.neighbours)]) if whole else None
         held = hold_at(params.yields, motion.progress, inputs.centres or {},
                        params.yield_routes) if params.yields else None
-        ref = reference(params.route, inputs.centroid, pts, motion.progress, held)
+        ref = reference(params.route, pts, motion.progress, held)
         goal, progress, target = ref.point, ref.progress, ref.centroid
     u_nom = nominal_input(p, goal, ctl.kp, ctl.speed_limit)
     u_nom, _ = group_nominal(params, u_nom, inputs.point, inputs.centroid, inputs.ellipses,

@@ -88,6 +88,12 @@ def test_hold_releases_when_the_other_group_is_past_the_passage() -> None:
     assert hold_at(ylds["east"], y.wait_s + 0.01, {"west": (0.0, 0.0)}, routes) is None
 
 
+def _points(c: tuple[float, float], th: float = 0.0) -> np.ndarray:
+    """Robot 0's and its neighbours 1, 2, 3's points of the square at centroid c, rotated."""
+    rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    return SQUARE @ rot.T + np.asarray(c)
+
+
 def _route(me: int = 0) -> Route:
     path = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 2.0, math.pi / 2]])
     gp = GroupPlan(Plan(path, "exact", 0.0, 4.0, math.pi / 2, 1, False), SQUARE, 0.07)
@@ -97,10 +103,10 @@ def _route(me: int = 0) -> Route:
 
 def test_reference_leads_along_the_route_and_ends_on_the_goal() -> None:
     r = _route()
-    ref = reference(r, np.array([0.0, 0.0]), None, 0.0)
+    ref = reference(r, _points((0.0, 0.0)), 0.0)
     # 0.3 m ahead on the first leg, the member's start offset on top
     np.testing.assert_allclose(ref.point, [0.3 + 0.15, 0.15], atol=1e-9)
-    end = reference(r, np.array([2.0, 1.99]), None, 3.5)
+    end = reference(r, _points((2.0, 1.99), math.pi / 2), 3.5)
     assert end.at_end
     np.testing.assert_allclose(end.point, r.goal)
 
@@ -110,11 +116,11 @@ def test_reference_holds_at_the_siding() -> None:
 
     r = _route()
     hold = Yield("other", 0.5, 1.0, (0.6, -0.8, 0.0))
-    ref = reference(r, np.array([0.4, 0.0]), None, 0.35, hold)
+    ref = reference(r, _points((0.4, 0.0)), 0.35, hold)
     np.testing.assert_allclose(ref.point, [0.6 + 0.15, -0.8 + 0.15])
     assert ref.progress <= hold.wait_s
     # its projection from the siding must not count as having entered the passage
-    ref2 = reference(r, np.array([0.6, -0.8]), None, ref.progress, hold)
+    ref2 = reference(r, _points((0.6, -0.8)), ref.progress, hold)
     assert ref2.progress <= hold.wait_s
 
 
@@ -124,9 +130,20 @@ def test_progress_never_decreases(centres: list[tuple[float, float]]) -> None:
     r = _route()
     progress = 0.0
     for c in centres:
-        ref = reference(r, np.array(c), None, progress)
+        ref = reference(r, _points(c), progress)
         assert ref.progress >= progress - 1e-12
         progress = ref.progress
+
+
+def test_the_formation_pose_is_read_from_own_and_neighbours_points() -> None:
+    from agents.route import formation_pose
+
+    x, y, th = formation_pose(_route(), _points((1.0, -0.5), 0.4))
+    assert math.isclose(x, 1.0, abs_tol=1e-12) and math.isclose(y, -0.5, abs_tol=1e-12)
+    assert math.isclose(th, 0.4, abs_tol=1e-12)
+    # without neighbours the reference stays where progress left it
+    r = _route()
+    assert reference(r, None, 1.0).progress == 1.0
 
 
 def test_rotation_is_the_rigid_fit_of_own_and_neighbours_points() -> None:
