@@ -199,9 +199,9 @@ def yields(me: str, routes: Mapping[str, RouteGeometry], free: Mapping[str, Free
     every group's footprint test; order: the group ids in scenario order (ties); gap [m]:
     how close two footprints may come. For every other group whose route meets ours in a
     narrow passage (`narrow_samples`), the one whose plan reaches the passage first (the
-    shorter way to it at the common speed limit) goes first (tie: scenario order); the
-    other waits `gap` short of the passage, at a `siding`, until the first is `gap` past
-    it."""
+    shorter way to it at the common speed limit) goes first (tie: scenario order), unless
+    its goal lies in the passage (`_goes_first`); the other waits `gap` short of the
+    passage, at a `siding`, until the first is `gap` past it."""
     mine = routes[me]
     out: list[Yield] = []
     for other in order:
@@ -214,14 +214,28 @@ def yields(me: str, routes: Mapping[str, RouteGeometry], free: Mapping[str, Free
                      narrow_samples(theirs, mine, float(np.median(mine.theta)), gap, free[me]))
         if c is None:
             continue
-        s_me, s_other = float(mine.s[c.a0]), float(theirs.s[c.b0])
-        tie = abs(s_me - s_other) <= 1e-6
-        if (s_me < s_other and not tie) or (tie and order.index(me) < order.index(other)):
-            continue  # we go first
+        if _goes_first(mine, theirs, c, order.index(me) < order.index(other)):
+            continue
+        s_me = float(mine.s[c.a0])
         wait = max(0.0, s_me - gap)
         out.append(Yield(other, wait, min(float(theirs.s[-1]), float(theirs.s[c.b1]) + gap),
                          siding(mine, wait, theirs, gap, free[me])))
     return tuple(out)
+
+
+def _goes_first(mine: RouteGeometry, theirs: RouteGeometry, c: Conflict, earlier: bool) -> bool:
+    """Whether group `mine` goes first through the conflict c with `theirs`. A group whose
+    goal lies in the passage (its conflict zone runs to its route's end) parks there: it
+    goes last whenever the other's does not, or the other could never pass. Otherwise the
+    plan that reaches the passage first goes first; a tie goes by scenario order
+    (earlier: `mine` comes first in it)."""
+    ends_me, ends_other = c.a1 >= len(mine.s) - 1, c.b1 >= len(theirs.s) - 1
+    if ends_me != ends_other:
+        return ends_other
+    s_me, s_other = float(mine.s[c.a0]), float(theirs.s[c.b0])
+    if abs(s_me - s_other) <= 1e-6:
+        return earlier
+    return s_me < s_other
 
 
 def hold_at(ylds: Sequence[Yield], progress: float, where: Mapping[str, Sequence[float]],

@@ -68,6 +68,20 @@ def test_the_group_nearer_the_passage_goes_first() -> None:
     assert [y.other for y in ylds["west"]] == ["east"]
 
 
+def test_a_group_whose_goal_is_in_the_passage_goes_last() -> None:
+    # west is nearer the corridor but parks in it: east, which must pass through it, goes
+    # first (by arrival alone east would wait for ever behind west's parked formation)
+    world = _corridor()
+    by_arrival = {"west": _plan(-2.2, 2.9), "east": _plan(3.0, -2.9)}
+    assert _yields(world, by_arrival)[1]["west"] == ()
+    _, ylds = _yields(world, {"west": _plan(-2.2, 0.0), "east": _plan(3.0, -2.9)})
+    assert ylds["east"] == ()
+    (y,) = ylds["west"]
+    assert y.other == "east"
+    # west is released only once east has left the passage on west's side
+    assert -2.9 <= 3.0 - y.clear_s < -1.6  # east's x there
+
+
 def test_no_right_of_way_in_an_open_field_or_on_parallel_lanes() -> None:
     _, head_on = _yields(_corridor(open_field=True),
                          {"west": _plan(-3.0, 2.9), "east": _plan(3.0, -2.9)})
