@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from planner import Footprint, footprint_points
 from planner.track import arc_lengths
 
 FloatArray = NDArray[np.float64]
@@ -52,9 +53,7 @@ class RouteGeometry:
         n = max(2, math.ceil(float(cum[-1]) / step) + 1)
         s = np.linspace(0.0, float(cum[-1]), n)
         x, y, th = (np.interp(s, cum, path[:, i]) for i in range(3))
-        co, si = np.cos(th)[:, None], np.sin(th)[:, None]
-        ox, oy = offsets[:, 0][None, :], offsets[:, 1][None, :]
-        pts = np.stack([x[:, None] + co * ox - si * oy, y[:, None] + si * ox + co * oy], axis=-1)
+        pts = footprint_points(Footprint(offsets, 0.0), np.column_stack([x, y, th]))
         reach = float(np.max(np.hypot(offsets[:, 0], offsets[:, 1]))) if len(offsets) else 0.0
         return cls(s, np.stack([x, y], axis=1), th, pts, reach)
 

@@ -22,6 +22,7 @@ from planner import (
     Plan,
     PlannerSettings,
     StaticMap,
+    fit_rotation,
     path_valid,
     plan_formation,
 )
@@ -47,17 +48,6 @@ class RouteSpec:
     lookahead_m: float
     seed: int
     max_time_s: float = 30.0  # a safety net only: plans end on iterations (planner.se2)
-
-
-def goal_rotation(offsets: FloatArray, goal_offsets: FloatArray) -> float:
-    """The rotation [rad] that best maps the start offsets (n, 2) [m] onto the goal
-    offsets (n, 2) [m], both about their centroids (2-D Kabsch: the angle of
-    sum(o x g, o . g)); 0 for a single robot."""
-    cross = float(np.sum(offsets[:, 0] * goal_offsets[:, 1] - offsets[:, 1] * goal_offsets[:, 0]))
-    dot = float(np.sum(offsets * goal_offsets))
-    if abs(cross) < 1e-12 and abs(dot) < 1e-12:
-        return 0.0
-    return math.atan2(cross, dot)
 
 
 @dataclass(frozen=True)
@@ -138,7 +128,7 @@ def _poses(spec: RouteSpec) -> tuple[FloatArray, FloatArray, FloatArray]:
     c0 = spec.shape.mean(axis=0)
     g0 = spec.goals.mean(axis=0)
     offsets = spec.shape - c0
-    theta = goal_rotation(offsets, spec.goals - g0)
+    theta = fit_rotation(offsets, spec.goals - g0)
     return offsets, np.array([c0[0], c0[1], 0.0]), np.array([g0[0], g0[1], theta])
 
 
@@ -185,9 +175,9 @@ def plan_group(spec: RouteSpec, grid: DistanceGrid | None) -> GroupPlan | None:
 
 def rotation(route: Route, points: FloatArray) -> float | None:
     """The formation's rotation [rad] from its start shape, as this robot sees it: the
-    rigid fit (2-D Kabsch, `goal_rotation`) of its own and its neighbours' points (m + 1, 2)
-    [m] (own first, then RobotParams.neigh order) to their start offsets; None with no
-    neighbour."""
+    rigid fit (2-D Kabsch, planner's `fit_rotation`) of its own and its neighbours' points
+    (m + 1, 2) [m] (own first, then RobotParams.neigh order) to their start offsets; None
+    with no neighbour."""
     n = len(points)
     if n < 2 or n != len(route.fit):
         return None

@@ -32,13 +32,11 @@ def _with_planner(sc: Scenario, planner: str) -> Scenario:
 def _cases() -> list[tuple[str, Scenario, str]]:
     grid = scenario_from_data(generate_grid_scenario(4, 4), "grid_4x4")
     s1 = load_scenario(ROOT / "scenarios" / "paper_s1.toml")
-    pocket = load_scenario(ROOT / "scenarios" / "suite" / "u_pocket.toml") \
-        if (ROOT / "scenarios" / "suite" / "u_pocket.toml").exists() else None
+    pocket = load_scenario(ROOT / "scenarios" / "suite" / "u_pocket_inside.toml")
     out = [("grid 4x4, member", grid, grid.groups[0].robots[1].id),
            ("grid 4x4, leader", grid, grid.groups[0].robots[0].id),
-           ("paper_s1, r2", s1, "r2")]
-    if pocket is not None:
-        out.append(("u_pocket, member", pocket, pocket.groups[0].robots[1].id))
+           ("paper_s1, r2", s1, "r2"),
+           ("u_pocket_inside, member", pocket, pocket.groups[0].robots[1].id)]
     return out
 
 

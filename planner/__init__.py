@@ -5,12 +5,13 @@ reference_point(s); collide: exact footprint clearance; se2: plan_formation -> P
 RRTConnect, deterministic); track: carrot (the pose a group tracks along a path).
 """
 
-from planner.collide import DistanceGrid, states_valid
+from planner.collide import DistanceGrid, footprint_points, states_valid
 from planner.se2 import Plan, PlannerSettings, densify, path_length, path_valid, plan_formation
 from planner.track import Carrot, carrot
 from planner.world import (
     Footprint,
     StaticMap,
+    fit_rotation,
     formation_pose,
     formation_problem,
     reference_point,
@@ -18,5 +19,5 @@ from planner.world import (
 )
 
 __all__ = ["Carrot", "DistanceGrid", "Footprint", "Plan", "PlannerSettings", "StaticMap",
-           "carrot", "densify", "formation_pose", "formation_problem", "path_length", "path_valid",
-           "plan_formation", "reference_point", "reference_points", "states_valid"]
+           "carrot", "densify", "fit_rotation", "footprint_points", "formation_pose",
+           "formation_problem", "path_length", "path_valid", "plan_formation", "reference_point", "reference_points", "states_valid"]

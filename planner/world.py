@@ -19,7 +19,7 @@ from fleet.geometry import lookahead_points
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["Footprint", "StaticMap", "formation_pose", "formation_problem",
+__all__ = ["Footprint", "StaticMap", "fit_rotation", "formation_pose", "formation_problem",
            "reference_point", "reference_points"]
 
 
@@ -137,7 +137,7 @@ def reference_point(footprint: Footprint, pose: ArrayLike, index: int) -> tuple[
     return (x + c * ox - s * oy, y + s * ox + c * oy)
 
 
-def _fit_rotation(src: FloatArray, dst: FloatArray) -> float:
+def fit_rotation(src: FloatArray, dst: FloatArray) -> float:
     """The rotation [rad] that best maps centred points src onto centred dst (N, 2)
     (least squares, 2-D Kabsch)."""
     num = float(np.sum(src[:, 0] * dst[:, 1] - src[:, 1] * dst[:, 0]))
@@ -155,7 +155,7 @@ def formation_pose(footprint: Footprint, points: ArrayLike) -> FloatArray:
         raise ValueError(f"points must be finite with shape {footprint.offsets.shape}, "
                          f"got {p.shape}")
     c = p.mean(axis=0)
-    return np.array([c[0], c[1], _fit_rotation(footprint.offsets, p - c)])
+    return np.array([c[0], c[1], fit_rotation(footprint.offsets, p - c)])
 
 
 def formation_problem(sc: Any, group_index: int, clearance_m: float | None = None
@@ -177,5 +177,5 @@ def formation_problem(sc: Any, group_index: int, clearance_m: float | None = Non
     else:
         gp = np.array([r.goal for r in g.robots], dtype=np.float64)
         gc = gp.mean(axis=0)
-        goal = np.array([gc[0], gc[1], _fit_rotation(fp.offsets, gp - gc)])
+        goal = np.array([gc[0], gc[1], fit_rotation(fp.offsets, gp - gc)])
     return fp, start, goal

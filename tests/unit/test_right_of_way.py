@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.right_of_way import RouteGeometry, hold_at, yields
-from agents.route import GroupPlan, Route, RouteSpec, goal_rotation, plan_group, reference
-from planner import Footprint, Plan, StaticMap, states_valid
+from agents.route import GroupPlan, Route, RouteSpec, plan_group, reference
+from planner import Footprint, Plan, StaticMap, fit_rotation, states_valid
 
 SQUARE = np.array([[0.15, 0.15], [-0.15, 0.15], [-0.15, -0.15], [0.15, -0.15]])
 GAP = 0.45
@@ -164,7 +164,7 @@ def test_rotation_is_the_rigid_fit_of_own_and_neighbours_points() -> None:
     th = 0.7
     rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
     pts = SQUARE @ rot.T + np.array([1.0, 2.0])
-    assert math.isclose(goal_rotation(SQUARE - SQUARE.mean(0), pts - pts.mean(0)), th)
+    assert math.isclose(fit_rotation(SQUARE - SQUARE.mean(0), pts - pts.mean(0)), th)
 
 
 def test_a_group_with_no_way_keeps_the_straight_line() -> None:
