@@ -79,6 +79,8 @@ class Route:
     cum: tuple[float, ...] = dataclasses.field(init=False)  # the tracker's arc lengths [m]
     fit: tuple[tuple[float, float], ...] = dataclasses.field(init=False)
     fit_offset: tuple[float, float] = dataclasses.field(init=False)  # own start offset [m]
+    # the mean start offset [m] of own and neighbours' points: where their fit puts the centroid
+    fit_mean: tuple[float, float] = dataclasses.field(init=False)
 
     def __post_init__(self) -> None:
         path = self.group.plan.path
@@ -91,6 +93,10 @@ class Route:
                                               for x, y in src - src.mean(axis=0)))
         ox, oy = self.group.offsets[self.me]
         object.__setattr__(self, "fit_offset", (float(ox), float(oy)))
+        n = len(idx)
+        object.__setattr__(self, "fit_mean", (
+            sum(float(self.group.offsets[i, 0]) for i in idx) / n,
+            sum(float(self.group.offsets[i, 1]) for i in idx) / n))
 
     @property
     def plan(self) -> Plan:
@@ -178,19 +184,33 @@ def rotation(route: Route, points: FloatArray) -> float | None:
     rigid fit (2-D Kabsch, planner's `fit_rotation`) of its own and its neighbours' points
     (m + 1, 2) [m] (own first, then RobotParams.neigh order) to their start offsets; None
     with no neighbour."""
-    n = len(points)
+    return _rotation(route, _floats(points))
+
+
+def _rotation(route: Route, pts: list[tuple[float, float]] | list[list[float]]) -> float | None:
+    """`rotation` of points already in plain floats."""
+    n = len(pts)
     if n < 2 or n != len(route.fit):
         return None
-    mx = sum(float(p[0]) for p in points) / n
-    my = sum(float(p[1]) for p in points) / n
+    mx = sum(p[0] for p in pts) / n
+    my = sum(p[1] for p in pts) / n
     cross = dot = 0.0
-    for (ox, oy), p in zip(route.fit, points, strict=True):
-        gx, gy = float(p[0]) - mx, float(p[1]) - my
+    for (ox, oy), p in zip(route.fit, pts, strict=True):
+        gx, gy = p[0] - mx, p[1] - my
         cross += ox * gy - oy * gx
         dot += ox * gx + oy * gy
     if abs(cross) < 1e-12 and abs(dot) < 1e-12:
         return None
     return math.atan2(cross, dot)
+
+
+def _floats(points: FloatArray) -> list[tuple[float, float]] | list[list[float]]:
+    """Points (m, 2) [m] as plain floats (one conversion; per-element numpy reads cost
+    more than the fit's arithmetic)."""
+    if isinstance(points, np.ndarray):
+        out: list[list[float]] = points.tolist()
+        return out
+    return [(float(p[0]), float(p[1])) for p in points]
 
 
 def _pose_at(route: Route, s: float) -> tuple[float, float, float]:
@@ -257,14 +277,13 @@ def formation_pose(route: Route, points: FloatArray) -> tuple[float, float, floa
     if n == 1 and len(route.fit) == 1:  # a group of one: its point, the route's rotation
         ox, oy = route.fit_offset
         return (float(points[0][0]) - ox, float(points[0][1]) - oy, math.nan)
-    th = rotation(route, points)
+    pts = _floats(points)
+    th = _rotation(route, pts)
     if th is None:
         return None
-    mx = sum(float(q[0]) for q in points) / n
-    my = sum(float(q[1]) for q in points) / n
-    idx = [route.me, *route.neighbours]
-    ox = sum(float(route.group.offsets[i, 0]) for i in idx) / n
-    oy = sum(float(route.group.offsets[i, 1]) for i in idx) / n
+    mx = sum(q[0] for q in pts) / n
+    my = sum(q[1] for q in pts) / n
+    ox, oy = route.fit_mean
     co, si = math.cos(th), math.sin(th)
     return (mx - (co * ox - si * oy), my - (si * ox + co * oy), th)
 

@@ -20,7 +20,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import signal
 import sys
+import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
@@ -161,6 +164,27 @@ def run_guarded(job: Job, overrides: tuple[str, ...]) -> int | str:
         return f"run failed: {exc!r}"
 
 
+def _watch_parent(parent: int) -> None:
+    """A pool worker's start: when the suite process `parent` (pid) is gone (SIGTERM or
+    SIGKILL of the suite alone, as a scheduler or a CI timeout sends), the worker sends
+    itself SIGTERM, so its run stops as a run stops on SIGTERM (fleet stopped, recording
+    finalised, report written) instead of running on as an orphan."""
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="suite-parent-watch", daemon=True).start()
+
+
+def run_in_worker(job: Job, overrides: tuple[str, ...], parent: int) -> int:
+    """run_one in a pool worker, unless the suite process `parent` is gone: a job the
+    worker had already taken off the queue then never starts."""
+    if os.getppid() != parent:
+        return EXIT_PROCESS_FAILED
+    return run_one(job, overrides)
+
+
 def run_one(job: Job, overrides: tuple[str, ...]) -> int:
     """Run one job (its stdout summary into OUT/summary.txt); returns the run's exit code."""
     job.out.mkdir(parents=True, exist_ok=True)
@@ -237,9 +261,10 @@ def run_matrix(cfg: SuiteConfig, out: Path,
             _progress(k, len(jobs), entries[i], t0)
         return [entries[i] for i in range(len(jobs))]
     # separate processes: the runner installs signal handlers, which only a main thread may
-    with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=get_context("spawn")) as pool:
-        futs: dict[Future[int], int] = {pool.submit(run_one, jobs[i], cfg.overrides): i
-                                        for i in todo}
+    with ProcessPoolExecutor(max_workers=cfg.jobs, mp_context=get_context("spawn"),
+                             initializer=_watch_parent, initargs=(os.getpid(),)) as pool:
+        futs: dict[Future[int], int] = {
+            pool.submit(run_in_worker, jobs[i], cfg.overrides, os.getpid()): i for i in todo}
         from concurrent.futures import as_completed
 
         for n_done, fut in enumerate(as_completed(futs), start=len(done) + 1):

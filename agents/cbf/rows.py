@@ -349,6 +349,20 @@ def _neighbour_motion(vels: Sequence[Any], gx: list[float], gy: list[float],
             lo[r] += gx[r] * vx + gy[r] * vy
 
 
+def _floor_inactive(gx: list[float], gy: list[float], lo: list[float], box: float) -> None:
+    """Raise, in place, every lower bound that lies far below the least value its row's
+    G u takes anywhere in the box |u_x|, |u_y| <= box [m/s] to a floor still below that
+    least value: such a row is inactive in the whole box either way, so the feasible set
+    and every answer are unchanged, but piqp gets well-scaled data. A far obstacle's row
+    has a bound of -gamma h^3 (about -6e10 at h = 387 m^2 with gamma 1000): piqp then
+    failed on feasible QPs, every fallback too, and a group stood still ("stopped", u = 0)
+    for a whole run (random scenario 0 of seed 1, measured)."""
+    for i, b in enumerate(lo):
+        floor = -2.0 * (abs(gx[i]) + abs(gy[i])) * box - 1.0
+        if b < floor:
+            lo[i] = floor
+
+
 def build_rows(params: CbfParams, scene: CbfScene) -> CbfRows:
     """The rows of QP (12) for `scene` under `params`, in label order (`CbfRows.labels`).
 
@@ -416,6 +430,8 @@ def build_rows(params: CbfParams, scene: CbfScene) -> CbfRows:
     if not math.isfinite(sum(lo) + sum(hv)):
         raise ValueError("non-finite constraint row (check point, neighbours and obstacles)")
     box = params.u_box
+    if box is not None:
+        _floor_inactive(gx, gy, lo, box)
     # tuple.__new__ directly: NamedTuple's generated __new__ is one more Python call per tick
     if box is None:
         return tuple.__new__(CbfRows, (gx, gy, lo, hv, counts, None, gx, gy, lo))

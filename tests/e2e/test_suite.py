@@ -103,3 +103,64 @@ def test_suite_runs_agree_with_their_reports(suite: tuple[Path, Any]) -> None:
         assert row["runs"] == 1 and row["successes"] == sum(e["success"] for e in mine)
         assert row["relaxed"] == sum(e["qp"]["relaxed"] for e in mine)
         assert row["min_h"]["formation"] == mine[0]["min_h"]["formation"]
+
+
+def _procs_mentioning(text: str) -> list[int]:
+    """pids of live processes whose command line contains text (from /proc)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmd:
+            pids.append(int(d.name))
+    return pids
+
+
+def test_sigterm_to_the_suite_alone_stops_its_workers_runs(tmp_path: Path) -> None:
+    # a scheduler or CI timeout signals the suite's own pid only: its pool workers must
+    # stop their runs as a run stops on SIGTERM, not run on as orphans
+    import os
+    import signal
+    import time
+
+    scen = tmp_path / "scenarios"
+    scen.mkdir()
+    for name in SMALL:
+        shutil.copy(ROOT / "scenarios" / "suite" / f"{name}.toml", scen)
+    out = tmp_path / "out"
+    p = subprocess.Popen(
+        [sys.executable, str(ROOT / "orchestrator.py"), "suite", str(scen), "--seeds", "1",
+         "--rules", "moving", "--jobs", "2", "--no-figures", "--set", "duration_s=600",
+         "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 240
+        runs = [out / n / "moving" / "seed1" for n in SMALL]
+        # both fleets are up once each recorder has a log
+        while not all((r / "logs" / "recorder.log").exists() for r in runs):
+            assert time.monotonic() < deadline, "the suite's runs never started"
+            assert p.poll() is None, p.stderr.read().decode() if p.stderr else ""
+            time.sleep(0.5)
+        assert len(_procs_mentioning(str(out))) > 2
+        os.kill(p.pid, signal.SIGTERM)
+        p.wait(timeout=30)
+        # each stopped run still writes its report (the runner's SIGTERM path: the worker
+        # itself, whose command line names no run, writes it after its fleet is down)
+        def stopped(r: Path) -> bool:
+            summary = r / "summary.txt"
+            return (r / "report.json").exists() and summary.exists() \
+                and "exit 130: interrupted" in summary.read_text()
+
+        deadline = time.monotonic() + 120
+        while _procs_mentioning(str(out)) or not all(stopped(r) for r in runs):
+            assert time.monotonic() < deadline, (_procs_mentioning(str(out)),
+                                                 [stopped(r) for r in runs])
+            time.sleep(0.5)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        for pid in _procs_mentioning(str(out)):
+            os.kill(pid, signal.SIGKILL)

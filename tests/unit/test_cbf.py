@@ -599,3 +599,49 @@ def test_workspace_keeps_validated_params_only_while_arguments_are_the_same() ->
         r1 = safe_input(np.zeros(2), np.array([0.1, 0.02]), solver=ws, **kw)
         r2 = safe_input(np.zeros(2), np.array([0.1, 0.02]), **kw)
         assert r1.u.tobytes() == r2.u.tobytes() and r1.cbf_rows == r2.cbf_rows
+
+
+def test_far_obstacles_do_not_stop_a_robot_whose_qp_is_feasible() -> None:
+    # tick 4 of robot g0r1 in random scenario 0 of seed 1 (`suite --random 1 --seed 1`):
+    # far obstacles give rows with bounds near -6e10 (h^3 with gamma 1000); piqp failed on
+    # this feasible QP (u = 0 meets every row), every fallback too, and the robot was
+    # "stopped" for the whole run. Inactive rows are now floored (agents/cbf/rows.py).
+    point = np.array([3.172562107255211, -0.6901070922079922])
+    u_hat = np.array([-0.07289433461033666, -0.0684574026801797])
+    r = safe_input(
+        point, u_hat,
+        neighbours=[(np.array([2.828100271546115, -0.8782483657815492]), 0.399999862206),
+                    (np.array([2.9100083883547, -0.24370869933240022]), 0.499999873128)],
+        epsilon=0.025,
+        obstacles=[(np.array(c), r) for c, r in (
+            ((1.4693, -0.1832), 0.3918), ((-2.2277, -1.146), 0.2278),
+            ((-1.9207, -1.7311), 0.2658), ((0.612, -0.9365), 0.3048),
+            ((3.1403, -2.5907), 0.3308))],
+        obstacle_ellipses=[(np.array(c), a, b, t) for c, a, b, t in (
+            ((0.5414, -0.5325), 0.6102311349224961, 0.25223113492249616, 2.8108),
+            ((-2.1567, 2.3587), 1.21623160084921, 0.3002316008492098, 0.7714),
+            ((-1.1794, 1.7775), 0.7813911442537658, 0.28239114425376577, 1.1969))],
+        ellipses=[(np.array([-2.787963314742033, -0.11324335244118107]), 0.988184737453768,
+                   0.6670945205902747, 1.0892587785868466)],
+        ellipse_rates=[(np.array([0.06260125312959008, 0.020862855223813426]),
+                        -0.14372643430302556)],
+        gamma_formation=1000.0, gamma_obstacle=1000.0, gamma_group=0.1, gamma_field=1000.0,
+        power=3.0, u_box=0.15, field=(-3.74, 3.74, -3.56, 3.56), field_margin=0.1818)
+    assert r.status == "optimal"
+    assert r.slack == 0.0
+    assert np.hypot(*r.u) > 1e-3  # it moves
+
+
+@given(st.lists(st.tuples(st.floats(-200, 200), st.floats(-200, 200), st.floats(-1e11, 10)),
+                min_size=1, max_size=8),
+       st.floats(0.01, 1.0), st.floats(-1, 1), st.floats(-1, 1))
+def test_the_floor_keeps_every_row_s_verdict_in_the_box(rows, box, sx, sy) -> None:
+    from agents.cbf.rows import _floor_inactive
+
+    gx, gy, lo = ([r[i] for r in rows] for i in range(3))
+    floored = list(lo)
+    _floor_inactive(gx, gy, floored, box)
+    ux, uy = sx * box, sy * box  # any u in the box
+    for ax, ay, b, f in zip(gx, gy, lo, floored, strict=True):
+        assert f >= b
+        assert (ax * ux + ay * uy >= b) == (ax * ux + ay * uy >= f)
