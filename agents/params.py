@@ -61,17 +61,23 @@ def _filter(sc: Scenario, group: Group, has_edges: bool, est: float, body: BodyG
             ) -> tuple[dict[str, float], tuple[float, float, float, float] | None, CbfParams]:
     """(power per family, field box or None, the filter's CbfParams) of a robot of
     `group`: the band tightened by `_band` [m] on each side, the field shrunk by the body's
-    margin (`body.field_margin_m`, fleet.scenario.bodies) plus est [m]."""
+    margin (`body.field_margin_m`, fleet.scenario.bodies) plus est [m], the band's floor
+    (CbfParams.band_floor) at the bodies' contact distance with controller.body_rows."""
     g, f, ctl = sc.gains, sc.field, sc.controller
     all_pairs = ctl.inter_group == "all_pairs"
     inter = g.robot if all_pairs else g.group
     power = {"formation": g.formation.power, "obstacle": g.obstacle.power,
              "group": inter.power, "field": g.boundary.power}
     field = (f.x[0], f.x[1], f.y[0], f.y[1]) if f.boundary_cbf else None
+    # with body rows, no relaxation takes two neighbours' points closer than their bodies
+    # allow: a disc of radius_m around each wheel centre, lookahead_m behind its point, with
+    # both estimates' error (ring_8: the band gave way to other groups' rows until a pair's
+    # bodies overlapped by 9 cm, measured)
+    floor = 2.0 * (sc.robot.radius_m + sc.robot.lookahead_m + est) if ctl.body_rows else None
     cbf = CbfParams(
         group.epsilon - _band(sc, group, has_edges, est),
         (g.formation.gamma, g.obstacle.gamma, inter.gamma, g.boundary.gamma),
-        power, ctl.u_box, field, body.field_margin_m + est, ctl.negative_h_slope,
+        power, ctl.u_box, field, body.field_margin_m + est, ctl.negative_h_slope, floor,
     )
     return power, field, cbf
 

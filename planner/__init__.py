@@ -20,4 +20,5 @@ from planner.world import (
 
 __all__ = ["Carrot", "DistanceGrid", "Footprint", "Plan", "PlannerSettings", "StaticMap",
            "carrot", "densify", "fit_rotation", "footprint_points", "formation_pose",
-           "formation_problem", "path_length", "path_valid", "plan_formation", "reference_point", "reference_points", "states_valid"]
+           "formation_problem", "path_length", "path_valid", "plan_formation",
+           "reference_point", "reference_points", "states_valid"]

@@ -117,6 +117,7 @@ class _Fields(NamedTuple):
     field: Quad | None
     field_margin: float
     neg_slope: float | None
+    band_floor: float | None = None
 
 
 class CbfParams(_Fields):
@@ -135,6 +136,10 @@ class CbfParams(_Fields):
     neg_slope: None (the paper's beta everywhere) or kappa > 0 [1/s]: for h < 0 the rows
         use beta(h) = min(gamma sign(h) |h|**power, kappa h), so that recovery from h < 0 is
         at least linear (gamma h^3 is vanishingly flat near 0).
+    band_floor: None (the paper: a relaxed band row may give way without limit) or the
+        distance [m] (> 0) between two neighbours' points below which no relaxation takes
+        the lower band row (5): where their bodies would touch. Its row, h = ||p - p_j||^2 -
+        band_floor^2, has the lower band row's gradient, so it bounds that row's slack.
 
     Raises ValueError naming the field and the value. `_replace` validates again.
     """
@@ -150,6 +155,7 @@ class CbfParams(_Fields):
         field: Sequence[float] | None = None,
         field_margin: float = 0.0,
         neg_slope: float | None = None,
+        band_floor: float | None = None,
     ) -> CbfParams:
         eps = _positive(epsilon, "epsilon")
         gains = _gains(gamma)
@@ -163,8 +169,9 @@ class CbfParams(_Fields):
         if not -_INF < mg < _INF:
             raise ValueError(f"field_margin must be a finite number [m], got {field_margin!r}")
         slope = None if neg_slope is None else _positive(neg_slope, "neg_slope")
+        floor = None if band_floor is None else _positive(band_floor, "band_floor")
         fields = (eps, gains, powers, box, None if field is None else _field(field, mg), mg,
-                  slope)
+                  slope, floor)
         return tuple.__new__(cls, fields)
 
     def _replace(self, **changes: Any) -> CbfParams:

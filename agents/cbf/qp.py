@@ -237,14 +237,16 @@ class QPWorkspace:
 
 def _solve_relaxed(
     g: tuple[list[float], list[float], list[float]], box: float | None, u_hat: tuple[float, float],
-    soft: range, u_weight: float = 1.0,
+    soft: range, u_weight: float = 1.0, caps: list[float] | None = None,
 ) -> tuple[Any, Any]:
     """min u_weight ||u - u_hat||^2 + rho ||s||^2 + lin sum(s) over u (2,) [m/s] and s (k,)
     >= 0 s.t. G_i u + s_{i - soft.start} >= lower_i for the rows i in `soft`, G_j u >= lower_j
     (hard) for the other rows, the box hard. g = (gx, gy, lower) (m,) of the CBF rows.
 
     Always feasible when every row is soft (any u in the box, with large enough s); with
-    hard rows piqp reports infeasibility as a status (not PIQP_SOLVED)."""
+    hard rows piqp reports infeasibility as a status (not PIQP_SOLVED). caps: None or, per
+    soft row, the largest slack it may take (CbfRows.caps): a capped row is hard beyond it,
+    so the relaxation can then be infeasible too."""
     gx, gy, lower = g
     m, k = len(lower), len(soft)
     n = 2 + k
@@ -263,6 +265,8 @@ def _solve_relaxed(
     xl[0] = xl[1] = -b
     xu = np.full(n, _INF)
     xu[0] = xu[1] = b
+    if caps is not None:
+        xu[2:] = caps
     s = _new_solver()
     s.setup(P, c, None, None, G, np.array(lower, dtype=np.float64), None, xl, xu)
     return s, s.solve()
@@ -368,7 +372,8 @@ def _fix_slack(rows: CbfRows, rng: range, x: Any, tol: float) -> CbfRows:
 def _band_first(
     rows: CbfRows, hx: float, hy: float, lexicographic: bool = LEXICOGRAPHIC
 ) -> tuple[tuple[float, float] | None, int]:
-    """Band rows (formation upper/lower) soft, collision rows and box hard: (u or None when
+    """Band rows (formation upper/lower) soft, each within its cap (CbfRows.caps: never
+    closer than the bodies allow), collision rows and box hard: (u or None when
     the collision rows cannot hold or a solve failed, piqp iterations).
 
     One slacked piqp solve, weighted (default): min ||u - u_hat||^2 + rho ||s||^2 + lin
@@ -379,7 +384,8 @@ def _band_first(
     if nb == 0:
         return None, 0  # no band row to give way: QP (12) itself has already failed
     s, st = _solve_relaxed(
-        (rows.gx, rows.gy, rows.lower), rows.box, (hx, hy), range(nb), 0.0 if lexicographic else 1.0
+        (rows.gx, rows.gy, rows.lower), rows.box, (hx, hy), range(nb),
+        0.0 if lexicographic else 1.0, rows.caps,
     )
     res = s.result
     iters = int(res.info.iter)
@@ -399,12 +405,20 @@ def _collision_first(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, 
     """The collision rows cannot all hold: their least slack (band rows left out, weight
     rho against ||u - u_hat||^2), then those rows fixed at it and QP (12) on the result,
     or `_band_first` if the band cannot hold then either, so a collision row never gives
-    way for a band row. (u or None, iterations)."""
+    way for a band row. With a band floor (CbfRows.caps) the floor's rows stay hard here:
+    two neighbours' bodies weigh as much as any collision. (u or None, iterations)."""
     nb, m = 2 * rows.counts[0], len(rows.lower)
     if m == nb:
         return None, 0
-    g = (rows.gx[nb:], rows.gy[nb:], rows.lower[nb:])
-    s, st = _solve_relaxed(g, rows.box, (hx, hy), range(m - nb))
+    gx, gy, lo = rows.gx[nb:], rows.gy[nb:], rows.lower[nb:]
+    hard = 0
+    if rows.caps is not None:  # the lower rows relaxed to their floor, first and hard
+        low = range(nb // 2, nb)
+        gx = [rows.gx[i] for i in low] + gx
+        gy = [rows.gy[i] for i in low] + gy
+        lo = [rows.lower[i] - rows.caps[i] for i in low] + lo
+        hard = len(low)
+    s, st = _solve_relaxed((gx, gy, lo), rows.box, (hx, hy), range(hard, hard + m - nb))
     res = s.result
     iters = int(res.info.iter)
     if st != piqp.PIQP_SOLVED:

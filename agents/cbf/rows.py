@@ -141,6 +141,9 @@ class CbfRows(NamedTuple):
     box: the input bound |u_x|, |u_y| <= box [m/s], or None.
     all_gx, all_gy, all_lower: every row, the 4 box rows last (u_x >= -box, -u_x >= -box,
         u_y >= -box, -u_y >= -box) when there is a box.
+    caps: None, or (2 per neighbour,) the largest slack [units of h / s] a relaxation may
+        give each band row: inf for the upper rows; for the lower rows, the slack at which
+        the row becomes that of CbfParams.band_floor (the bodies touch).
     """
 
     gx: list[float]
@@ -152,6 +155,9 @@ class CbfRows(NamedTuple):
     all_gx: list[float]
     all_gy: list[float]
     all_lower: list[float]
+    # the most slack a relaxation may give each band row (upper rows inf, lower rows the
+    # slack that reaches CbfParams.band_floor), or None (no floor: the paper)
+    caps: list[float] | None = None
 
     @property
     def labels(self) -> list[Label]:
@@ -349,6 +355,26 @@ def _neighbour_motion(vels: Sequence[Any], gx: list[float], gy: list[float],
             lo[r] += gx[r] * vx + gy[r] * vy
 
 
+def _band_caps(hl: list[float], lo: list[float], neighbours: Sequence[Any],
+               params: CbfParams) -> list[float]:
+    """CbfRows.caps: per band row (upper rows, then lower rows) the largest slack a
+    relaxation may give it. The floor's row, h_b = ||p - p_j||^2 - band_floor^2, has the
+    lower row's gradient, so the lower row relaxed by s is the floor's row exactly when s
+    = beta(h_b) - beta(h_l) (>= 0 while band_floor <= d - epsilon; 0 when the floor is the
+    tighter one: the lower row stays hard). hl: the lower rows' h [m^2]; lo: the band rows'
+    bounds before the neighbours' motion (it shifts both rows alike)."""
+    n = len(hl)
+    f2 = float(params.band_floor or 0.0) ** 2
+    eps = params.epsilon
+    hb: list[float] = []
+    for j, h in enumerate(hl):
+        d = float(neighbours[j][1])
+        hb.append(h + (d - eps) ** 2 - f2)  # ||p - p_j||^2 - floor^2
+    lb = row_lower_bounds(hb, params.gamma[0], params.power[0])
+    recover(lb, hb, 0, params.neg_slope)
+    return [_INF] * n + [max(0.0, lo[n + j] - lb[j]) for j in range(n)]
+
+
 def _floor_inactive(gx: list[float], gy: list[float], lo: list[float], box: float) -> None:
     """Raise, in place, every lower bound that lies far below the least value its row's
     G u takes anywhere in the box |u_x|, |u_y| <= box [m/s] to a floor still below that
@@ -407,12 +433,15 @@ def build_rows(params: CbfParams, scene: CbfScene) -> CbfRows:
         hl.append(d2 - (d - eps) ** 2)
         lgx.append(2.0 * dx)
         lgy.append(2.0 * dy)
+    caps = None
     if hl:
         gx += lgx
         gy += lgy
         hv += hl
         lo += row_lower_bounds(hv, params.gamma[0], params.power[0])
         recover(lo, hv, 0, params.neg_slope)
+        if params.band_floor is not None:
+            caps = _band_caps(hl, lo, neighbours, params)
         if scene.neighbour_velocities is not None:
             _neighbour_motion(scene.neighbour_velocities, gx, gy, lo)
     out: Lists = (gx, gy, lo, hv)
@@ -434,8 +463,9 @@ def build_rows(params: CbfParams, scene: CbfScene) -> CbfRows:
         _floor_inactive(gx, gy, lo, box)
     # tuple.__new__ directly: NamedTuple's generated __new__ is one more Python call per tick
     if box is None:
-        return tuple.__new__(CbfRows, (gx, gy, lo, hv, counts, None, gx, gy, lo))
+        return tuple.__new__(CbfRows, (gx, gy, lo, hv, counts, None, gx, gy, lo, caps))
     return tuple.__new__(CbfRows, (
         gx, gy, lo, hv, counts, box,
         [*gx, 1.0, -1.0, 0.0, 0.0], [*gy, 0.0, 0.0, 1.0, -1.0], [*lo, -box, -box, -box, -box],
+        caps,
     ))  # fmt: skip

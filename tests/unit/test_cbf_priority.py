@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -183,3 +184,35 @@ def test_robot_stats_and_report_count_relaxations_per_family() -> None:
     assert list(q)[-2:] == ["relaxed_by_family", "max_slack_by_family"]
     assert q["relaxed_by_family"] == {"formation_upper": 2}
     assert q["max_slack_by_family"] == {"formation_upper": r.slack}
+
+
+def _pair_pushed(floor: float | None, push_r: float) -> Any:
+    """A robot at the origin, its neighbour 0.37 m away on +x (desired 0.4 m, band 0.025 m:
+    the lower band row is already broken), an obstacle at (-0.2, 0) of radius push_r that
+    the robot is inside of, so that the obstacle's row pushes it towards the neighbour."""
+    from agents.cbf import CbfParams, CbfScene, build_rows
+    from agents.cbf.qp import solve
+
+    params = CbfParams(0.025, (1000.0, 1000.0, 1000.0, 1000.0), 3, 0.15, None, 0.0, 1.0, floor)
+    scene = CbfScene(np.zeros(2), [(np.array([0.37, 0.0]), 0.4)],
+                     [(np.array([-0.2, 0.0]), push_r)])
+    return solve(build_rows(params, scene), np.zeros(2))
+
+
+def test_a_relaxed_band_never_takes_neighbours_closer_than_the_floor() -> None:
+    # the obstacle's row: 0.4 u_x >= -(0.04 - r^2) (linear recovery, h < 0); the floor's
+    # row at ||p - p_j|| = 0.37: -0.74 u_x >= -1000 (0.37^2 - 0.33^2)^3
+    limit = 1000.0 * (0.37**2 - 0.33**2) ** 3 / 0.74  # u_x towards the neighbour [m/s]
+    mild = _pair_pushed(0.33, 0.215)
+    assert limit > (0.215**2 - 0.04) / 0.4  # this push fits above the floor
+    assert mild.status == "relaxed"
+    assert mild.u[0] == pytest.approx((0.215**2 - 0.04) / 0.4, rel=1e-6)
+    assert mild.u[0] == pytest.approx(_pair_pushed(None, 0.215).u[0], abs=1e-9)
+    push = (0.25**2 - 0.04) / 0.4
+    assert push > limit  # this one does not
+    free = _pair_pushed(None, 0.25)
+    assert free.u[0] == pytest.approx(push, rel=1e-6)  # the paper's band gives way entirely
+    hard = _pair_pushed(0.33, 0.25)
+    assert hard.status == "relaxed"
+    assert hard.u[0] == pytest.approx(limit, rel=1e-4)  # the obstacle's row gives way
+    assert hard.u[0] <= limit + 1e-9
