@@ -22,6 +22,7 @@ from fleet.geometry import (
     to_frame,
     wrap_angle,
 )
+from fleet.scenario.aoi import check_area
 from fleet.scenario.fail import Fail
 from fleet.scenario.fault_checks import check_faults
 from fleet.scenario.margin import ellipse_from_margin
@@ -62,6 +63,7 @@ def resolve(scn: Scenario, source: str = "<scenario>") -> Scenario:
             _check_derived_finite(g, f"groups[{k}]", fail)
         out = scn.model_copy(update={"groups": groups})
         check_placement(out, fail)
+    check_area(out, fail)
     check_faults(out, fail)
     check_ros2(out, fail)
     return out

@@ -125,6 +125,7 @@ PAPER_CONTROLLER: dict[str, Any] = {
     "body_rows": False,
     "band_tightening": "noise",
     "band_slowdown": False,
+    "ellipse_sharing": "all",
 }
 
 
@@ -136,6 +137,11 @@ class Controller(_Model):
     group_avoidance: Literal["paper", "moving"] = "moving"
     inter_group: Literal["leaders", "all_pairs"] = "leaders"
     dissemination: Literal["auto", "direct", "consensus"] = "auto"
+    # which other groups' ellipses a leader receives (issue 24): "all" (the paper's scheme,
+    # every leader hears every other leader) or "area" (by area of interest: the cells of
+    # fleet.aoi sized by fleet.scenario.aoi). Validated; robots do not read it yet: every run
+    # shares "all" (docs/SCENARIO.md)
+    ellipse_sharing: Literal["all", "area"] = "all"
     dissemination_rounds: SInt = Field(default=10, ge=1)
     consensus_rounds: SInt = Field(default=1, ge=1)
     # radius of the circle each other-group robot is avoided as (all_pairs baseline) [m]

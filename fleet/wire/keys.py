@@ -10,6 +10,11 @@ Layout (``<run>`` is the run id, ``<g>`` a group id, ``<r>`` a robot id)::
     fleet/<run>/g/<g>/r/<r>/telemetry    r's per-step QP diagnostics      (r -> recorder)
     fleet/<run>/g/<g>/dissem             leader -> own group, direct dissemination
     fleet/<run>/leaders/<g>/ellipse      leader of g -> other leaders (group-level topic)
+    fleet/<run>/ellipse/cell/<ix>/<iy>/<g>
+                                         the same, by area of interest (issue 24): the leader of
+                                         g puts into the cell of its centre (fleet.aoi), a
+                                         leader subscribes to .../cell/<ix>/<iy>/* of the 3 x 3
+                                         cells around its own
     fleet/<run>/allpairs/<g>/r/<r>       r's point for robots of other groups (baseline only)
     fleet/<run>/ctl                      orchestrator -> everyone (start, stop, faults)
     fleet/<run>/metrics/<process>        each process's final counters    (process -> orchestrator)
@@ -145,6 +150,25 @@ class Keys:
     def ellipse(self, group: str) -> str:
         return f"{self.root}/leaders/{group}/ellipse"
 
+    def ellipse_cell(self, ix: int, iy: int, group: str) -> str:
+        """Where the leader of `group` puts its ellipse while its centre keys on cell
+        (ix, iy) (`fleet.aoi.sticky_cell`; controller.ellipse_sharing = "area")."""
+        return f"{self.root}/ellipse/cell/{int(ix)}/{int(iy)}/{group}"
+
+    def ellipse_cell_any(self, ix: int, iy: int) -> str:
+        """Every group's ellipse in cell (ix, iy): one subscription of a leader's 3 x 3
+        neighbourhood (`fleet.aoi.neighbourhood`)."""
+        return f"{self.root}/ellipse/cell/{int(ix)}/{int(iy)}/*"
+
+    def ellipse_cells_of(self, group: str) -> str:
+        """`group`'s ellipse in any cell: the put grant of its members (fleet.net.acl), and
+        what a group that must follow `group` wherever it is subscribes to (right of way)."""
+        return f"{self.root}/ellipse/cell/*/*/{group}"
+
+    def ellipse_cells(self) -> str:
+        """Every group's ellipse in every cell: the subscribe grant of a leader."""
+        return f"{self.root}/ellipse/cell/*/*/*"
+
     def all_pairs(self, group: str, robot: str) -> str:
         return f"{self.root}/allpairs/{group}/r/{robot}"
 
@@ -184,7 +208,7 @@ def category_of(keys: Keys, key: str) -> Category | None:
         return Category.METRICS
     if head == "ack":
         return Category.SHUTDOWN
-    if head == "leaders":
+    if head == "leaders" or (head == "ellipse" and len(parts) == 5 and parts[1] == "cell"):
         return Category.ELLIPSE
     if head == "allpairs":
         return Category.ALL_PAIRS

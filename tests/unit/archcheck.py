@@ -70,6 +70,7 @@ NUMERIC = Purity(frozenset({"numpy", "piqp"}))
 # a module or a package (then every module under it).
 MATHS: dict[str, Purity] = {
     "fleet.geometry": NUMERIC,
+    "fleet.aoi": NUMERIC,
     "agents.cbf": NUMERIC,
     "agents.control": NUMERIC,
     "agents.consensus": NUMERIC,
