@@ -32,6 +32,8 @@ from fleet.wire.keys import Category
 # message now and then is only dropped.
 REJECTS_STALE = 3
 REJECT_WINDOW_S = 2.0
+# every robot's liveliness token (`fleet.net.acl.robot_process` names them robot-<id>)
+ROBOT_TOKENS = "robot-$*"
 
 
 def liveliness_robot(sample: Any) -> tuple[str, bool]:
@@ -73,15 +75,21 @@ class PeerWatch:
 
     # -- liveliness -----------------------------------------------------------------------
     def watch(self, process: str) -> None:
-        """Follow a peer's liveliness so lockstep waits never block on a dead process."""
-        if process in self._watched:
-            return
+        """Follow a peer's liveliness so lockstep waits never block on a dead process.
+
+        One liveliness subscriber for every robot (`.../alive/robot-$*`, declared on the
+        first call) whose callback keeps the watched ones: one declaration per robot
+        instead of one per watched peer (15 872 at 32x4 before issue 24)."""
+        first = not self._watched
         self._watched.add(process)
+        if not first:
+            return
 
         def on_live(sample: Any) -> None:
-            self.liveliness(*liveliness_robot(sample))
+            if str(sample.key_expr).rsplit("/", 1)[-1] in self._watched:
+                self.liveliness(*liveliness_robot(sample))
 
-        self.rt.node.watch_liveliness(self.rt.keys.alive(process), on_live)
+        self.rt.node.watch_liveliness(self.rt.keys.alive(ROBOT_TOKENS), on_live)
 
     def liveliness(self, rid: str, alive: bool) -> None:
         """Robot `rid`'s liveliness token appeared (alive) or went away."""

@@ -179,7 +179,8 @@ class FakeNode:
         many liveliness subscriptions saw it."""
         key = self.keys.alive(process)
         kind = zenoh.SampleKind.PUT if alive else zenoh.SampleKind.DELETE
-        subs = [h for k, h in self.watches if k == key]
+        # matched as Zenoh matches: a watch may be a wildcard (agents.peers: alive/robot-$*)
+        subs = [h for k, h in self.watches if zenoh.KeyExpr(k).intersects(zenoh.KeyExpr(key))]
         for h in subs:
             h(FakeSample(key, kind))
         return len(subs)

@@ -41,6 +41,8 @@ OBSERVER = "observer"
 ROUTER = "router"
 # the process that replaces plant and camera for ROS 2 robots (fleet.wire.keys.ROS2_BRIDGE)
 ROS2_BRIDGE = "ros2_bridge"
+# every robot's liveliness token (robot_process names them; agents/peers.py watches these)
+ROBOT_TOKENS = "robot-$*"
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,8 @@ def robot_process(robot: str) -> str:
 def _robot_grants(sc: Scenario, keys: Keys, rid: str) -> Grants:
     """A robot: its own keys and group's ellipse/dissemination; reads its pose, its graph
     neighbours' state/consensus, its group's dissemination and the other groups' ellipses.
+    Wildcard grants for what it reads of every other group (issue 24: one rule per robot
+    and kind, not one key per other group or robot): the policy grows as O(N), not O(N^2).
 
     Every member of a group may write the group's ellipse and dissemination keys and read
     the other groups' ellipses: any member can be elected leader when the leader dies
@@ -78,19 +82,23 @@ def _robot_grants(sc: Scenario, keys: Keys, rid: str) -> Grants:
     sub = [keys.pose(g.id, rid), keys.control(), keys.ack()]
     for nid, _ in g.neighbours(rid):
         sub += [keys.state(g.id, nid), keys.consensus(g.id, nid)]
-    watched = [r for r in sc.robot_ids() if r != rid]
     if all_pairs:
         put.append(keys.all_pairs(g.id, rid))
-        sub += [keys.all_pairs(o.id, r.id) for o in others for r in o.robots]
+        if others:  # every robot's point (its own group's too: no use, no harm)
+            sub.append(keys.all_pairs("*", "*"))
     elif others:
         put.append(keys.ellipse(g.id))
-        sub += [keys.ellipse(o.id) for o in others]
+        # one grant per group, not one per pair (issue 24): every leader's ellipse
+        sub.append(keys.ellipse("*"))
+        if getattr(ctl, "ellipse_sharing", "all") == "area":
+            put.append(keys.ellipse_cells_of(g.id))
+            sub.append(keys.ellipse_cells())
         if g.dissemination_path(ctl) == "direct":
             put.append(keys.dissemination(g.id))
             sub.append(keys.dissemination(g.id))
+    # every robot's liveliness (agents/peers.py watches them with one wildcard subscriber)
     return Grants(put=tuple(put), sub=tuple(sub), token=(keys.alive(name),),
-                  watch=(*(keys.alive(robot_process(r)) for r in watched),
-                         keys.orchestrator_alive()))
+                  watch=(keys.alive(ROBOT_TOKENS), keys.orchestrator_alive()))
 
 
 def grants(sc: Scenario, keys: Keys) -> dict[str, Grants]:
@@ -148,13 +156,22 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
         watch=tuple(dict.fromkeys(plant.watch + camera.watch)))
 
 
+def _wild(key: str) -> bool:
+    """Whether a key expression has a wildcard chunk or sub-chunk (`*`, `**`, `$*`)."""
+    return "*" in key
+
+
 def _covering_subscriptions(put: Iterable[str], subs: Iterable[str]) -> list[str]:
     """The subscriptions (of anyone) whose key expressions intersect one of `put`, other
     than `put` itself: a publisher must hear of them to send anything."""
     own = set(put)
     out: list[str] = []
+    # two keys without wildcards intersect only when equal, and an equal one is in `own`:
+    # unless `put` has a wildcard, only wildcard subscriptions can cover it (at 32x4 this
+    # skips all but a handful of the ~1000 distinct subscriptions of a run)
+    exact = not any(_wild(p) for p in own)
     for s in dict.fromkeys(subs):
-        if s in own:
+        if s in own or (exact and not _wild(s)):
             continue
         ks = zenoh.KeyExpr(s)
         if any(ks.intersects(zenoh.KeyExpr(p)) for p in own):

@@ -32,7 +32,7 @@ import numpy as np
 
 from fleet.aoi import AreaGrid, cell_size_m, closing_m, hold_ticks, row_reach_m
 from fleet.geometry import enlarge_ellipse, lookahead_point, point_speed_bound
-from fleet.scenario.bodies import body_growth
+from fleet.scenario.bodies import body_growths
 from fleet.scenario.fail import Fail
 from fleet.scenario.schema import LEADER_CENTROID_MIN_M, Group, Scenario
 
@@ -107,7 +107,7 @@ def _row_margin(sc: Scenario, speed: float, latency: float) -> float:
     policy's largest (speed x the age beyond the designed one, up to lambda)."""
     est = sc.estimate_error_m()
     hz = sc.rates.control_hz
-    body = max(body_growth(sc, g).ellipse_m for g in sc.groups)
+    body = max(b.ellipse_m for b in body_growths(sc).values())
     static = est + (speed / hz if est > 0.0 else 0.0) + body
     expected = sc.noise.latency_s + 1.0 / hz
     return static + speed * max(0.0, latency - expected)

@@ -19,6 +19,7 @@ With body_rows off (the paper profile) every growth is 0 and the margin is margi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,15 +66,27 @@ def disc_radius(sc: Scenario, group: Group) -> float | None:
 
 def body_growth(sc: Scenario, group: Group) -> BodyGrowth:
     """The growths for a robot of `group` (module docstring); all 0 with body_rows off."""
+    return body_growths(sc, (group,))[group.id]
+
+
+def body_growths(sc: Scenario, groups: Sequence[Group] | None = None) -> dict[str, BodyGrowth]:
+    """`body_growth` of each of `groups` (None: every group of `sc`), by group id, with
+    every group's disc radius computed once: O(c) ellipse distances for the whole
+    scenario, not O(c) per group (check_placement at 64x4 computed 4096 before issue 24)."""
     ctl, f = sc.controller, sc.field
+    todo = list(sc.groups if groups is None else groups)
     if not ctl.body_rows:
-        return BodyGrowth(0.0, f.margin_m, 0.0, ctl.robot_avoid_radius_m)
+        off = BodyGrowth(0.0, f.margin_m, 0.0, ctl.robot_avoid_radius_m)
+        return {g.id: off for g in todo}
     rl = sc.robot.radius_m + sc.robot.lookahead_m
     need = pair_clearance_m(sc)
-    grow = 0.0
-    for g in sc.groups:
-        m = disc_radius(sc, g) if g.id != group.id else None
-        if m is not None:
-            grow = max(grow, need - m)
-    return BodyGrowth(sc.robot.lookahead_m, max(f.margin_m, rl), grow,
-                      max(ctl.robot_avoid_radius_m, need))
+    radii = [(g.id, disc_radius(sc, g)) for g in sc.groups]
+    out: dict[str, BodyGrowth] = {}
+    for group in todo:
+        grow = 0.0
+        for gid, m in radii:
+            if m is not None and gid != group.id:
+                grow = max(grow, need - m)
+        out[group.id] = BodyGrowth(sc.robot.lookahead_m, max(f.margin_m, rl), grow,
+                                   max(ctl.robot_avoid_radius_m, need))
+    return out

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from fleet.geometry import ellipse_h, enlarge_ellipse
-from fleet.scenario.bodies import body_growth
+from fleet.scenario.bodies import body_growths
 from fleet.scenario.fail import Fail
 from fleet.scenario.schema import Field2D, Group, Robot, Scenario
 
@@ -41,8 +41,9 @@ def check_placement(scn: Scenario, fail: Fail) -> None:
         pts = np.array([scn.lookahead_point(r.start) for r in g.robots])
         c = pts.mean(axis=0)
         ellipses.append((g.id, float(c[0]), float(c[1]), g.ellipse))
+    growths = body_growths(scn)
     for k, g in enumerate(scn.groups):
-        grown = body_growth(scn, g)
+        grown = growths[g.id]
         box = _inner_box(scn.field, grown.field_margin_m)
         plain = _inner_box(scn.field, scn.field.margin_m)
         for i, rob in enumerate(g.robots):

@@ -58,7 +58,8 @@ def resolve(scn: Scenario, source: str = "<scenario>") -> Scenario:
     # Finite but huge inputs (1e308) can overflow a derivation: no warning on stderr, the
     # derived value is checked instead (_check_derived_finite) and the rules reject it.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        groups = [_resolve_group(scn, g, k, fail) for k, g in enumerate(scn.groups)]
+        memo: dict[tuple[bytes, float], tuple[float, float]] = {}
+        groups = [_resolve_group(scn, g, k, fail, memo) for k, g in enumerate(scn.groups)]
         for k, g in enumerate(groups):
             _check_derived_finite(g, f"groups[{k}]", fail)
         out = scn.model_copy(update={"groups": groups})
@@ -155,6 +156,9 @@ class _Shape:
     pts: FloatArray  # (n, 2) start look-ahead points [m], world frame
     edges: list[tuple[str, str]]  # "complete" expanded, file order
     fail: Fail
+    # ellipse_from_margin's axes by (start shape rounded to 1e-12 m, margin), for this
+    # resolve call only: a generated fleet repeats one shape (32x4: 2.7 s of start-up)
+    axes_memo: dict[tuple[bytes, float], tuple[float, float]]
 
 
 def _start_points(scn: Scenario, g: Group, gp: str, fail: Fail) -> FloatArray:
@@ -313,6 +317,12 @@ def _resolve_ellipse(s: _Shape, uv: FloatArray, theta0: float) -> EllipseSpec:
 def _margin_axes(s: _Shape, uv: FloatArray, margin: float) -> tuple[float, float]:
     """ellipse_from_margin's semi-axes [m], or the error naming the margin when floating
     point cannot hold them (a finite but huge margin overflows the search)."""
+    # the same shape to 1e-12 m gets the same axes: they are inflated by a part in 1e9
+    # over the optimum, far more than what the rounding can move a disc
+    key = (np.round(uv, 12).tobytes(), float(margin))
+    memo = s.axes_memo.get(key)
+    if memo is not None:
+        return memo
     with np.errstate(over="ignore", invalid="ignore"):
         try:
             ax, bx = ellipse_from_margin(uv, margin)
@@ -321,6 +331,7 @@ def _margin_axes(s: _Shape, uv: FloatArray, margin: float) -> tuple[float, float
     if not (math.isfinite(ax) and math.isfinite(bx)):
         raise s.fail(f"{s.path}.ellipse.margin", "too large: the enclosing ellipse's axes "
                      "overflow floating point", margin)
+    s.axes_memo[key] = (ax, bx)
     return ax, bx
 
 
@@ -430,13 +441,14 @@ def _resolve_robots(s: _Shape, uv: FloatArray, off_centre: Mapping[str, float],
     return robots
 
 
-def _resolve_group(scn: Scenario, g: Group, k: int, fail: Fail) -> Group:
+def _resolve_group(scn: Scenario, g: Group, k: int, fail: Fail,
+                   axes_memo: dict[tuple[bytes, float], tuple[float, float]]) -> Group:
     """The group with edges, distances, leader, ellipse, goals and theta_form derived and
     every rule checked (in this order: the first broken rule is the error)."""
     gp = f"groups[{k}]"
     ids = g.member_ids()
     s = _Shape(gp, g, ids, {rid: i for i, rid in enumerate(ids)},
-               _start_points(scn, g, gp, fail), g.edge_list(), fail)
+               _start_points(scn, g, gp, fail), g.edge_list(), fail, axes_memo)
     _check_edges(s)
     distances = _resolve_distances(s)
     _check_rigid(s)

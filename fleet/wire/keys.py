@@ -23,8 +23,10 @@ Layout (``<run>`` is the run id, ``<g>`` a group id, ``<r>`` a robot id)::
 
 A robot subscribes to its own pose, to the state/consensus keys of its graph neighbours
 only, to its group's dissemination key, and (if leader) to the ellipse key of each other
-leader by exact name: no robot subscribes to a wildcard covering robots outside its
-neighbourhood. Only the recorder and the independent traffic check use ``fleet/<run>/**``.
+leader by exact name: no robot subscribes to a data wildcard covering robots outside its
+neighbourhood. Its liveliness watch is one wildcard, ``fleet/<run>/alive/robot-$*``
+(agents/peers.py), filtered to the robots it follows. Only the recorder and the
+independent traffic check use ``fleet/<run>/**``.
 
 The router enforces this (docs/SECURITY.md): `fleet.net.acl` grants each process exactly
 these keys, so a new key, or a new use of one, needs its grant there too (tests/unit/

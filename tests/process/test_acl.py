@@ -180,6 +180,56 @@ def test_liveliness_tokens_are_per_identity(fleet_net) -> None:
     assert not tokens.events[k.alive("robot-a1")].is_set()
 
 
+def test_a_robots_one_wildcard_liveliness_watch_sees_robots_only(fleet_net) -> None:
+    """agents/peers.py watches every robot with one subscriber on alive/robot-$*: the
+    policy lets it through (robots' tokens arrive) and still denies it the services'."""
+    _, client = fleet_net
+    k = Keys(RUN)
+    a1 = client("robot-a1")
+    tokens = Inbox()
+    a1.liveliness().declare_subscriber(k.alive("robot-$*"), tokens)
+    witness = Inbox()
+    client("observer").liveliness().declare_subscriber(k.alive_all(), witness)
+    client("robot-b1").liveliness().declare_token(k.alive("robot-b1"))
+    client("plant").liveliness().declare_token(k.alive("plant"))
+    assert tokens.wait(k.alive("robot-b1"))
+    assert witness.wait(k.alive("plant"))  # the plant's token exists...
+    assert not tokens.events[k.alive("plant")].is_set()  # ...and is no robot's
+
+
+def test_area_sharing_grants_cell_keys_per_group(tmp_path: Path) -> None:
+    """With controller.ellipse_sharing = "area" a robot may put its own group's ellipse
+    into any cell and read every group's cells, by two wildcard rules; another group's
+    cell key stays closed to it."""
+    sc = load_scenario(ROOT / "scenarios" / "paper_s2.toml", ["controller.ellipse_sharing=area"])
+    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
+    access = write_access(sc, Keys(RUN), tmp_path, (ep,))
+    router = open_session(ZenohEndpoints(mode="router", listen=(ep,)), access=access.router)
+    sessions = [router]
+    try:
+        def client(name: str) -> zenoh.Session:
+            s = open_session(ZenohEndpoints(mode="client", connect=(ep,)),
+                             access.credentials(name))
+            sessions.append(s)
+            return s
+
+        k = Keys(RUN)
+        a1, b1 = client("robot-a1"), client("robot-b1")
+        got = Inbox()
+        b1.declare_subscriber(k.ellipse_cell_any(-1, 3), got)
+        mine, forged = k.ellipse_cell(-1, 3, "g1"), k.ellipse_cell(-1, 3, "g2")
+        for _ in range(20):  # the subscription reaches the router asynchronously
+            a1.put(forged, b"forged")
+            a1.put(mine, b"mine")
+            if got.wait(mine):
+                break
+        assert got.has(mine, b"mine")
+        assert not got.has(forged, b"forged"), "a1 wrote g2's cell key"
+    finally:
+        for s in reversed(sessions):
+            s.close()
+
+
 def test_two_routers_of_a_run_carry_its_traffic_under_its_policy(tmp_path: Path) -> None:
     """Routers on two hosts (here two on loopback) started from the generated configs, the
     second connected to the first: a1 on one, a2 and the plant on the other; a1's state

@@ -157,3 +157,34 @@ def test_silent_losses_of_a_secured_lockstep_run_are_pointed_out(tmp_path: Path)
     assert startup_hint(access, "processes not up (1 of 7 ...)").startswith("; under")
     assert startup_hint(access, "robot-a1 exited during start-up: exit code 1") == ""
     assert startup_hint(None, "processes not up (1 of 7 ...)") == ""
+
+
+@pytest.mark.parametrize("name, overrides", [
+    *CASES, ("paper_s2", ("controller.ellipse_sharing=area",))])
+def test_covering_subscriptions_equal_the_exhaustive_intersection(
+        name: str, overrides: tuple[str, ...]) -> None:
+    """The shortcut of fleet.net.acl (only wildcards can cover another key) finds exactly
+    what intersecting every subscription with every put finds."""
+    from fleet.net.acl import _covering_subscriptions
+
+    g = grants(_scenario(name, overrides), Keys("test"))
+    subs = [s for x in g.values() for s in x.sub]
+    for who, x in g.items():
+        own = set(x.put)
+        want = [s for s in dict.fromkeys(subs) if s not in own and any(
+            zenoh.KeyExpr(s).intersects(zenoh.KeyExpr(p)) for p in own)]
+        assert _covering_subscriptions(x.put, subs) == want, who
+
+
+def test_policy_grows_linearly_with_the_fleet() -> None:
+    """Per-group wildcard grants (issue 24): a robot's grants do not grow with the number
+    of other groups or robots, so the policy's size is O(N), not O(N^2)."""
+    from fleet.scenario.generate import generate_grid_scenario
+    from fleet.scenario.load import scenario_from_data
+
+    def robot_entries(c: int) -> int:
+        g = grants(scenario_from_data(generate_grid_scenario(c, 4), f"grid {c}x4"),
+                   Keys("test"))
+        return max(len(x.sub) + len(x.watch) for n, x in g.items() if n.startswith("robot-"))
+
+    assert robot_entries(4) == robot_entries(16)
