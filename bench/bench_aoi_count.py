@@ -178,7 +178,7 @@ def run_size(c: int, ticks: int, spacing: float, seed: int) -> SizeResult:
     sc = load_scenario(ROOT / "scenarios" / "paper_s2.toml")
     bud = area_budget(sc)
     grid = AreaGrid((0.0, 0.0), bud.cell_m, bud.hysteresis_m)
-    r_use = bud.reach_m - bud.closing_m
+    r_use = bud.use_reach_m
     lam, dt = bud.latency_s, bud.period_s
     lag, lead = math.ceil(lam / dt - 1e-9), math.floor(lam / dt + 1e-9)
     rng = np.random.default_rng(seed)
@@ -278,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
         "of a small field, then levels off), while all / area grows in proportion to c. "
         "Coverage: "
         f"{'every' if missed == 0 else 'NOT every'} needed ellipse (centre within R_use = "
-        f"{bud.reach_m - bud.closing_m:.3f} m of the receiver at a tick that uses it) "
+        f"{bud.use_reach_m:.3f} m of the receiver at a tick that uses it) "
         "was subscribed under the router's worst case, on every tick of every size "
         f"({missed} missed). Robots do not share by area yet (docs/DESIGN.md, \"Ellipses "
         "by area of interest\").")

@@ -149,6 +149,21 @@ def closing_m(speed_m_s: float, latency_s: float, period_s: float) -> float:
                                               + _finite("period_s", period_s, strict=True))
 
 
+def ellipse_needed(own_centre: tuple[float, float], last_centre: tuple[float, float],
+                   age_s: float, use_reach_m: float, speed_m_s: float) -> bool:
+    """Whether another group's ellipse, last received with centre `last_centre` (2,) [m]
+    `age_s` [s] ago, may still be needed by a group whose centre is `own_centre` (2,) [m]:
+    its centre may have moved speed_m_s x age_s since, so it may be within use_reach_m [m]
+    (the budget's `use_reach_m`) iff |own - last| < use_reach_m + speed_m_s age_s. While
+    needed, its absence is a loss (the trust policy ages it and holds past the data-age
+    bound); once not needed, the receiver forgets it: a group that comes back within
+    reach is delivered again (docs/DESIGN.md, "Ellipses by area of interest")."""
+    d = math.hypot(float(own_centre[0]) - float(last_centre[0]),
+                   float(own_centre[1]) - float(last_centre[1]))
+    return d < _finite("use_reach_m", use_reach_m) + _finite("speed_m_s", speed_m_s) * \
+        _finite("age_s", age_s)
+
+
 def cell_size_m(reach_m: float, hysteresis_m: float) -> float:
     """The smallest cell side [m] for which the 3 x 3 neighbourhood catches every pair of
     centres within reach_m [m] of each other: reach_m + 2 hysteresis_m."""

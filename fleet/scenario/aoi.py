@@ -57,6 +57,12 @@ class AreaBudget:
     latency_s: float
     period_s: float
 
+    @property
+    def use_reach_m(self) -> float:
+        """R_use [m]: own extent + max(row, circulation reach), the reach without the
+        closing term: a pair of centres farther apart uses nothing of each other."""
+        return self.reach_m - self.closing_m
+
     def terms(self) -> str:
         """One line naming each term, for errors and logs."""
         return (f"cell {self.cell_m:.4g} m = reach {self.reach_m:.4g} (own ellipse "

@@ -21,6 +21,7 @@ from fleet.aoi import (
     cell_size_m,
     cells_of,
     closing_m,
+    ellipse_needed,
     hold_ticks,
     neighbourhood,
     row_reach_m,
@@ -281,3 +282,15 @@ def test_tracker_declares_before_it_drops_and_holds_old_cells() -> None:
     assert gone.cells == frozenset(neighbourhood((1, 0)))
     with pytest.raises(ValueError, match="hold must be an integer >= 0"):
         AreaTracker(g, hold=-1)
+
+
+def test_ellipse_needed_while_it_may_be_within_reach() -> None:
+    assert ellipse_needed((0.0, 0.0), (2.0, 0.0), 0.0, 2.1, 0.2)
+    assert not ellipse_needed((0.0, 0.0), (2.2, 0.0), 0.0, 2.1, 0.2)
+    assert ellipse_needed((0.0, 0.0), (2.2, 0.0), 1.0, 2.1, 0.2)  # may have come 0.2 m
+    assert not ellipse_needed((0.0, 0.0), (2.31, 0.0), 1.0, 2.1, 0.2)
+    with pytest.raises(ValueError, match="age_s must be a finite number >= 0"):
+        ellipse_needed((0.0, 0.0), (1.0, 0.0), -1.0, 2.1, 0.2)
+    bud = area_budget(load_scenario(PAPER_S2))
+    assert bud.use_reach_m == pytest.approx(
+        bud.own_extent_m + max(bud.row_reach_m, bud.circulation_reach_m))
