@@ -156,8 +156,8 @@ class _Shape:
     pts: FloatArray  # (n, 2) start look-ahead points [m], world frame
     edges: list[tuple[str, str]]  # "complete" expanded, file order
     fail: Fail
-    # ellipse_from_margin's axes by (start shape rounded to 1e-12 m, margin), for this
-    # resolve call only: a generated fleet repeats one shape (32x4: 2.7 s of start-up)
+    # ellipse_from_margin's axes by (start shape's bytes, margin), for this resolve call
+    # only: a generated fleet repeats a few shapes (32x4: 2.7 s of start-up before)
     axes_memo: dict[tuple[bytes, float], tuple[float, float]]
 
 
@@ -317,9 +317,9 @@ def _resolve_ellipse(s: _Shape, uv: FloatArray, theta0: float) -> EllipseSpec:
 def _margin_axes(s: _Shape, uv: FloatArray, margin: float) -> tuple[float, float]:
     """ellipse_from_margin's semi-axes [m], or the error naming the margin when floating
     point cannot hold them (a finite but huge margin overflows the search)."""
-    # the same shape to 1e-12 m gets the same axes: they are inflated by a part in 1e9
-    # over the optimum, far more than what the rounding can move a disc
-    key = (np.round(uv, 12).tobytes(), float(margin))
+    # the same shape, bit for bit, gets the same axes: a pure function of its inputs, so
+    # every resolved value is the one computed without the memo
+    key = (np.ascontiguousarray(uv).tobytes(), float(margin))
     memo = s.axes_memo.get(key)
     if memo is not None:
         return memo
