@@ -22,7 +22,7 @@ from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_sp
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
 from fleet.scenario.band import group_band_bound
-from fleet.scenario.bodies import BodyGrowth, body_growth
+from fleet.scenario.bodies import BodyGrowth, body_growth, field_margin_m
 from planner import DistanceGrid, Footprint, StaticMap, states_valid
 
 FloatArray = NDArray[np.float64]
@@ -121,7 +121,7 @@ def _route_spec(sc: Scenario, group: Group, est: float) -> RouteSpec:
     # the field as the rows keep the point in it: its edges less the rows' margin for the
     # point (with body rows: the body's radius + l), of which the clearance holds l + est
     world = StaticMap.from_scenario(sc)
-    inset = max(0.0, body_growth(sc, group).field_margin_m - ell - sc.field.margin_m)
+    inset = max(0.0, field_margin_m(sc) - ell - sc.field.margin_m)
     x0, x1, y0, y1 = world.field
     world = StaticMap(world.circles, world.ellipses, (x0 + inset, x1 - inset, y0 + inset,
                                                       y1 - inset))

@@ -47,6 +47,9 @@ from orchestration.security import write_access
 data = generate_grid_scenario(c, n)
 t0 = time.perf_counter()
 sc = scenario_from_data(data, "grid")
+tr = time.perf_counter()
+from orchestration.routes import with_routes
+sc = with_routes(sc)
 t1 = time.perf_counter()
 with tempfile.TemporaryDirectory() as tmp:
     access = write_access(sc, Keys("bench"), Path(tmp), ("tcp/127.0.0.1:7447",))
@@ -55,17 +58,23 @@ with tempfile.TemporaryDirectory() as tmp:
                  access=access.router)
     t3 = time.perf_counter()
     policy = json.dumps(access.router.access_control)
+from agents.params import RobotParams
 from agents.robot import Robot
 from fleet.testing import FakeRuntime
 rid = sc.robot_ids()[0]
+t4 = time.perf_counter()
+RobotParams.from_scenario(sc, rid)
+t5 = time.perf_counter()
 rt = FakeRuntime(ident=rid)
 Robot(rt, sc, rid).declare()
-print(json.dumps({"resolve_s": t1 - t0, "access_s": t2 - t1, "config_s": t3 - t2,
-                  "total_s": t3 - t0, "bytes": len(policy),
+print(json.dumps({"resolve_s": tr - t0, "routes_s": t1 - tr, "access_s": t2 - t1,
+                  "config_s": t3 - t2, "total_s": t3 - t0, "params_s": t5 - t4,
+                  "bytes": len(policy),
                   "rules": len(access.router.access_control["rules"]),
                   "watches": len(rt.node.watches)}))
 """
-FIELDS = ("resolve_s", "access_s", "config_s", "total_s", "bytes", "rules", "watches")
+FIELDS = ("resolve_s", "routes_s", "access_s", "config_s", "total_s", "params_s", "bytes",
+          "rules", "watches")
 
 
 def _one(tree: Path, c: int, n: int) -> dict[str, float]:
@@ -102,24 +111,25 @@ def run(base: str, sizes: list[tuple[int, int]], reps: int) -> list[dict[str, An
 
 
 def _table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| fleet | variant | resolve [s] | access files [s] | router config [s] | "
-             "before launch [s] | rules | policy JSON | liveliness subscribers per robot "
-             "(fleet) |",
-             "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    cols = (("resolve_s", "resolve [s]", ".2f"), ("routes_s", "routes [s]", ".2f"),
+            ("access_s", "access files [s]", ".2f"), ("config_s", "router config [s]", ".2f"),
+            ("total_s", "before launch [s]", ".2f"), ("params_s", "one robot's params [s]",
+                                                      ".3f"),
+            ("rules", "rules", ".0f"))
+    lines = ["| fleet | variant | " + " | ".join(c[1] for c in cols)
+             + " | policy JSON | liveliness subscribers per robot (fleet) |",
+             "|---|---|" + "---:|" * (len(cols) + 2)]
     for r in rows:
         for v, label in (("base", "base"), ("this", "this tree")):
             m = r["med"][v]
             live = int(m["watches"])
-            lines.append(f"| {r['size']} | {label} | {m['resolve_s']:.2f} | "
-                         f"{m['access_s']:.2f} | {m['config_s']:.2f} | {m['total_s']:.2f} | "
-                         f"{m['rules']:.0f} | {m['bytes'] / 1e6:.3f} MB | "
+            cells = " | ".join(format(m[f], fmt) for f, _, fmt in cols)
+            lines.append(f"| {r['size']} | {label} | {cells} | {m['bytes'] / 1e6:.3f} MB | "
                          f"{live} ({live * r['robots']}) |")
         b, t = r["med"]["base"], r["med"]["this"]
-        lines.append(
-            f"| {r['size']} | this / base | {t['resolve_s'] / b['resolve_s']:.3f}x | "
-            f"{t['access_s'] / b['access_s']:.3f}x | {t['config_s'] / b['config_s']:.3f}x | "
-            f"{t['total_s'] / b['total_s']:.3f}x | {t['rules'] / b['rules']:.2f}x | "
-            f"{t['bytes'] / b['bytes']:.3f}x | {t['watches'] / b['watches']:.3f}x |")
+        ratios = " | ".join(f"{t[f] / b[f]:.3f}x" for f, _, _ in cols)
+        lines.append(f"| {r['size']} | this / base | {ratios} | {t['bytes'] / b['bytes']:.3f}x "
+                     f"| {t['watches'] / b['watches']:.3f}x |")
     return "\n".join(lines)
 
 
@@ -148,10 +158,12 @@ def main(argv: list[str] | None = None) -> int:
         f"git worktree; medians of {a.reps} passes per variant, alternating ABBA, each a "
         "fresh interpreter). One pass is the orchestrator's work before it launches "
         "anything, in its order: resolve the generated scenario "
-        "(`scenario_from_data`), write the run's access files (`write_access`: grants, "
+        "(`scenario_from_data`), plan the groups' routes (`orchestration.routes."
+        "with_routes`), write the run's access files (`write_access`: grants, "
         "policy, identities), build the router's Zenoh config with the policy "
-        "(`zenoh_config`, which parses it: `insert_json5`); then the liveliness "
-        "subscribers the first robot declares (`Robot.declare` on "
+        "(`zenoh_config`, which parses it: `insert_json5`); then what one robot does "
+        "at its start: `RobotParams.from_scenario` of the first robot, and the liveliness "
+        "subscribers it declares (`Robot.declare` on "
         "`fleet.testing.FakeRuntime`).\n\n"
         f"{_table(rows)}")
     emit(HEADING, body, a.write)

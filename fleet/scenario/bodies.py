@@ -64,6 +64,17 @@ def disc_radius(sc: Scenario, group: Group) -> float | None:
     return m if np.isfinite(m) else None
 
 
+def field_margin_m(sc: Scenario) -> float:
+    """`BodyGrowth.field_margin_m` (the same for every group) without the other groups'
+    disc radii: max(field.margin_m, radius_m + lookahead_m) with body_rows, else
+    field.margin_m. A route's map needs only this (agents/params.py `_route_spec`, once per
+    group and robot: through body_growth it cost every robot of a 32x4 fleet 1056 ellipse
+    distances, about 3 s of CPU at start-up, before issue 24)."""
+    if not sc.controller.body_rows:
+        return sc.field.margin_m
+    return max(sc.field.margin_m, sc.robot.radius_m + sc.robot.lookahead_m)
+
+
 def body_growth(sc: Scenario, group: Group) -> BodyGrowth:
     """The growths for a robot of `group` (module docstring); all 0 with body_rows off."""
     return body_growths(sc, (group,))[group.id]
@@ -78,7 +89,6 @@ def body_growths(sc: Scenario, groups: Sequence[Group] | None = None) -> dict[st
     if not ctl.body_rows:
         off = BodyGrowth(0.0, f.margin_m, 0.0, ctl.robot_avoid_radius_m)
         return {g.id: off for g in todo}
-    rl = sc.robot.radius_m + sc.robot.lookahead_m
     need = pair_clearance_m(sc)
     radii = [(g.id, disc_radius(sc, g)) for g in sc.groups]
     out: dict[str, BodyGrowth] = {}
@@ -87,6 +97,6 @@ def body_growths(sc: Scenario, groups: Sequence[Group] | None = None) -> dict[st
         for gid, m in radii:
             if m is not None and gid != group.id:
                 grow = max(grow, need - m)
-        out[group.id] = BodyGrowth(sc.robot.lookahead_m, max(f.margin_m, rl), grow,
+        out[group.id] = BodyGrowth(sc.robot.lookahead_m, field_margin_m(sc), grow,
                                    max(ctl.robot_avoid_radius_m, need))
     return out
