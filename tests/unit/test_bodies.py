@@ -306,3 +306,35 @@ def test_grown_ellipse_refuses_a_start_inside_it() -> None:
         scenario_from_data(data, "s")
     data["controller"]["body_rows"] = False
     scenario_from_data(data, "s")
+
+
+@pytest.mark.parametrize("overrides", [(), ("controller.profile=paper",)])
+def test_growths_at_once_equal_the_rule_group_by_group(overrides: tuple[str, ...]) -> None:
+    """body_growths (each disc radius once) and field_margin_m (no disc radius at all,
+    issue 24) give exactly the module's rule, computed here group by group."""
+    from pathlib import Path
+
+    from fleet.scenario import load_scenario
+    from fleet.scenario.bodies import (
+        body_growth,
+        body_growths,
+        disc_radius,
+        field_margin_m,
+        pair_clearance_m,
+    )
+
+    root = Path(__file__).resolve().parents[2]
+    for name in ("paper_s2.toml", "suite/sizes_2_to_8.toml", "suite/ring_8.toml"):
+        sc = load_scenario(root / "scenarios" / name, overrides)
+        at_once = body_growths(sc)
+        on = sc.controller.body_rows
+        margin = (max(sc.field.margin_m, sc.robot.radius_m + sc.robot.lookahead_m) if on
+                  else sc.field.margin_m)
+        assert field_margin_m(sc) == margin
+        for g in sc.groups:
+            radii = [disc_radius(sc, o) for o in sc.groups if o.id != g.id]
+            grow = max([0.0, *(pair_clearance_m(sc) - m for m in radii if m is not None)]) \
+                if on else 0.0
+            assert at_once[g.id] == body_growth(sc, g)
+            assert at_once[g.id].ellipse_m == grow
+            assert at_once[g.id].field_margin_m == margin
