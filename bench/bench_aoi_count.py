@@ -4,7 +4,7 @@ from 8x4 to 1024x4 groups, and the CBF-row coverage check on every tick.
 
     .venv/bin/python -m bench.bench_aoi_count --write BENCHMARKS.md
 
-The grid is paper_s2's (`fleet.scenario.area_budget`: cell side, hysteresis, data-age
+The grid is paper_s2's (`fleet.scenario.aoi.area_budget`: cell side, hysteresis, data-age
 bound lambda, the use reach R_use, the point speed s). c groups are placed uniformly at
 random on a square field of side sqrt(c) x `--spacing` (one group per spacing^2 m^2 at every
 size) and driven at full speed s on random headings, turning now and then, reflected at the
@@ -261,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
     body = (
         f"{cmd} ({header}; one process, no Zenoh session: deterministic for a seed, so the "
         "load changes only the wall time). The grid of paper_s2 "
-        f"(`fleet.scenario.area_budget`): {bud.terms()}. c groups of {ROBOTS} on a square "
+        f"(`fleet.scenario.aoi.area_budget`): {bud.terms()}. c groups of {ROBOTS} on a square "
         f"field of side sqrt(c) x {a.spacing} m, each driven at full speed "
         f"{bud.speed_m_s:.3f} m/s on random headings for {a.ticks} ticks "
         f"({a.ticks * bud.period_s:.0f} s). Inter-group deliveries per tick: all = "
