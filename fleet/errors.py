@@ -38,6 +38,15 @@ class ProcessFailureError(FleetError):
     exit_code = 5
 
 
+class RobotInputMissingError(ProcessFailureError):
+    """ROS 2 robots (plant = "ros2") sent no pose within `ros2.pose_wait_s` at start-up:
+    the fleet is fine, the robots' side is not there (not started, not admitted by the
+    router, or publishing elsewhere). Its own exit code, so that a script can tell it
+    from a fleet process that failed."""
+
+    exit_code = 10
+
+
 class SolverError(FleetError):
     """The QP solver returned something that cannot be used (never raised for mere
     infeasibility: that is reported as status `relaxed` or `stopped`)."""
@@ -85,4 +94,5 @@ EXIT_GOAL_NOT_REACHED = 4
 EXIT_PROCESS_FAILED = 5
 EXIT_WALL_CLOCK_BUDGET = WallClockBudgetError.exit_code
 EXIT_RECORDING_INCOMPLETE = RecordingIncompleteError.exit_code
+EXIT_ROBOT_INPUT_MISSING = RobotInputMissingError.exit_code
 EXIT_INTERRUPTED = 130

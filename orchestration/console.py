@@ -153,7 +153,7 @@ def verdict(r: Report) -> str:
     code = r.exit.code if r.exit is not None else None
     if code == 130:
         return f"interrupted at simulated {secs(r.sim_time_s)}"
-    if r.failure and code in (5, 8):
+    if r.failure and code in (5, 8, 10):
         return f"{r.failure[:160]}"
     if code == 9 and r.recording is not None:
         return f"{goal}, {safety}; recording incomplete: {'; '.join(r.recording.problems)}"

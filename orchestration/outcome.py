@@ -13,6 +13,7 @@ from fleet.errors import (
     EXIT_OK,
     EXIT_PROCESS_FAILED,
     EXIT_RECORDING_INCOMPLETE,
+    EXIT_ROBOT_INPUT_MISSING,
     EXIT_SAFETY_VIOLATION,
     EXIT_WALL_CLOCK_BUDGET,
     OutputError,
@@ -54,7 +55,8 @@ def warn_fault_clock(obs: Observer) -> None:
 
 def exit_status(report: Report) -> ExitStatus:
     """The exit code of a run and its meaning: the first that applies of interrupted (130),
-    a process failed (5; 6 when every failed process is a robot whose QP solver failed),
+    a process failed (5; 6 when every failed process is a robot whose QP solver failed;
+    10 when the only failure is ros2_bridge's: no pose from the ROS 2 robots at start-up),
     wall-clock budget exceeded (8), recording incomplete (9), safety
     violation (3), goal not reached (4), ok (0)."""
     rec = report.recording
@@ -64,6 +66,9 @@ def exit_status(report: Report) -> ExitStatus:
         failed = report.failed_processes
         if failed and all(f.exit_code == SolverError.exit_code for f in failed):
             return ExitStatus(code=SolverError.exit_code, meaning="the QP solver failed")
+        if failed and all(f.exit_code == EXIT_ROBOT_INPUT_MISSING for f in failed):
+            return ExitStatus(code=EXIT_ROBOT_INPUT_MISSING,
+                              meaning="robot input missing (no pose from the ROS 2 robots)")
         return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
     if report.wall_budget_exceeded:
         return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")

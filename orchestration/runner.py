@@ -55,6 +55,7 @@ from orchestration.outcome import (  # exit_status: also this module's API (test
     warn_fault_clock,
 )
 from orchestration.progress import Progress
+from orchestration.ros2_side import robot_input_missing, ros2_side_hint
 from orchestration.routes import with_routes
 from orchestration.security import (
     RunAccess,
@@ -276,7 +277,10 @@ class Run:
         startup_timeout_s plus STARTUP_S_PER_PROCESS for each process still missing (they
         share the cores: 131 exec'd interpreters importing at once give their first token
         only after about a minute)."""
-        return self.cfg.startup_timeout_s + STARTUP_S_PER_PROCESS * missing
+        # ROS 2 robots: ros2_bridge comes up only once every robot's pose is in, and says
+        # itself which are missing after ros2.pose_wait_s: wait for its word
+        pose_wait = self.sc.ros2.pose_wait_s + 10.0 if self.sc.plant == "ros2" else 0.0
+        return max(self.cfg.startup_timeout_s, pose_wait) + STARTUP_S_PER_PROCESS * missing
 
     def supervise(self, progress: Progress) -> tuple[str | None, list[FailedProcess]]:
         """Start the run and watch it until the final ground truth, an interrupt, a death
@@ -478,8 +482,8 @@ def main(cfg: RunConfig) -> int:
         run.start_live()
         if cfg.listen:
             # what another terminal needs for `orchestrator.py inject` (docs/FAULTS.md)
-            print(f"run id {run.run_id}; router listening on {', '.join(cfg.listen)}",
-                  file=sys.stderr, flush=True)
+            print(f"run id {run.run_id}; router listening on {', '.join(cfg.listen)}"
+                  + ros2_side_hint(scenario, run.access), file=sys.stderr, flush=True)
         run.plan(endpoints)
         run.children.launch()
         try:
@@ -487,8 +491,10 @@ def main(cfg: RunConfig) -> int:
             say(f"fleet up in {time.monotonic() - t0:.1f} s; running (wall-clock budget "
                 f"{run.budget_s:.0f} s)")
         except ProcessFailureError as exc:
-            failure = str(exc) + startup_hint(run.access, str(exc))
+            failure = (robot_input_missing(run.startup_failed, run.children)
+                       or str(exc) + startup_hint(run.access, str(exc)))
             failed = run.startup_failed
+            print(f"error: {failure}", file=sys.stderr, flush=True)
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
             say(f"run over at simulated {run.observer.sim_now():.1f} s; stopping the fleet, "

@@ -14,6 +14,9 @@ Files (the folder is mode 0700; files holding a password are mode 0600):
                                     own Zenoh id)
     DIR/zenoh/access_control.json5  the policy alone (no secret, mode 0644), to read
     DIR/zenoh/access.json           run id and scenario the files were made for (no secret)
+    DIR/zenoh/ros2dds_bridge*.json5 plant = "ros2": ready zenoh-bridge-ros2dds configs
+                                    for the robots' side (orchestration.ros2_side), with
+                                    the identities ros2dds.json5 and ros2_sim.json5
 
 Passwords come from `secrets` (the OS's CSPRNG), are never logged, and go into no report,
 recording or command line: a child gets the *path* of its identity file (`--identity`).
@@ -32,7 +35,7 @@ from typing import Any
 
 from fleet.errors import ConfigError
 from fleet.net import Credentials, RouterAccess, identity_config, load_credentials
-from fleet.net.acl import ROUTER, access_control, grants
+from fleet.net.acl import ROS2DDS, ROUTER, access_control, grants
 from fleet.scenario import Scenario
 from fleet.wire.keys import Keys
 
@@ -131,6 +134,11 @@ def write_access(scenario: Scenario, keys: Keys, out: Path,
         conf = router_config(router, listen if i == 0 else (), (),
                              zids[i] if zids else None)
         _write_secret(d / router_config_name(i), json.dumps(conf, indent=1))
+    if ROS2DDS in creds:  # plant = "ros2": ready configs for the robots' bridges
+        from orchestration.ros2_side import ros2_side_files
+
+        for fname, text in ros2_side_files(scenario, creds[ROS2DDS], listen).items():
+            _write_secret(d / fname, text)
     (d / POLICY).write_text(json.dumps(policy, indent=1) + "\n")
     (d / MANIFEST).write_text(json.dumps({"run_id": keys.run, "scenario": scenario.name,
                                           "identities": sorted(files)}, indent=1) + "\n")

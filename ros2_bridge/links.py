@@ -139,6 +139,18 @@ class RobotLink:
             self.stats.pose_bytes += len(payload)
         return None
 
+    def subscribed(self) -> bool:
+        """Whether anybody (a zenoh-bridge-ros2dds with a ROS subscriber on the robot's
+        cmd_vel, a simulated robot) subscribes to the command key: the sign that the
+        robot's side reached the fleet's router and was admitted by it."""
+        pub = self.publisher
+        if pub is None:
+            return False
+        try:
+            return bool(pub.matching_status.matching)
+        except Exception:  # zenoh raises ZError: no answer is no evidence of a subscriber
+            return False
+
     def newest(self) -> tuple[RosPose | None, float]:
         with self.lock:
             return self.pose, self.pose_wall

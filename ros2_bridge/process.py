@@ -28,7 +28,7 @@ from functools import partial
 import numpy as np
 import zenoh
 
-from fleet.errors import ConfigError, ProcessFailureError
+from fleet.errors import ConfigError, ProcessFailureError, RobotInputMissingError
 from fleet.geometry import lookahead_points
 from fleet.net import Publisher
 from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
@@ -56,6 +56,30 @@ class Clock:
 
     def tick_of(self, frame: int) -> int:
         return frame // self.every
+
+
+def missing_input_message(missing: list[RobotLink], timeout_s: float) -> str:
+    """One line: which robots sent no pose, on which keys and as which type, and what was
+    heard of the robots' side (subscribers to the command keys, payloads that were not
+    the expected CDR)."""
+    names = ", ".join(f"{ln.rid} ({ln.cfg.pose_type.rsplit('/', 1)[-1]} on {ln.pose_key!r})"
+                      for ln in missing)
+    heard = [ln.rid for ln in missing if ln.subscribed()]
+    bad = {ln.rid: ln.stats.bad_poses for ln in missing if ln.stats.bad_poses}
+    if bad:
+        seen = ("payloads arrived but were not the expected CDR (rejected: "
+                + ", ".join(f"{r} {n}" for r, n in bad.items())
+                + "): check pose_type and frame_id")
+    elif heard:
+        seen = (f"the robots' side is connected (something subscribes to the command keys "
+                f"of {', '.join(heard)}) but publishes no pose on these keys: check "
+                "pose_topic, pose_namespace and the bridge's allow list")
+    else:
+        seen = ("nothing of the robots' side is connected (nobody subscribes to their "
+                "command keys either): start zenoh-bridge-ros2dds (or ros2_sim) with the "
+                "run's identity and bridge config (docs/ROS2.md, section 3)")
+    return (f"robot input missing: no pose within ros2.pose_wait_s = {timeout_s:g} s from "
+            f"{len(missing)} robot(s): {names}; {seen}")
 
 
 def check_mode(config: ProcessConfig) -> None:
@@ -131,8 +155,9 @@ class Bridge:
 
     # -- start-up --------------------------------------------------------------------------
     def wait_poses(self, timeout_s: float) -> None:
-        """Block until every robot's first pose has arrived; ProcessFailureError naming the
-        robots and keys still silent after `timeout_s` [s] (stop: returns early)."""
+        """Block until every robot's first pose has arrived; RobotInputMissingError (exit
+        10) naming the robots still silent after `timeout_s` [s], the keys and types
+        expected, and whether anything of the robots' side is there (stop: returns early)."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         while not self.rt.stopping:
@@ -141,10 +166,7 @@ class Bridge:
                 self.startup_wait_s = time.monotonic() - t0
                 return
             if time.monotonic() > deadline:
-                names = ", ".join(f"{ln.rid} ({ln.pose_key})" for ln in missing)
-                raise ProcessFailureError(
-                    f"ros2_bridge: no pose within ros2.pose_wait_s = {timeout_s:g} s from "
-                    f"{len(missing)} robot(s): {names}")
+                raise RobotInputMissingError(missing_input_message(missing, timeout_s))
             self.rt.wait_stop(0.05)  # poses arrive in Zenoh threads: a bounded poll
 
     def halt_all(self) -> None:

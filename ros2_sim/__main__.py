@@ -8,7 +8,7 @@ import sys
 from collections.abc import Sequence
 
 from fleet.errors import EXIT_BAD_INPUT, FleetError
-from fleet.net import ZenohEndpoints
+from fleet.net import ZenohEndpoints, load_credentials
 from fleet.scenario import load_scenario
 from ros2_sim.sim import SimConfig, main
 
@@ -23,6 +23,9 @@ def cli(argv: Sequence[str] | None = None) -> int:
                    help="be a Zenoh router listening here (as a zenoh-bridge-ros2dds is)")
     p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help="be a client of this router instead")
+    p.add_argument("--identity", default=None, metavar="FILE",
+                   help="usrpwd identity file of a secured run (the run writes "
+                   "OUT/zenoh/ros2_sim.json5); with --connect")
     p.add_argument("--step-hz", type=float, default=200.0, help="integration rate [Hz]")
     p.add_argument("--pose-hz", type=float, default=50.0, help="pose rate [Hz]")
     p.add_argument("--noise", type=float, default=0.0, metavar="STD_M",
@@ -41,12 +44,17 @@ def cli(argv: Sequence[str] | None = None) -> int:
             raise FleetError(f"--noise = {args.noise}: must be >= 0 [m]")
         if bool(args.listen) == bool(args.connect):
             raise FleetError("give exactly one of --listen (router) or --connect (client)")
+        if args.identity is not None and not args.connect:
+            raise FleetError(f"--identity {args.identity}: only with --connect (a client "
+                             "of the run's router)")
+        cred = load_credentials(args.identity) if args.identity is not None else None
         ep = (ZenohEndpoints(mode="router", listen=tuple(args.listen)) if args.listen
               else ZenohEndpoints(mode="client", connect=tuple(args.connect)))
         scenario = load_scenario(args.scenario, tuple(args.overrides))
         return main(SimConfig(scenario=scenario, endpoints=ep, step_hz=args.step_hz,
                               pose_hz=args.pose_hz, position_std_m=args.noise,
-                              summary_path=args.summary, store=args.store))
+                              summary_path=args.summary, store=args.store,
+                              credentials=cred))
     except FleetError as exc:
         print(f"ros2_sim: {exc}", file=sys.stderr)
         return exc.exit_code if exc.exit_code else EXIT_BAD_INPUT

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from fleet.net import ZenohEndpoints, open_session
+from fleet.net import Credentials, ZenohEndpoints, open_session
 from fleet.scenario import Scenario
 from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, Ros2Robot, robot_keys
 
@@ -44,7 +44,8 @@ class SimConfig:
     listening for the fleet, or a client of one); step_hz: integration rate [Hz]; pose_hz:
     pose publication rate [Hz]; position_std_m: Gaussian noise of published positions [m]
     (0: none; seeded with scenario.seed); summary_path: JSON account written at exit;
-    store: the rosbags type store (ROS 2 distribution) of the messages."""
+    store: the rosbags type store (ROS 2 distribution) of the messages; credentials: the
+    usrpwd identity of a secured run (its ros2_sim.json5)."""
 
     scenario: Scenario
     endpoints: ZenohEndpoints
@@ -53,6 +54,7 @@ class SimConfig:
     position_std_m: float = 0.0
     summary_path: str | None = None
     store: str = "ros2_humble"
+    credentials: Credentials | None = None
 
 
 @dataclass
@@ -93,7 +95,7 @@ class RosSim:
         self.t0 = time.monotonic()
 
     def open(self) -> None:
-        self.session = open_session(self.cfg.endpoints)
+        self.session = open_session(self.cfg.endpoints, self.cfg.credentials)
         for rb in self.robots:
             rb.pub = self.session.declare_publisher(rb.pose_key)
             self.session.declare_subscriber(rb.cmd_key, lambda s, rb=rb: self._on_cmd(rb, s))

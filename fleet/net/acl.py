@@ -41,6 +41,10 @@ OBSERVER = "observer"
 ROUTER = "router"
 # the process that replaces plant and camera for ROS 2 robots (fleet.wire.keys.ROS2_BRIDGE)
 ROS2_BRIDGE = "ros2_bridge"
+# the ROS 2 robots' side of plant = "ros2", outside the fleet: zenoh-bridge-ros2dds on the
+# robots (or the motion-capture PC), and ros2_sim, the simulated robots
+ROS2DDS = "ros2dds"
+ROS2_SIM = "ros2_sim"
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,7 @@ def grants(sc: Scenario, keys: Keys) -> dict[str, Grants]:
     out["recorder"] = service("recorder", [], [everything])
     if getattr(sc, "plant", "sim") == "ros2":
         out[ROS2_BRIDGE] = _bridge_grants(sc, keys, out.pop("plant"), out.pop("camera"))
+        out[ROS2DDS] = out[ROS2_SIM] = _ros_side_grants(sc)
     # the orchestrator's own client sessions (the kill/freeze fault clock; the whole
     # orchestrator with --connect): inside the embedded router its session needs no rule
     out[ORCHESTRATOR] = Grants(put=control, sub=(keys.truth(), f"{keys.root}/metrics/*",
@@ -146,6 +151,17 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
         sub=(*keep(plant.sub + camera.sub), *(p for _, p in ros)),
         token=(keys.alive(ROS2_BRIDGE),),
         watch=tuple(dict.fromkeys(plant.watch + camera.watch)))
+
+
+def _ros_side_grants(sc: Scenario) -> Grants:
+    """The robots' side (an outside zenoh-bridge-ros2dds, or ros2_sim): publish every
+    robot's pose key, subscribe to every robot's command key, nothing of the fleet's own
+    keys. No liveliness: what such a bridge declares of its own (`@ros2/...` tokens) is
+    dropped by the router and nobody in the fleet needs it."""
+    from fleet.scenario.ros2 import robot_keys  # only scenarios with ROS 2 robots
+
+    ros = [robot_keys(r.id, r.ros2) for g in sc.groups for r in g.robots]
+    return Grants(put=tuple(p for _, p in ros), sub=tuple(c for c, _ in ros))
 
 
 def _covering_subscriptions(put: Iterable[str], subs: Iterable[str]) -> list[str]:

@@ -313,3 +313,28 @@ def test_lockstep_is_refused_with_a_clear_error(harness: Harness) -> None:
     assert p.wait(30) == 2
     err = (harness.tmp / "bridge.stderr").read_text()
     assert "realtime mode only" in err and "Traceback" not in err
+
+
+def test_missing_poses_exit_10_naming_robots_keys_and_what_was_heard(
+        harness: Harness) -> None:
+    """a and c send poses, b does not: after pose_wait_s the bridge exits 10 (robot input
+    missing) naming b, its key and type, and that its side is connected (the test's
+    session subscribes to every cmd_vel key, as a zenoh-bridge-ros2dds would)."""
+    h = harness
+    sc = h.sc.model_copy(update={"ros2": h.sc.ros2.model_copy(update={"pose_wait_s": 2.0})})
+    h.json.write_text(sc.model_dump_json())
+    stop_feed = threading.Event()
+    feeder = _feed_poses(h, ["a", "c"], stop_feed)
+    try:
+        p = h.spawn()
+        assert p.wait(40) == 10
+    finally:
+        stop_feed.set()
+        feeder.join()
+    err = (h.tmp / "bridge.stderr").read_text()
+    assert "robot input missing" in err and "Traceback" not in err
+    assert "1 robot(s): b (PoseStamped on 'tb3_b/pose')" in err, err
+    assert "subscribes to the command keys of b" in err, err
+    # the robots were stopped on the way out
+    with h.cond:
+        assert all(h.cmd_log[r] and _is_zero(h, r, h.cmd_log[r][-1]) for r in START)
