@@ -30,7 +30,7 @@ from analysis.report_model import FailedProcess
 from fleet.errors import EXIT_ROBOT_INPUT_MISSING
 from fleet.net import Credentials
 from fleet.scenario import Scenario
-from fleet.scenario.ros2 import robot_keys
+from fleet.scenario.ros2 import robot_ros2
 
 if TYPE_CHECKING:
     from orchestration.children import Child
@@ -88,7 +88,8 @@ def fleet_topics(sc: Scenario, namespace: str = "") -> tuple[list[str], list[str
     prefix = f"{namespace}/" if namespace else ""
     for g in sc.groups:
         for r in g.robots:
-            cmd_key, pose_key = robot_keys(r.id, r.ros2)
+            rr = robot_ros2(sc, r.id)
+            cmd_key, pose_key = rr.cmd_key, rr.pose_key
             for key, into in ((pose_key, poses), (cmd_key, cmds)):
                 if key.startswith(prefix):
                     into.append("/" + key[len(prefix):])
@@ -100,7 +101,7 @@ def namespaces(sc: Scenario) -> list[str]:
     out = []
     for g in sc.groups:
         for r in g.robots:
-            ns = r.id if r.ros2 is None or r.ros2.namespace is None else r.ros2.namespace
+            ns = robot_ros2(sc, r.id).namespace
             if ns and ns not in out:
                 out.append(ns)
     return out

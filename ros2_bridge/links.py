@@ -15,8 +15,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fleet.scenario import Scenario
-from fleet.scenario.ros2 import Ros2Robot, robot_keys
+from fleet.scenario.ros2 import ODOMETRY, RobotRos2, robot_ros2
 from fleet.wire.keys import Category, qos
+from ros2_bridge.align import Pose2, compose, odom_offset
 from ros2_bridge.cdr import CdrError, RosPose, decode_pose, encode_command
 
 
@@ -37,6 +38,7 @@ class LinkStats:
     timeouts: int = 0  # transitions into "commands stale" (watchdog)
     poses: int = 0  # poses decoded
     bad_poses: int = 0  # payloads that were not the expected CDR
+    bad_frames: int = 0  # poses rejected: header.frame_id not the expected pose_frame_id
     cmd_bytes: int = 0
     pose_bytes: int = 0
 
@@ -50,9 +52,10 @@ class RobotLink:
     gid: str
     cmd_key: str
     pose_key: str
-    cfg: Ros2Robot
+    cfg: RobotRos2
     v_max: float
     omega_max: float
+    start: Pose2 = (0.0, 0.0, 0.0)  # the scenario's start pose [x m, y m, phi rad], world
     lock: threading.Lock = field(default_factory=threading.Lock)
     publisher: Any = None  # zenoh.Publisher on cmd_key, set by `open`
     pose: RosPose | None = None
@@ -60,6 +63,8 @@ class RobotLink:
     last_cmd_wall: float | None = None
     sent: tuple[float, float] = (0.0, 0.0)  # the last (v m/s, omega rad/s) sent
     stale: bool = False
+    # T_world_odom (odom_align = "start"), from the first odometry pose; None before it
+    odom_offset: Pose2 | None = None
     halted: bool = False
     stats: LinkStats = field(default_factory=LinkStats)
 
@@ -124,15 +129,29 @@ class RobotLink:
             self.stats.zeros += 1
             return self._put(0.0, 0.0)
 
-    def on_pose_payload(self, payload: bytes) -> str | None:
-        """Decode a pose payload and keep it as the newest; the reason on bad input."""
+    def on_pose_payload(self, payload: bytes) -> tuple[str, str] | None:
+        """Decode a pose payload, check its frame, bring odometry into the world frame and
+        keep it as the newest; (kind, reason) on bad input: kind "cdr" (not the expected
+        message) or "frame_id" (not the expected header.frame_id)."""
         try:
             pose = decode_pose(self.cfg.pose_type, payload)
         except CdrError as exc:
             with self.lock:
                 self.stats.bad_poses += 1
-            return str(exc)
+            return "cdr", str(exc)
+        want = self.cfg.pose_frame_id
+        if want and pose.frame_id != want:
+            with self.lock:
+                self.stats.bad_frames += 1
+            return "frame_id", (f"header.frame_id {pose.frame_id!r}, expected {want!r} "
+                                "(pose_frame_id; \"\" to accept any)")
         with self.lock:
+            if self.cfg.pose_type == ODOMETRY and self.cfg.odom_align == "start":
+                raw = (pose.x, pose.y, pose.phi)
+                if self.odom_offset is None:
+                    self.odom_offset = odom_offset(self.start, raw)
+                x, y, phi = compose(self.odom_offset, raw)
+                pose = RosPose(x, y, phi, pose.stamp_ns, pose.frame_id)
             self.pose = pose
             self.pose_wall = time.monotonic()
             self.stats.poses += 1
@@ -162,7 +181,8 @@ def links_of(scenario: Scenario) -> list[RobotLink]:
     rm = scenario.robot
     for g in scenario.groups:
         for r in g.robots:
-            cmd_key, pose_key = robot_keys(r.id, r.ros2)
-            out.append(RobotLink(r.id, g.id, cmd_key, pose_key, r.ros2 or Ros2Robot(),
-                                 rm.v_max, rm.omega_max))
+            cfg = robot_ros2(scenario, r.id)
+            out.append(RobotLink(r.id, g.id, cfg.cmd_key, cfg.pose_key, cfg,
+                                 rm.v_max, rm.omega_max,
+                                 start=(r.start[0], r.start[1], r.start[2])))
     return out

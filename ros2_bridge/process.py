@@ -65,11 +65,12 @@ def missing_input_message(missing: list[RobotLink], timeout_s: float) -> str:
     names = ", ".join(f"{ln.rid} ({ln.cfg.pose_type.rsplit('/', 1)[-1]} on {ln.pose_key!r})"
                       for ln in missing)
     heard = [ln.rid for ln in missing if ln.subscribed()]
-    bad = {ln.rid: ln.stats.bad_poses for ln in missing if ln.stats.bad_poses}
+    bad = {ln.rid: ln.stats.bad_poses + ln.stats.bad_frames for ln in missing
+           if ln.stats.bad_poses + ln.stats.bad_frames}
     if bad:
-        seen = ("payloads arrived but were not the expected CDR (rejected: "
-                + ", ".join(f"{r} {n}" for r, n in bad.items())
-                + "): check pose_type and frame_id")
+        seen = ("payloads arrived but were rejected as not the expected CDR or frame_id "
+                "(rejected: " + ", ".join(f"{r} {n}" for r, n in bad.items())
+                + "): check pose_type and pose_frame_id")
     elif heard:
         seen = (f"the robots' side is connected (something subscribes to the command keys "
                 f"of {', '.join(heard)}) but publishes no pose on these keys: check "
@@ -146,12 +147,12 @@ class Bridge:
             self.rt.node.counters.add("sent", ROS2_CMD, ln.rid, n)
 
     def _on_ros_pose(self, ln: RobotLink, sample: zenoh.Sample) -> None:
-        why = ln.on_pose_payload(sample.payload.to_bytes())
+        bad = ln.on_pose_payload(sample.payload.to_bytes())
         node = self.rt.node
-        if why is None:
+        if bad is None:
             node.counters.add("received", ROS2_POSE, ln.rid, len(sample.payload))
-        elif node.rejects.add(ln.pose_key, "cdr"):
-            log.warning("robot %s: pose on %s rejected: %s", ln.rid, ln.pose_key, why)
+        elif node.rejects.add(ln.pose_key, bad[0]):
+            log.warning("robot %s: pose on %s rejected: %s", ln.rid, ln.pose_key, bad[1])
 
     # -- start-up --------------------------------------------------------------------------
     def wait_poses(self, timeout_s: float) -> None:
@@ -271,7 +272,9 @@ class Bridge:
 
     def metrics(self) -> None:
         per = {ln.rid: {**vars(ln.stats), "cmd_key": ln.cmd_key, "pose_key": ln.pose_key,
-                        "cmd_type": ln.cfg.cmd_type, "pose_type": ln.cfg.pose_type}
+                        "cmd_type": ln.cfg.cmd_type, "pose_type": ln.cfg.pose_type,
+                        "pose_frame_id": ln.cfg.pose_frame_id,
+                        "odom_offset": ln.odom_offset}
                for ln in self.links}
         sim_s = max(0, self.last_frame) / self.clock.camera_hz
         self.rt.publish_metrics(
@@ -281,6 +284,7 @@ class Bridge:
                 "zero_commands": sum(ln.stats.zeros for ln in self.links),
                 "command_timeouts": sum(ln.stats.timeouts for ln in self.links),
                 "bad_poses": sum(ln.stats.bad_poses for ln in self.links),
+                "bad_frames": sum(ln.stats.bad_frames for ln in self.links),
             },
             extra={
                 "kind": "ros2", "ground_truth": GROUND_TRUTH, "sim_time_s": sim_s,

@@ -32,6 +32,9 @@ def cli(argv: Sequence[str] | None = None) -> int:
                    help="position noise of the published poses [m]")
     p.add_argument("--store", default="ros2_humble",
                    help="rosbags type store (ros2_humble, ros2_jazzy, ...)")
+    p.add_argument("--odom-at-zero", action="store_true",
+                   help="odometry of every Odometry robot starts at (0, 0, 0) where it "
+                   "stands, as a TurtleBot3's does (default: odometry = the world pose)")
     p.add_argument("--summary", default=None, metavar="FILE",
                    help="write a JSON account of the commands received at exit")
     args = p.parse_args(argv)
@@ -54,7 +57,7 @@ def cli(argv: Sequence[str] | None = None) -> int:
         return main(SimConfig(scenario=scenario, endpoints=ep, step_hz=args.step_hz,
                               pose_hz=args.pose_hz, position_std_m=args.noise,
                               summary_path=args.summary, store=args.store,
-                              credentials=cred))
+                              credentials=cred, odom_at_zero=args.odom_at_zero))
     except FleetError as exc:
         print(f"ros2_sim: {exc}", file=sys.stderr)
         return exc.exit_code if exc.exit_code else EXIT_BAD_INPUT

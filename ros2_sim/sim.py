@@ -33,7 +33,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from fleet.net import Credentials, ZenohEndpoints, open_session
 from fleet.scenario import Scenario
-from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, Ros2Robot, robot_keys
+from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, RobotRos2, robot_ros2
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,9 @@ class SimConfig:
     pose publication rate [Hz]; position_std_m: Gaussian noise of published positions [m]
     (0: none; seeded with scenario.seed); summary_path: JSON account written at exit;
     store: the rosbags type store (ROS 2 distribution) of the messages; credentials: the
-    usrpwd identity of a secured run (its ros2_sim.json5)."""
+    usrpwd identity of a secured run (its ros2_sim.json5); odom_at_zero: an Odometry robot's
+    odometry starts at (0, 0, 0) where it stands, as a TurtleBot3's does (its pose relative
+    to its start pose), instead of being the world pose."""
 
     scenario: Scenario
     endpoints: ZenohEndpoints
@@ -55,6 +57,7 @@ class SimConfig:
     summary_path: str | None = None
     store: str = "ros2_humble"
     credentials: Credentials | None = None
+    odom_at_zero: bool = False
 
 
 @dataclass
@@ -62,10 +65,11 @@ class SimRobot:
     """One simulated robot: its keys, state [x m, y m, phi rad] and what it received."""
 
     rid: str
-    cfg: Ros2Robot
+    cfg: RobotRos2
     cmd_key: str
     pose_key: str
     state: list[float]
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     cmd: tuple[float, float] = (0.0, 0.0)
     received: int = 0
     mismatched: int = 0  # payloads whose bytes differ from rosbags' own serialisation
@@ -74,6 +78,18 @@ class SimRobot:
     # the latest commands (t [s since start], v, omega)
     log: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=50))
     pub: Any = None
+
+
+def relative_to(origin: tuple[float, float, float],
+                pose: tuple[float, float, float]) -> tuple[float, float, float]:
+    """`pose` (world) in the frame of `origin` (world): inverse(origin) * pose, both
+    (x m, y m, phi rad). Written out here rather than shared with ros2_bridge.align: the
+    simulated robots are an independent account of what the bridge must undo."""
+    ox, oy, op = origin
+    dx, dy = pose[0] - ox, pose[1] - oy
+    c, s = math.cos(op), math.sin(op)
+    p = pose[2] - op
+    return c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(p), math.cos(p))
 
 
 class RosSim:
@@ -87,9 +103,10 @@ class RosSim:
         self.robots: list[SimRobot] = []
         for g in cfg.scenario.groups:
             for r in g.robots:
-                ck, pk = robot_keys(r.id, r.ros2)
-                self.robots.append(SimRobot(r.id, r.ros2 or Ros2Robot(), ck, pk,
-                                            list(r.start)))
+                rr = robot_ros2(cfg.scenario, r.id)
+                self.robots.append(SimRobot(r.id, rr, rr.cmd_key, rr.pose_key,
+                                            list(r.start),
+                                            start=(r.start[0], r.start[1], r.start[2])))
         self.rng = np.random.default_rng(cfg.scenario.seed)
         self.session: Any = None
         self.t0 = time.monotonic()
@@ -124,12 +141,16 @@ class RosSim:
         T = self.ts.types
         now = time.time_ns()
         stamp = T["builtin_interfaces/msg/Time"](sec=now // 10**9, nanosec=now % 10**9)
-        header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="world")
+        odom = rb.cfg.pose_type == ODOMETRY
+        if odom and self.cfg.odom_at_zero:  # the pose in the frame of the start pose
+            x, y, phi = relative_to(rb.start, (x, y, phi))
+        frame = rb.cfg.pose_frame_id or ("odom" if odom else "world")
+        header = T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
         pose = T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
             orientation=T["geometry_msgs/msg/Quaternion"](
                 x=0.0, y=0.0, z=math.sin(phi / 2), w=math.cos(phi / 2)))
-        if rb.cfg.pose_type == ODOMETRY:
+        if odom:
             vec = T["geometry_msgs/msg/Vector3"]
             twist = T["geometry_msgs/msg/Twist"](linear=vec(x=rb.cmd[0], y=0.0, z=0.0),
                                                  angular=vec(x=0.0, y=0.0, z=rb.cmd[1]))

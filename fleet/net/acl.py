@@ -139,7 +139,7 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
     zenoh-bridge-ros2dds maps to ROS 2 topics."""
     from fleet.scenario.ros2 import robot_keys  # only scenarios with ROS 2 robots
 
-    ros = [robot_keys(r.id, r.ros2) for g in sc.groups for r in g.robots]
+    ros = [robot_keys(r.id, r.ros2, sc.ros2) for g in sc.groups for r in g.robots]
     mine = (keys.metrics("plant"), keys.metrics("camera"), keys.alive("plant"),
             keys.alive("camera"))
 
@@ -160,7 +160,7 @@ def _ros_side_grants(sc: Scenario) -> Grants:
     dropped by the router and nobody in the fleet needs it."""
     from fleet.scenario.ros2 import robot_keys  # only scenarios with ROS 2 robots
 
-    ros = [robot_keys(r.id, r.ros2) for g in sc.groups for r in g.robots]
+    ros = [robot_keys(r.id, r.ros2, sc.ros2) for g in sc.groups for r in g.robots]
     return Grants(put=tuple(p for _, p in ros), sub=tuple(c for c, _ in ros))
 
 

@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from fleet.net import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario import Scenario, scenario_from_data
-from fleet.scenario.ros2 import ODOMETRY, TWIST, TWIST_STAMPED, robot_keys
+from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, robot_ros2
 from fleet.wire.keys import Keys
 from fleet.wire.messages import Command, Control, Pose, ProcessMetrics, Truth, decode, encode
 
@@ -60,14 +60,14 @@ def make_scenario() -> Scenario:
 
 
 def pose_cdr(sc: Scenario, rid: str, x: float, y: float, phi: float) -> bytes:
-    r = sc.robot_by_id(rid)
+    rr = robot_ros2(sc, rid)
     header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=2),
-                                      frame_id="world")
+                                      frame_id=rr.pose_frame_id)
     pose = T["geometry_msgs/msg/Pose"](
         position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
         orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(phi / 2),
                                                       w=math.cos(phi / 2)))
-    if r.ros2 is not None and r.ros2.pose_type == ODOMETRY:
+    if rr.pose_type == ODOMETRY:
         vec = T["geometry_msgs/msg/Vector3"]
         msg = T["nav_msgs/msg/Odometry"](
             header=header, child_frame_id="base_footprint",
@@ -103,7 +103,7 @@ class Harness:
         ents: list[Any] = []
         for g in self.sc.groups:
             for r in g.robots:
-                ck, pk = robot_keys(r.id, r.ros2)
+                ck, pk = robot_ros2(self.sc, r.id).cmd_key, robot_ros2(self.sc, r.id).pose_key
                 self.pose_pubs[r.id] = session.declare_publisher(pk)
                 ents.append(session.declare_subscriber(
                     ck, lambda smp, rid=r.id: self._on_ros_cmd(rid, smp)))
@@ -174,8 +174,7 @@ class Harness:
 
     def twist(self, rid: str, payload: bytes) -> tuple[float, float, Any]:
         """(v, omega, message) of a cmd_vel payload, decoded by rosbags."""
-        r = self.sc.robot_by_id(rid)
-        kind = r.ros2.cmd_type if r.ros2 is not None else TWIST
+        kind = robot_ros2(self.sc, rid).cmd_type
         msg: Any = TS.deserialize_cdr(payload, kind)
         tw = msg.twist if kind == TWIST_STAMPED else msg
         return float(tw.linear.x), float(tw.angular.z), msg
