@@ -134,7 +134,8 @@ def write_access(scenario: Scenario, keys: Keys, out: Path,
         conf = router_config(router, listen if i == 0 else (), (),
                              zids[i] if zids else None)
         _write_secret(d / router_config_name(i), json.dumps(conf, indent=1))
-    if ROS2DDS in creds:  # plant = "ros2": ready configs for the robots' bridges
+    if ROS2DDS in creds and scenario.ros2.transport == "bridge":
+        # plant = "ros2" through zenoh-bridge-ros2dds: ready configs for the robots' bridges
         from orchestration.ros2_side import ros2_side_files
 
         for fname, text in ros2_side_files(scenario, creds[ROS2DDS], listen).items():

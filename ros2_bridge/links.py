@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from fleet.rmw_zenoh import encode_attachment
 from fleet.scenario import Scenario
 from fleet.scenario.ros2 import ODOMETRY, RobotRos2, robot_ros2
 from fleet.wire.keys import Category, qos
@@ -63,6 +64,9 @@ class RobotLink:
     last_cmd_wall: float | None = None
     sent: tuple[float, float] = (0.0, 0.0)  # the last (v m/s, omega rad/s) sent
     stale: bool = False
+    # rmw_zenoh: the command publisher's GID and the next sequence number (attachments)
+    source_gid: bytes | None = None
+    seq: int = 1
     # T_world_odom (odom_align = "start"), from the first odometry pose; None before it
     odom_offset: Pose2 | None = None
     halted: bool = False
@@ -80,7 +84,12 @@ class RobotLink:
         payload = encode_command(self.cfg.cmd_type, v, omega, time.time_ns(),
                                  self.cfg.cmd_frame_id)
         if self.publisher is not None:
-            self.publisher.put(payload)
+            if self.source_gid is None:
+                self.publisher.put(payload)
+            else:  # rmw_zenoh: every sample carries seq, timestamp and GID
+                att = encode_attachment(self.seq, time.time_ns(), self.source_gid)
+                self.seq += 1
+                self.publisher.put(payload, attachment=att)
         self.sent = (v, omega)
         self.stats.cmd_bytes += len(payload)
         return len(payload)

@@ -24,6 +24,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -37,6 +38,7 @@ from fleet.wire.checks import Bounds, TickClock, command_check
 from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Command, Pose, Truth
 from ros2_bridge.links import RobotLink, links_of
+from ros2_bridge.rmw import attachment_problem, declare_graph
 
 log = logging.getLogger(__name__)
 
@@ -125,6 +127,7 @@ class Bridge:
         self.goal_time_s: float | None = None
         self.final_error_m: float | None = None
         self.startup_wait_s = 0.0
+        self.graph: list[Any] = []  # rmw_zenoh liveliness tokens (ros2_bridge.rmw)
 
     # -- wiring ----------------------------------------------------------------------------
     def declare(self) -> None:
@@ -138,6 +141,8 @@ class Bridge:
             self.pose_pubs.append(node.publisher(keys.pose(ln.gid, ln.rid), Category.POSE,
                                                  ln.rid))
         self.truth_pub = node.publisher(keys.truth(), Category.TRUTH, "*")
+        if self.sc.ros2.transport == "rmw_zenoh":  # the bridge as a ROS node of the graph
+            self.graph = declare_graph(node.session, self.sc.ros2.domain_id, self.links)
 
     def _on_command(self, ln: RobotLink, msg: Command) -> None:
         if self.t0 is None:
@@ -147,8 +152,16 @@ class Bridge:
             self.rt.node.counters.add("sent", ROS2_CMD, ln.rid, n)
 
     def _on_ros_pose(self, ln: RobotLink, sample: zenoh.Sample) -> None:
-        bad = ln.on_pose_payload(sample.payload.to_bytes())
         node = self.rt.node
+        if ln.cfg.transport == "rmw_zenoh":
+            why = attachment_problem(sample)
+            if why is not None:
+                with ln.lock:
+                    ln.stats.bad_poses += 1
+                if node.rejects.add(ln.pose_key, "attachment"):
+                    log.warning("robot %s: pose on %s rejected: %s", ln.rid, ln.pose_key, why)
+                return
+        bad = ln.on_pose_payload(sample.payload.to_bytes())
         if bad is None:
             node.counters.add("received", ROS2_POSE, ln.rid, len(sample.payload))
         elif node.rejects.add(ln.pose_key, bad[0]):

@@ -34,6 +34,7 @@ from rosbags.typesys import Stores, get_typestore
 from fleet.net import Credentials, ZenohEndpoints, open_session
 from fleet.scenario import Scenario
 from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, RobotRos2, robot_ros2
+from ros2_sim.rmw import SimGraph
 
 log = logging.getLogger(__name__)
 
@@ -109,15 +110,24 @@ class RosSim:
                                             start=(r.start[0], r.start[1], r.start[2])))
         self.rng = np.random.default_rng(cfg.scenario.seed)
         self.session: Any = None
+        self.graph: SimGraph | None = None  # rmw_zenoh: the ROS graph side (ros2_sim.rmw)
+        self._keep: list[Any] = []
         self.t0 = time.monotonic()
 
     def open(self) -> None:
         self.session = open_session(self.cfg.endpoints, self.cfg.credentials)
+        ros2 = self.cfg.scenario.ros2
+        if ros2.transport == "rmw_zenoh":
+            self.graph = SimGraph(str(self.session.info.zid()), ros2.domain_id,
+                                  [(rb.rid, rb.cfg) for rb in self.robots])
+            self._keep = self.graph.declare(self.session)
         for rb in self.robots:
             rb.pub = self.session.declare_publisher(rb.pose_key)
             self.session.declare_subscriber(rb.cmd_key, lambda s, rb=rb: self._on_cmd(rb, s))
 
     def _on_cmd(self, rb: SimRobot, sample: Any) -> None:
+        if self.graph is not None:
+            self.graph.check_command(rb.rid, sample)
         payload = sample.payload.to_bytes()
         try:
             msg: Any = self.ts.deserialize_cdr(payload, rb.cfg.cmd_type)
@@ -186,7 +196,11 @@ class RosSim:
         for rb, x, y, phi in snap:
             if std > 0:
                 x, y = x + float(self.rng.normal(0, std)), y + float(self.rng.normal(0, std))
-            rb.pub.put(self._pose_msg(rb, x, y, phi))
+            if self.graph is None:
+                rb.pub.put(self._pose_msg(rb, x, y, phi))
+            else:
+                rb.pub.put(self._pose_msg(rb, x, y, phi),
+                           attachment=self.graph.attachment(rb.rid))
 
     def run(self) -> None:
         """Integrate and publish on the wall clock until `stop` is set."""
@@ -211,7 +225,8 @@ class RosSim:
                              "zeros": rb.zeros, "last_cmd": list(rb.cmd),
                              "last_payload_hex": rb.last_payload_hex,
                              "final_state": rb.state,
-                             "last_commands": list(rb.log)}
+                             "last_commands": list(rb.log),
+                             **(self.graph.summary(rb.rid) if self.graph is not None else {})}
                     for rb in self.robots}
 
     def close(self) -> None:

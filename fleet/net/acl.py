@@ -149,19 +149,30 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
     return Grants(
         put=(*keep(plant.put + camera.put), keys.metrics(ROS2_BRIDGE), *(c for c, _ in ros)),
         sub=(*keep(plant.sub + camera.sub), *(p for _, p in ros)),
-        token=(keys.alive(ROS2_BRIDGE),),
+        token=(keys.alive(ROS2_BRIDGE), *_ros_graph(sc)),
         watch=tuple(dict.fromkeys(plant.watch + camera.watch)))
 
 
 def _ros_side_grants(sc: Scenario) -> Grants:
     """The robots' side (an outside zenoh-bridge-ros2dds, or ros2_sim): publish every
     robot's pose key, subscribe to every robot's command key, nothing of the fleet's own
-    keys. No liveliness: what such a bridge declares of its own (`@ros2/...` tokens) is
-    dropped by the router and nobody in the fleet needs it."""
+    keys. With rmw_zenoh also the ROS graph's tokens of its domain (declare and watch);
+    with zenoh-bridge-ros2dds no liveliness: what such a bridge declares of its own
+    (`@ros2/...` tokens) is dropped by the router and nobody in the fleet needs it."""
     from fleet.scenario.ros2 import robot_keys  # only scenarios with ROS 2 robots
 
     ros = [robot_keys(r.id, r.ros2, sc.ros2) for g in sc.groups for r in g.robots]
-    return Grants(put=tuple(p for _, p in ros), sub=tuple(c for c, _ in ros))
+    graph = _ros_graph(sc)
+    return Grants(put=tuple(p for _, p in ros), sub=tuple(c for c, _ in ros), token=graph,
+                  watch=graph)
+
+
+def _ros_graph(sc: Scenario) -> tuple[str, ...]:
+    """rmw_zenoh's liveliness tokens of the run's ROS domain (the ROS graph: nodes,
+    publishers, subscriptions; fleet.rmw_zenoh), or none with zenoh-bridge-ros2dds."""
+    if sc.ros2.transport != "rmw_zenoh":
+        return ()
+    return (f"@ros2_lv/{sc.ros2.domain_id}/**",)
 
 
 def _covering_subscriptions(put: Iterable[str], subs: Iterable[str]) -> list[str]:

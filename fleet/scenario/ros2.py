@@ -111,11 +111,18 @@ class Ros2(_Topics):
     watchdog_s: a robot whose last command is older than this gets zero velocity (None:
     robot.command_timeout_s); stamp: the time a pose refers to, "receipt" (when the bridge
     got it: no clock shared with the pose's source needed) or "header" (its header.stamp,
-    taken as wall-clock time: needs synchronised clocks). The topic fields (namespace,
+    taken as wall-clock time: needs synchronised clocks); transport: how the robots'
+    topics are keyed on Zenoh, "bridge" (zenoh-bridge-ros2dds: the topic name, CDR
+    payload, no attachment) or "rmw_zenoh" (robots running rmw_zenoh_cpp: keys
+    `<domain_id>/<topic>/<type>/<RIHS01 hash>`, an attachment on every sample, liveliness
+    tokens of the ROS graph; fleet.rmw_zenoh); domain_id: the ROS_DOMAIN_ID of rmw_zenoh
+    keys (0..232). The topic fields (namespace,
     cmd_topic, ...) are patterns for every robot, "{id}" its id; a robot's own
     `ros2` table overrides them field by field."""
 
     distro: Literal["humble", "jazzy"] | None = None
+    transport: Literal["bridge", "rmw_zenoh"] = "bridge"
+    domain_id: int = Field(default=0, ge=0, le=232)
     pose_wait_s: SFloat = Field(default=20.0, gt=0)
     watchdog_s: SFloat | None = Field(default=None, gt=0)
     stamp: Literal["receipt", "header"] = "receipt"
@@ -127,6 +134,8 @@ class RobotRos2:
 
     cmd_key: str
     pose_key: str
+    transport: str
+    domain_id: int
     namespace: str
     pose_namespace: str
     cmd_topic: str
@@ -136,6 +145,11 @@ class RobotRos2:
     pose_type: str
     pose_frame_id: str
     odom_align: str
+
+    def ros_topics(self) -> tuple[str, str]:
+        """(command, pose) topics by their full ROS 2 names (namespace included)."""
+        return ("/" + ros2_key(self.namespace, self.cmd_topic),
+                "/" + ros2_key(self.pose_namespace, self.pose_topic))
 
 
 def ros2_key(namespace: str, topic: str) -> str:
@@ -163,10 +177,17 @@ def resolve_robot(robot_id: str, cfg: Ros2Robot | None, fleet: Ros2 | None = Non
     pose_topic = pick("pose_topic", "/pose") or "/pose"
     distro = DISTRO_CMD_TYPE.get(common.distro or "", TWIST)
     pose_type = pick("pose_type", POSE_STAMPED) or POSE_STAMPED
+    cmd_type = pick("cmd_type", distro) or distro
+    cmd_key, pose_key = ros2_key(ns, cmd_topic), ros2_key(pose_ns, pose_topic)
+    if common.transport == "rmw_zenoh":  # the topic's full name, keyed as rmw_zenoh keys it
+        from fleet.rmw_zenoh import topic_key
+
+        cmd_key = topic_key(common.domain_id, "/" + cmd_key, cmd_type)
+        pose_key = topic_key(common.domain_id, "/" + pose_key, pose_type)
     return RobotRos2(
-        cmd_key=ros2_key(ns, cmd_topic), pose_key=ros2_key(pose_ns, pose_topic),
-        namespace=ns, pose_namespace=pose_ns, cmd_topic=cmd_topic,
-        cmd_type=pick("cmd_type", distro) or distro,
+        cmd_key=cmd_key, pose_key=pose_key, transport=common.transport,
+        domain_id=common.domain_id, namespace=ns, pose_namespace=pose_ns, cmd_topic=cmd_topic,
+        cmd_type=cmd_type,
         cmd_frame_id=pick("cmd_frame_id", "base_footprint") or "",
         pose_topic=pose_topic, pose_type=pose_type,
         pose_frame_id=pick("pose_frame_id", DEFAULT_FRAME[pose_type]) or "",
