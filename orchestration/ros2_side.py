@@ -30,7 +30,7 @@ from analysis.report_model import FailedProcess
 from fleet.errors import EXIT_ROBOT_INPUT_MISSING
 from fleet.net import Credentials
 from fleet.scenario import Scenario
-from fleet.scenario.ros2 import robot_ros2
+from fleet.scenario.ros2 import MARKERS_TOPIC, TF_TOPIC, robot_ros2
 
 if TYPE_CHECKING:
     from orchestration.children import Child
@@ -127,6 +127,8 @@ def ros2_side_files(sc: Scenario, cred: Credentials,
     files = {}
     for ns in ["", *namespaces(sc)]:
         poses, cmds = fleet_topics(sc, ns)
+        if not ns:  # the fleet's own view for ROS tools (ros2_bridge.viz), once
+            cmds += [TF_TOPIC, MARKERS_TOPIC]
         if poses or cmds:
             conf = bridge_config(cred, connect, poses, cmds, ns)
             files[config_name(ns)] = note + json.dumps(conf, indent=1) + "\n"

@@ -39,6 +39,7 @@ from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Command, Pose, Truth
 from ros2_bridge.links import RobotLink, links_of
 from ros2_bridge.rmw import attachment_problem, declare_graph
+from ros2_bridge.viz import Viz
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +129,7 @@ class Bridge:
         self.final_error_m: float | None = None
         self.startup_wait_s = 0.0
         self.graph: list[Any] = []  # rmw_zenoh liveliness tokens (ros2_bridge.rmw)
+        self.viz = Viz(scenario, self.ids, rates.camera_hz)  # tf and markers for ROS tools
 
     # -- wiring ----------------------------------------------------------------------------
     def declare(self) -> None:
@@ -143,6 +145,7 @@ class Bridge:
         self.truth_pub = node.publisher(keys.truth(), Category.TRUTH, "*")
         if self.sc.ros2.transport == "rmw_zenoh":  # the bridge as a ROS node of the graph
             self.graph = declare_graph(node.session, self.sc.ros2.domain_id, self.links)
+        self.viz.open(node.session, first_eid=1 + 2 * len(self.links))
 
     def _on_command(self, ln: RobotLink, msg: Command) -> None:
         if self.t0 is None:
@@ -270,6 +273,7 @@ class Bridge:
         frame_s = frame / self.clock.camera_hz
         sender = ROS2_BRIDGE
         poses = self._measured()
+        self.viz.frame(frame, poses)
         if not end[0]:  # nobody acts on the last frame (as with the camera)
             for ln, pub, (x, y, phi) in zip(self.links, self.pose_pubs, poses, strict=True):
                 pub.put(Pose(seq=pub.next_seq(), stamp=self._stamp_of(ln, frame_s), tick=tick,
@@ -304,6 +308,10 @@ class Bridge:
                 "mode": self.rt.config.mode,
                 "startup_pose_wait_s": round(self.startup_wait_s, 3),
                 "watchdog_s": self.watchdog_s, "robots": per,
+                "ros_view": {"tf_key": self.viz.tf_key, "markers_key": self.viz.markers_key,
+                             "tf_sent": self.viz.sent["tf2_msgs/msg/TFMessage"],
+                             "markers_sent": self.viz.sent[
+                                 "visualization_msgs/msg/MarkerArray"]},
                 "command_timeouts": {ln.rid: ln.stats.timeouts for ln in self.links},
                 "goal": {"reached": self.goal_time_s is not None, "time_s": self.goal_time_s,
                          "final_max_error_m": self.final_error_m},

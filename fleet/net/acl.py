@@ -146,8 +146,11 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
     def keep(ks: tuple[str, ...]) -> list[str]:
         return [k for k in dict.fromkeys(ks) if k not in mine]
 
+    from fleet.scenario.ros2 import viz_keys
+
     return Grants(
-        put=(*keep(plant.put + camera.put), keys.metrics(ROS2_BRIDGE), *(c for c, _ in ros)),
+        put=(*keep(plant.put + camera.put), keys.metrics(ROS2_BRIDGE), *(c for c, _ in ros),
+             *viz_keys(sc)),
         sub=(*keep(plant.sub + camera.sub), *(p for _, p in ros)),
         token=(keys.alive(ROS2_BRIDGE), *_ros_graph(sc)),
         watch=tuple(dict.fromkeys(plant.watch + camera.watch)))
@@ -155,16 +158,18 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
 
 def _ros_side_grants(sc: Scenario) -> Grants:
     """The robots' side (an outside zenoh-bridge-ros2dds, or ros2_sim): publish every
-    robot's pose key, subscribe to every robot's command key, nothing of the fleet's own
+    robot's pose key, subscribe to every robot's command key and the fleet's tf and
+    markers (ros2_bridge.viz), nothing of the fleet's own
     keys. With rmw_zenoh also the ROS graph's tokens of its domain (declare and watch);
     with zenoh-bridge-ros2dds no liveliness: what such a bridge declares of its own
     (`@ros2/...` tokens) is dropped by the router and nobody in the fleet needs it."""
-    from fleet.scenario.ros2 import robot_keys  # only scenarios with ROS 2 robots
+    # only scenarios with ROS 2 robots
+    from fleet.scenario.ros2 import robot_keys, viz_keys
 
     ros = [robot_keys(r.id, r.ros2, sc.ros2) for g in sc.groups for r in g.robots]
     graph = _ros_graph(sc)
-    return Grants(put=tuple(p for _, p in ros), sub=tuple(c for c, _ in ros), token=graph,
-                  watch=graph)
+    return Grants(put=tuple(p for _, p in ros),
+                  sub=(*(c for c, _ in ros), *viz_keys(sc)), token=graph, watch=graph)
 
 
 def _ros_graph(sc: Scenario) -> tuple[str, ...]:

@@ -152,6 +152,24 @@ class RobotRos2:
                 "/" + ros2_key(self.pose_namespace, self.pose_topic))
 
 
+TF = "tf2_msgs/msg/TFMessage"
+MARKERS = "visualization_msgs/msg/MarkerArray"
+TF_TOPIC = "/tf"
+MARKERS_TOPIC = "/formation_fleet/markers"
+
+
+def viz_keys(scn: Scenario) -> tuple[str, str]:
+    """(tf key, markers key) of the fleet's ROS-side view (ros2_bridge.viz) on the robots'
+    transport."""
+    r = scn.ros2
+    if r.transport == "rmw_zenoh":
+        from fleet.rmw_zenoh import topic_key
+
+        return (topic_key(r.domain_id, TF_TOPIC, TF),
+                topic_key(r.domain_id, MARKERS_TOPIC, MARKERS))
+    return ros2_key("", TF_TOPIC), ros2_key("", MARKERS_TOPIC)
+
+
 def ros2_key(namespace: str, topic: str) -> str:
     """The zenoh-bridge-ros2dds key of ROS 2 topic `topic` (absolute) under `namespace`
     ("" = none): `ros2_key("tb3_1", "/cmd_vel") == "tb3_1/cmd_vel"`."""

@@ -123,7 +123,8 @@ def test_section_3_with_security_on_reaches_the_goal(tmp_path: Path) -> None:
         conf = (zdir / "ros2dds_bridge.json5").read_text()
         body = json.loads(conf[conf.index("{"):])
         assert body["plugins"]["ros2dds"]["allow"]["subscribers"] == [
-            "/r1/cmd_vel", "/r2/cmd_vel", "/r3/cmd_vel", "/r4/cmd_vel"]
+            "/r1/cmd_vel", "/r2/cmd_vel", "/r3/cmd_vel", "/r4/cmd_vel", "/tf",
+            "/formation_fleet/markers"]
         assert body["transport"]["auth"]["usrpwd"]["user"] == "ros2dds"
         assert (zdir / "ros2dds_bridge-r1.json5").stat().st_mode & 0o077 == 0
         sim = subprocess.Popen(sim_argv, cwd=ROOT, stdout=subprocess.DEVNULL,

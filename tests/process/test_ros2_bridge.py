@@ -337,3 +337,51 @@ def test_missing_poses_exit_10_naming_robots_keys_and_what_was_heard(
     # the robots were stopped on the way out
     with h.cond:
         assert all(h.cmd_log[r] and _is_zero(h, r, h.cmd_log[r][-1]) for r in START)
+
+
+def test_tf_and_markers_appear_on_the_transport(harness: Harness) -> None:
+    """The fleet in ROS tools: /tf (world -> every robot at its measured pose) at 10 Hz
+    and /formation_fleet/markers (edges, ellipse) at 1 Hz, on zenoh-bridge-ros2dds keys,
+    decoded by rosbags."""
+    h = harness
+    got: dict[str, list[bytes]] = {"tf": [], "formation_fleet/markers": []}
+
+    def keep(key: str, smp: zenoh.Sample) -> None:
+        with h.cond:
+            got[key].append(smp.payload.to_bytes())
+            h.cond.notify_all()
+
+    subs = [h.s.declare_subscriber(k, lambda smp, k=k: keep(k, smp)) for k in got]
+    stop_feed = threading.Event()
+    feeder = _feed_poses(h, list(START), stop_feed)
+    try:
+        h.spawn()
+        assert h.wait_for(lambda: "ros2_bridge" in h.alive, 20.0)
+        h.control("start")
+        assert h.wait_for(lambda: len(got["tf"]) >= 5 and got["formation_fleet/markers"],
+                          20.0), {k: len(v) for k, v in got.items()}
+        h.control("stop")
+        assert h.proc is not None and h.proc.wait(15) == 0
+    finally:
+        stop_feed.set()
+        feeder.join()
+        for s in subs:
+            s.undeclare()
+    with h.cond:
+        tf = TS.deserialize_cdr(got["tf"][-1], "tf2_msgs/msg/TFMessage")
+        markers = TS.deserialize_cdr(got["formation_fleet/markers"][0],
+                                     "visualization_msgs/msg/MarkerArray")
+    frames = {t.child_frame_id: t for t in tf.transforms}
+    assert set(frames) == set(START)
+    for rid, t in frames.items():
+        assert t.header.frame_id == "world"
+        tr = t.transform.translation
+        assert (tr.x, tr.y) == pytest.approx(START[rid][:2])
+        q = t.transform.rotation
+        assert math.atan2(2 * q.w * q.z, 1 - 2 * q.z * q.z) == pytest.approx(START[rid][2])
+    kinds = {(m.ns, m.type) for m in markers.markers}
+    assert ("formation", 5) in kinds and ("ellipse", 4) in kinds
+    edges = next(m for m in markers.markers if m.ns == "formation")
+    assert len(edges.points) == 2 * 3  # the complete graph of three robots, as point pairs
+    ellipse = next(m for m in markers.markers if m.ns == "ellipse")
+    assert len(ellipse.points) == 49 and ellipse.header.frame_id == "world"

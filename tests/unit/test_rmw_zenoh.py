@@ -88,3 +88,13 @@ def test_the_bridge_s_tokens_follow_the_documented_layout() -> None:
     # the GID the bridge's command attachments carry is its publisher token's
     assert links[0].source_gid == gid_of(toks[1])
     assert len({t.split("/")[4] for t in toks[1:]}) == len(toks) - 1  # entity ids unique
+
+
+def test_tf_and_markers_keys_follow_the_transport() -> None:
+    from fleet.scenario.ros2 import viz_keys
+
+    path = ROOT / "scenarios" / "turtlebot3_jazzy.toml"
+    assert viz_keys(load_scenario(path)) == ("tf", "formation_fleet/markers")
+    tf, markers = viz_keys(load_scenario(path, ('ros2.transport="rmw_zenoh"',)))
+    assert tf == "0/tf/tf2_msgs::msg::dds_::TFMessage_/" + TYPE_HASH["tf2_msgs/msg/TFMessage"]
+    assert markers.startswith("0/formation_fleet/markers/visualization_msgs::msg::dds_::")

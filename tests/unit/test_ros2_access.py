@@ -44,7 +44,9 @@ def test_the_robots_side_may_publish_poses_and_read_commands_only(sc: Scenario) 
     for name in (ROS2DDS, ROS2_SIM):
         g = by[name]
         assert set(g.put) == {"r1/pose", "tb3_2/pose", "r3/pose", "vrpn_mocap/tb3_4/pose"}
-        assert set(g.sub) == {"r1/cmd_vel", "tb3_2/cmd_vel", "r3/cmd_vel", "r4/cmd_vel"}
+        # the commands, and the fleet's tf and markers for ROS tools (ros2_bridge.viz)
+        assert set(g.sub) == {"r1/cmd_vel", "tb3_2/cmd_vel", "r3/cmd_vel", "r4/cmd_vel",
+                              "tf", "formation_fleet/markers"}
         assert not g.token and not g.watch
         assert not any(k.startswith("fleet/") for k in (*g.put, *g.sub))
     # and nothing of it without ROS 2 robots
