@@ -197,6 +197,11 @@ def _add_commands(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     rp.add_argument("--out", required=True, help="output folder for report.json, figures")
     rp.add_argument("--no-figures", action="store_true", help="numbers only")
 
+    rb = sub.add_parser("ros2-bag", help="a recording as a rosbag2 (MCAP, ros2 profile: "
+                        "/tf, markers, every robot's commands as CDR; docs/ROS2.md)")
+    rb.add_argument("file", help="a run.mcap")
+    rb.add_argument("--out", required=True, help="the rosbag2 folder to create")
+
 
 def _run_config(args: argparse.Namespace) -> object:
     from orchestration.runner import RunConfig
@@ -289,22 +294,34 @@ def _dispatch(args: argparse.Namespace) -> int:
                 rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
                 figures=not args.no_figures, resume=args.resume, random=args.random,
                 random_seed=args.seed))
-        if args.command == "inspect":
-            from analysis.inspect import InspectConfig
-            from analysis.inspect import main as inspect_main
-
-            return inspect_main(InspectConfig(file=args.file))
-        if args.command == "report":
-            from analysis.rebuild import RebuildConfig
-            from analysis.rebuild import main as rebuild_main
-
-            return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
-                                              figures=not args.no_figures))
+        if args.command in ("inspect", "report", "ros2-bag"):
+            return _dispatch_recording(args)
     except FleetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         return 130
+    return EXIT_BAD_INPUT
+
+
+def _dispatch_recording(args: argparse.Namespace) -> int:
+    """The subcommands that read a recording (inspect, report, ros2-bag)."""
+    if args.command == "inspect":
+        from analysis.inspect import InspectConfig
+        from analysis.inspect import main as inspect_main
+
+        return inspect_main(InspectConfig(file=args.file))
+    if args.command == "report":
+        from analysis.rebuild import RebuildConfig
+        from analysis.rebuild import main as rebuild_main
+
+        return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
+                                          figures=not args.no_figures))
+    if args.command == "ros2-bag":
+        from analysis.ros2_bag import Ros2BagConfig
+        from analysis.ros2_bag import main as bag_main
+
+        return bag_main(Ros2BagConfig(recording=args.file, out_dir=args.out))
     return EXIT_BAD_INPUT
 
 

@@ -76,7 +76,7 @@ class Viz:
         if frame % self.markers_every == 0:
             self._put(MARKERS, self.markers_cdr(poses, now))
 
-    def _header(self, stamp_ns: int, frame_id: str = "world") -> Any:
+    def header(self, stamp_ns: int, frame_id: str = "world") -> Any:
         T = self.ts.types
         return T["std_msgs/msg/Header"](
             stamp=T["builtin_interfaces/msg/Time"](sec=stamp_ns // 10**9,
@@ -87,7 +87,7 @@ class Viz:
         """TFMessage: world -> <robot id> for every robot (x, y [m], yaw [rad])."""
         T = self.ts.types
         tfs = [T["geometry_msgs/msg/TransformStamped"](
-            header=self._header(stamp_ns), child_frame_id=rid,
+            header=self.header(stamp_ns), child_frame_id=rid,
             transform=T["geometry_msgs/msg/Transform"](
                 translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.0),
                 rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(p / 2),
@@ -102,7 +102,7 @@ class Viz:
         T = self.ts.types
         pt = T["geometry_msgs/msg/Point"]
         return T["visualization_msgs/msg/Marker"](
-            header=self._header(stamp_ns), ns=ns, id=mid, type=kind, action=0,
+            header=self.header(stamp_ns), ns=ns, id=mid, type=kind, action=0,
             pose=T["geometry_msgs/msg/Pose"](
                 position=pt(x=centre[0], y=centre[1], z=0.0),
                 orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
@@ -111,7 +111,7 @@ class Viz:
             lifetime=T["builtin_interfaces/msg/Duration"](sec=2, nanosec=0),
             frame_locked=False, points=[pt(x=a, y=b, z=0.0) for a, b in points], colors=[],
             texture_resource="", texture=T["sensor_msgs/msg/CompressedImage"](
-                header=self._header(0, ""), format="", data=np.zeros(0, dtype=np.uint8)),
+                header=self.header(0, ""), format="", data=np.zeros(0, dtype=np.uint8)),
             uv_coordinates=[], text="", mesh_resource="",
             mesh_file=T["visualization_msgs/msg/MeshFile"](
                 filename="", data=np.zeros(0, dtype=np.uint8)),
