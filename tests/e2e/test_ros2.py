@@ -68,7 +68,7 @@ def test_paper_s1_through_the_ros2_bridge(tmp_path: Path) -> None:
     # while this was written) data can be a few ticks old, so the band is checked with the
     # 1 cm margin test_orchestrator's realtime test uses; collisions never
     assert run.code in (0, 3), run.stderr[-3000:]
-    assert all(v["family"] == "formation" for v in r["safety"]["violations"])
+    assert all(v["family"] == "formation" for v in r["safety"]["violations"]), r["safety"]
     assert r["safety"]["formation_max_abs_error_m"] <= 0.05 + 0.01
     assert r["safety"]["min_h_obstacle"] > 0
     assert r["recording"]["complete"] is True
