@@ -58,12 +58,13 @@ def substitute(argv: list[str], subs: dict[str, str]) -> list[str]:
     return out
 
 
-def my_lab(tmp: Path, pose_wait_s: float = 20.0) -> Path:
-    """paper_s1 (4 robots, default Twist), with r2 on Jazzy's TwistStamped, a longer
-    duration for a loaded machine, the given start-up pose wait."""
+def my_lab(tmp: Path) -> Path:
+    """paper_s1 (4 robots, Twist), r1 under the namespace tb3_1 that section 3's bridge
+    command names, a longer duration for a loaded machine."""
     text = (SCENARIOS / "paper_s1.toml").read_text()
     text = re.sub(r"(?m)^duration_s\s*=.*$", "duration_s = 180.0", text)
-    assert "duration_s = 180.0" in text
+    text = text.replace('id = "r1"\n', 'id = "r1"\nros2 = { namespace = "tb3_1" }\n')
+    assert "duration_s = 180.0" in text and "tb3_1" in text
     path = tmp / "my_lab.toml"
     path.write_text(text)
     return path
@@ -111,9 +112,10 @@ def test_section_3_with_security_on_reaches_the_goal(tmp_path: Path) -> None:
     sim = None
     try:
         def written() -> bool:
+            # access.json is the last file the run writes there (orchestration.security)
             try:
                 load_credentials(ident)
-                return True
+                return (ident.parent / "access.json").is_file()
             except Exception:
                 return False
 
@@ -123,10 +125,17 @@ def test_section_3_with_security_on_reaches_the_goal(tmp_path: Path) -> None:
         conf = (zdir / "ros2dds_bridge.json5").read_text()
         body = json.loads(conf[conf.index("{"):])
         assert body["plugins"]["ros2dds"]["allow"]["subscribers"] == [
-            "/r1/cmd_vel", "/r2/cmd_vel", "/r3/cmd_vel", "/r4/cmd_vel", "/tf",
+            "/tb3_1/cmd_vel", "/r2/cmd_vel", "/r3/cmd_vel", "/r4/cmd_vel", "/tf",
             "/formation_fleet/markers"]
         assert body["transport"]["auth"]["usrpwd"]["user"] == "ros2dds"
-        assert (zdir / "ros2dds_bridge-r1.json5").stat().st_mode & 0o077 == 0
+        # the file section 3's zenoh-bridge-ros2dds command names: r1's own bridge
+        named = Path(substitute(cmds["zenoh-bridge-ros2dds"], subs)[2])
+        text = named.read_text()
+        assert named.stat().st_mode & 0o077 == 0
+        own = json.loads(text[text.index("{"):])["plugins"]["ros2dds"]
+        assert own["namespace"] == "/tb3_1"
+        assert own["allow"]["subscribers"] == ["/cmd_vel"]
+        assert own["allow"]["publishers"] == ["/pose"]
         sim = subprocess.Popen(sim_argv, cwd=ROOT, stdout=subprocess.DEVNULL,
                                stderr=subprocess.STDOUT)
         code = fleet.wait(420)
@@ -160,8 +169,8 @@ def test_no_robots_exits_robot_input_missing(tmp_path: Path) -> None:
     p = subprocess.run(run_argv, cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert p.returncode == 10, p.stderr[-3000:]
     err = p.stderr
-    for rid in ("r1", "r2", "r3", "r4"):
-        assert f"{rid} (PoseStamped on '{rid}/pose')" in err, err[-3000:]
+    for rid, ns in (("r1", "tb3_1"), ("r2", "r2"), ("r3", "r3"), ("r4", "r4")):
+        assert f"{rid} (PoseStamped on '{ns}/pose')" in err, err[-3000:]
     assert "nothing of the robots' side is connected" in err
     assert "exit 10: robot input missing" in p.stdout
     report = json.loads((tmp_path / "run" / "report.json").read_text())
