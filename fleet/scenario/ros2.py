@@ -22,6 +22,7 @@ if TYPE_CHECKING:  # schema imports this module: the types only, for the checker
     from fleet.scenario.schema import Scenario
 
 SFloat = Annotated[float, Strict()]
+SInt = Annotated[int, Strict()]
 
 TWIST = "geometry_msgs/msg/Twist"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
@@ -122,7 +123,7 @@ class Ros2(_Topics):
 
     distro: Literal["humble", "jazzy"] | None = None
     transport: Literal["bridge", "rmw_zenoh"] = "bridge"
-    domain_id: int = Field(default=0, ge=0, le=232)
+    domain_id: SInt = Field(default=0, ge=0, le=232)
     pose_wait_s: SFloat = Field(default=20.0, gt=0)
     watchdog_s: SFloat | None = Field(default=None, gt=0)
     stamp: Literal["receipt", "header"] = "receipt"
