@@ -491,10 +491,11 @@ def main(cfg: RunConfig) -> int:
             say(f"fleet up in {time.monotonic() - t0:.1f} s; running (wall-clock budget "
                 f"{run.budget_s:.0f} s)")
         except ProcessFailureError as exc:
-            failure = (robot_input_missing(run.startup_failed, run.children)
-                       or str(exc) + startup_hint(run.access, str(exc)))
+            missing = robot_input_missing(run.startup_failed, run.children)
+            failure = missing or str(exc) + startup_hint(run.access, str(exc))
             failed = run.startup_failed
-            print(f"error: {failure}", file=sys.stderr, flush=True)
+            if missing:  # the ROS 2 robots' side is not there: say so on the console
+                print(f"error: {missing}", file=sys.stderr, flush=True)
         if failure is None and not run.interrupted.is_set():
             failure, failed = run.supervise(progress)
             say(f"run over at simulated {run.observer.sim_now():.1f} s; stopping the fleet, "
