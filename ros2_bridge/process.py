@@ -24,11 +24,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import partial
+from typing import Any
 
 import numpy as np
 import zenoh
 
-from fleet.errors import ConfigError, ProcessFailureError
+from fleet.errors import ConfigError, ProcessFailureError, RobotInputMissingError
 from fleet.geometry import lookahead_points
 from fleet.net import Publisher
 from fleet.runtime import ProcessConfig, ProcessRuntime, run_cli
@@ -37,6 +38,8 @@ from fleet.wire.checks import Bounds, TickClock, command_check
 from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Command, Pose, Truth
 from ros2_bridge.links import RobotLink, links_of
+from ros2_bridge.rmw import attachment_problem, declare_graph
+from ros2_bridge.viz import Viz
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +59,31 @@ class Clock:
 
     def tick_of(self, frame: int) -> int:
         return frame // self.every
+
+
+def missing_input_message(missing: list[RobotLink], timeout_s: float) -> str:
+    """One line: which robots sent no pose, on which keys and as which type, and what was
+    heard of the robots' side (subscribers to the command keys, payloads that were not
+    the expected CDR)."""
+    names = ", ".join(f"{ln.rid} ({ln.cfg.pose_type.rsplit('/', 1)[-1]} on {ln.pose_key!r})"
+                      for ln in missing)
+    heard = [ln.rid for ln in missing if ln.subscribed()]
+    bad = {ln.rid: ln.stats.bad_poses + ln.stats.bad_frames for ln in missing
+           if ln.stats.bad_poses + ln.stats.bad_frames}
+    if bad:
+        seen = ("payloads arrived but were rejected as not the expected CDR or frame_id "
+                "(rejected: " + ", ".join(f"{r} {n}" for r, n in bad.items())
+                + "): check pose_type and pose_frame_id")
+    elif heard:
+        seen = (f"the robots' side is connected (something subscribes to the command keys "
+                f"of {', '.join(heard)}) but publishes no pose on these keys: check "
+                "pose_topic, pose_namespace and the bridge's allow list")
+    else:
+        seen = ("nothing of the robots' side is connected (nobody subscribes to their "
+                "command keys either): start zenoh-bridge-ros2dds (or ros2_sim) with the "
+                "run's identity and bridge config (docs/ROS2.md, section 3)")
+    return (f"robot input missing: no pose within ros2.pose_wait_s = {timeout_s:g} s from "
+            f"{len(missing)} robot(s): {names}; {seen}")
 
 
 def check_mode(config: ProcessConfig) -> None:
@@ -100,6 +128,8 @@ class Bridge:
         self.goal_time_s: float | None = None
         self.final_error_m: float | None = None
         self.startup_wait_s = 0.0
+        self.graph: list[Any] = []  # rmw_zenoh liveliness tokens (ros2_bridge.rmw)
+        self.viz = Viz(scenario, self.ids, rates.camera_hz)  # tf and markers for ROS tools
 
     # -- wiring ----------------------------------------------------------------------------
     def declare(self) -> None:
@@ -113,6 +143,9 @@ class Bridge:
             self.pose_pubs.append(node.publisher(keys.pose(ln.gid, ln.rid), Category.POSE,
                                                  ln.rid))
         self.truth_pub = node.publisher(keys.truth(), Category.TRUTH, "*")
+        if self.sc.ros2.transport == "rmw_zenoh":  # the bridge as a ROS node of the graph
+            self.graph = declare_graph(node.session, self.sc.ros2.domain_id, self.links)
+        self.viz.open(node.session, first_eid=1 + 2 * len(self.links))
 
     def _on_command(self, ln: RobotLink, msg: Command) -> None:
         if self.t0 is None:
@@ -122,17 +155,26 @@ class Bridge:
             self.rt.node.counters.add("sent", ROS2_CMD, ln.rid, n)
 
     def _on_ros_pose(self, ln: RobotLink, sample: zenoh.Sample) -> None:
-        why = ln.on_pose_payload(sample.payload.to_bytes())
         node = self.rt.node
-        if why is None:
+        if ln.cfg.transport == "rmw_zenoh":
+            why = attachment_problem(sample)
+            if why is not None:
+                with ln.lock:
+                    ln.stats.bad_poses += 1
+                if node.rejects.add(ln.pose_key, "attachment"):
+                    log.warning("robot %s: pose on %s rejected: %s", ln.rid, ln.pose_key, why)
+                return
+        bad = ln.on_pose_payload(sample.payload.to_bytes())
+        if bad is None:
             node.counters.add("received", ROS2_POSE, ln.rid, len(sample.payload))
-        elif node.rejects.add(ln.pose_key, "cdr"):
-            log.warning("robot %s: pose on %s rejected: %s", ln.rid, ln.pose_key, why)
+        elif node.rejects.add(ln.pose_key, bad[0]):
+            log.warning("robot %s: pose on %s rejected: %s", ln.rid, ln.pose_key, bad[1])
 
     # -- start-up --------------------------------------------------------------------------
     def wait_poses(self, timeout_s: float) -> None:
-        """Block until every robot's first pose has arrived; ProcessFailureError naming the
-        robots and keys still silent after `timeout_s` [s] (stop: returns early)."""
+        """Block until every robot's first pose has arrived; RobotInputMissingError (exit
+        10) naming the robots still silent after `timeout_s` [s], the keys and types
+        expected, and whether anything of the robots' side is there (stop: returns early)."""
         t0 = time.monotonic()
         deadline = t0 + timeout_s
         while not self.rt.stopping:
@@ -141,10 +183,7 @@ class Bridge:
                 self.startup_wait_s = time.monotonic() - t0
                 return
             if time.monotonic() > deadline:
-                names = ", ".join(f"{ln.rid} ({ln.pose_key})" for ln in missing)
-                raise ProcessFailureError(
-                    f"ros2_bridge: no pose within ros2.pose_wait_s = {timeout_s:g} s from "
-                    f"{len(missing)} robot(s): {names}")
+                raise RobotInputMissingError(missing_input_message(missing, timeout_s))
             self.rt.wait_stop(0.05)  # poses arrive in Zenoh threads: a bounded poll
 
     def halt_all(self) -> None:
@@ -234,6 +273,7 @@ class Bridge:
         frame_s = frame / self.clock.camera_hz
         sender = ROS2_BRIDGE
         poses = self._measured()
+        self.viz.frame(frame, poses)
         if not end[0]:  # nobody acts on the last frame (as with the camera)
             for ln, pub, (x, y, phi) in zip(self.links, self.pose_pubs, poses, strict=True):
                 pub.put(Pose(seq=pub.next_seq(), stamp=self._stamp_of(ln, frame_s), tick=tick,
@@ -249,7 +289,9 @@ class Bridge:
 
     def metrics(self) -> None:
         per = {ln.rid: {**vars(ln.stats), "cmd_key": ln.cmd_key, "pose_key": ln.pose_key,
-                        "cmd_type": ln.cfg.cmd_type, "pose_type": ln.cfg.pose_type}
+                        "cmd_type": ln.cfg.cmd_type, "pose_type": ln.cfg.pose_type,
+                        "pose_frame_id": ln.cfg.pose_frame_id,
+                        "odom_offset": ln.odom_offset}
                for ln in self.links}
         sim_s = max(0, self.last_frame) / self.clock.camera_hz
         self.rt.publish_metrics(
@@ -259,12 +301,17 @@ class Bridge:
                 "zero_commands": sum(ln.stats.zeros for ln in self.links),
                 "command_timeouts": sum(ln.stats.timeouts for ln in self.links),
                 "bad_poses": sum(ln.stats.bad_poses for ln in self.links),
+                "bad_frames": sum(ln.stats.bad_frames for ln in self.links),
             },
             extra={
                 "kind": "ros2", "ground_truth": GROUND_TRUTH, "sim_time_s": sim_s,
                 "mode": self.rt.config.mode,
                 "startup_pose_wait_s": round(self.startup_wait_s, 3),
                 "watchdog_s": self.watchdog_s, "robots": per,
+                "ros_view": {"tf_key": self.viz.tf_key, "markers_key": self.viz.markers_key,
+                             "tf_sent": self.viz.sent["tf2_msgs/msg/TFMessage"],
+                             "markers_sent": self.viz.sent[
+                                 "visualization_msgs/msg/MarkerArray"]},
                 "command_timeouts": {ln.rid: ln.stats.timeouts for ln in self.links},
                 "goal": {"reached": self.goal_time_s is not None, "time_s": self.goal_time_s,
                          "final_max_error_m": self.final_error_m},

@@ -31,9 +31,10 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from fleet.net import ZenohEndpoints, open_session
+from fleet.net import Credentials, ZenohEndpoints, open_session
 from fleet.scenario import Scenario
-from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, Ros2Robot, robot_keys
+from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, RobotRos2, robot_ros2
+from ros2_sim.rmw import SimGraph
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +45,10 @@ class SimConfig:
     listening for the fleet, or a client of one); step_hz: integration rate [Hz]; pose_hz:
     pose publication rate [Hz]; position_std_m: Gaussian noise of published positions [m]
     (0: none; seeded with scenario.seed); summary_path: JSON account written at exit;
-    store: the rosbags type store (ROS 2 distribution) of the messages."""
+    store: the rosbags type store (ROS 2 distribution) of the messages; credentials: the
+    usrpwd identity of a secured run (its ros2_sim.json5); odom_at_zero: an Odometry robot's
+    odometry starts at (0, 0, 0) where it stands, as a TurtleBot3's does (its pose relative
+    to its start pose), instead of being the world pose."""
 
     scenario: Scenario
     endpoints: ZenohEndpoints
@@ -53,6 +57,8 @@ class SimConfig:
     position_std_m: float = 0.0
     summary_path: str | None = None
     store: str = "ros2_humble"
+    credentials: Credentials | None = None
+    odom_at_zero: bool = False
 
 
 @dataclass
@@ -60,10 +66,11 @@ class SimRobot:
     """One simulated robot: its keys, state [x m, y m, phi rad] and what it received."""
 
     rid: str
-    cfg: Ros2Robot
+    cfg: RobotRos2
     cmd_key: str
     pose_key: str
     state: list[float]
+    start: tuple[float, float, float] = (0.0, 0.0, 0.0)
     cmd: tuple[float, float] = (0.0, 0.0)
     received: int = 0
     mismatched: int = 0  # payloads whose bytes differ from rosbags' own serialisation
@@ -72,6 +79,18 @@ class SimRobot:
     # the latest commands (t [s since start], v, omega)
     log: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=50))
     pub: Any = None
+
+
+def relative_to(origin: tuple[float, float, float],
+                pose: tuple[float, float, float]) -> tuple[float, float, float]:
+    """`pose` (world) in the frame of `origin` (world): inverse(origin) * pose, both
+    (x m, y m, phi rad). Written out here rather than shared with ros2_bridge.align: the
+    simulated robots are an independent account of what the bridge must undo."""
+    ox, oy, op = origin
+    dx, dy = pose[0] - ox, pose[1] - oy
+    c, s = math.cos(op), math.sin(op)
+    p = pose[2] - op
+    return c * dx + s * dy, -s * dx + c * dy, math.atan2(math.sin(p), math.cos(p))
 
 
 class RosSim:
@@ -85,20 +104,30 @@ class RosSim:
         self.robots: list[SimRobot] = []
         for g in cfg.scenario.groups:
             for r in g.robots:
-                ck, pk = robot_keys(r.id, r.ros2)
-                self.robots.append(SimRobot(r.id, r.ros2 or Ros2Robot(), ck, pk,
-                                            list(r.start)))
+                rr = robot_ros2(cfg.scenario, r.id)
+                self.robots.append(SimRobot(r.id, rr, rr.cmd_key, rr.pose_key,
+                                            list(r.start),
+                                            start=(r.start[0], r.start[1], r.start[2])))
         self.rng = np.random.default_rng(cfg.scenario.seed)
         self.session: Any = None
+        self.graph: SimGraph | None = None  # rmw_zenoh: the ROS graph side (ros2_sim.rmw)
+        self._keep: list[Any] = []
         self.t0 = time.monotonic()
 
     def open(self) -> None:
-        self.session = open_session(self.cfg.endpoints)
+        self.session = open_session(self.cfg.endpoints, self.cfg.credentials)
+        ros2 = self.cfg.scenario.ros2
+        if ros2.transport == "rmw_zenoh":
+            self.graph = SimGraph(str(self.session.info.zid()), ros2.domain_id,
+                                  [(rb.rid, rb.cfg) for rb in self.robots])
+            self._keep = self.graph.declare(self.session)
         for rb in self.robots:
             rb.pub = self.session.declare_publisher(rb.pose_key)
             self.session.declare_subscriber(rb.cmd_key, lambda s, rb=rb: self._on_cmd(rb, s))
 
     def _on_cmd(self, rb: SimRobot, sample: Any) -> None:
+        if self.graph is not None:
+            self.graph.check_command(rb.rid, sample)
         payload = sample.payload.to_bytes()
         try:
             msg: Any = self.ts.deserialize_cdr(payload, rb.cfg.cmd_type)
@@ -122,12 +151,16 @@ class RosSim:
         T = self.ts.types
         now = time.time_ns()
         stamp = T["builtin_interfaces/msg/Time"](sec=now // 10**9, nanosec=now % 10**9)
-        header = T["std_msgs/msg/Header"](stamp=stamp, frame_id="world")
+        odom = rb.cfg.pose_type == ODOMETRY
+        if odom and self.cfg.odom_at_zero:  # the pose in the frame of the start pose
+            x, y, phi = relative_to(rb.start, (x, y, phi))
+        frame = rb.cfg.pose_frame_id or ("odom" if odom else "world")
+        header = T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
         pose = T["geometry_msgs/msg/Pose"](
             position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
             orientation=T["geometry_msgs/msg/Quaternion"](
                 x=0.0, y=0.0, z=math.sin(phi / 2), w=math.cos(phi / 2)))
-        if rb.cfg.pose_type == ODOMETRY:
+        if odom:
             vec = T["geometry_msgs/msg/Vector3"]
             twist = T["geometry_msgs/msg/Twist"](linear=vec(x=rb.cmd[0], y=0.0, z=0.0),
                                                  angular=vec(x=0.0, y=0.0, z=rb.cmd[1]))
@@ -163,7 +196,11 @@ class RosSim:
         for rb, x, y, phi in snap:
             if std > 0:
                 x, y = x + float(self.rng.normal(0, std)), y + float(self.rng.normal(0, std))
-            rb.pub.put(self._pose_msg(rb, x, y, phi))
+            if self.graph is None:
+                rb.pub.put(self._pose_msg(rb, x, y, phi))
+            else:
+                rb.pub.put(self._pose_msg(rb, x, y, phi),
+                           attachment=self.graph.attachment(rb.rid))
 
     def run(self) -> None:
         """Integrate and publish on the wall clock until `stop` is set."""
@@ -188,7 +225,8 @@ class RosSim:
                              "zeros": rb.zeros, "last_cmd": list(rb.cmd),
                              "last_payload_hex": rb.last_payload_hex,
                              "final_state": rb.state,
-                             "last_commands": list(rb.log)}
+                             "last_commands": list(rb.log),
+                             **(self.graph.summary(rb.rid) if self.graph is not None else {})}
                     for rb in self.robots}
 
     def close(self) -> None:

@@ -43,6 +43,10 @@ ROUTER = "router"
 ROS2_BRIDGE = "ros2_bridge"
 # every robot's liveliness token (robot_process names them; agents/peers.py watches these)
 ROBOT_TOKENS = "robot-$*"
+# the ROS 2 robots' side of plant = "ros2", outside the fleet: zenoh-bridge-ros2dds on the
+# robots (or the motion-capture PC), and ros2_sim, the simulated robots
+ROS2DDS = "ros2dds"
+ROS2_SIM = "ros2_sim"
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,7 @@ def grants(sc: Scenario, keys: Keys) -> dict[str, Grants]:
     out["recorder"] = service("recorder", [], [everything])
     if getattr(sc, "plant", "sim") == "ros2":
         out[ROS2_BRIDGE] = _bridge_grants(sc, keys, out.pop("plant"), out.pop("camera"))
+        out[ROS2DDS] = out[ROS2_SIM] = _ros_side_grants(sc)
     # the orchestrator's own client sessions (the kill/freeze fault clock; the whole
     # orchestrator with --connect): inside the embedded router its session needs no rule
     out[ORCHESTRATOR] = Grants(put=control, sub=(keys.truth(), f"{keys.root}/metrics/*",
@@ -142,23 +147,48 @@ def _bridge_grants(sc: Scenario, keys: Keys, plant: Grants, camera: Grants) -> G
     zenoh-bridge-ros2dds maps to ROS 2 topics."""
     from fleet.scenario.ros2 import robot_keys  # only scenarios with ROS 2 robots
 
-    ros = [robot_keys(r.id, r.ros2) for g in sc.groups for r in g.robots]
+    ros = [robot_keys(r.id, r.ros2, sc.ros2) for g in sc.groups for r in g.robots]
     mine = (keys.metrics("plant"), keys.metrics("camera"), keys.alive("plant"),
             keys.alive("camera"))
 
     def keep(ks: tuple[str, ...]) -> list[str]:
         return [k for k in dict.fromkeys(ks) if k not in mine]
 
+    from fleet.scenario.ros2 import viz_keys
+
     return Grants(
-        put=(*keep(plant.put + camera.put), keys.metrics(ROS2_BRIDGE), *(c for c, _ in ros)),
+        put=(*keep(plant.put + camera.put), keys.metrics(ROS2_BRIDGE), *(c for c, _ in ros),
+             *viz_keys(sc)),
         sub=(*keep(plant.sub + camera.sub), *(p for _, p in ros)),
-        token=(keys.alive(ROS2_BRIDGE),),
+        token=(keys.alive(ROS2_BRIDGE), *_ros_graph(sc)),
         watch=tuple(dict.fromkeys(plant.watch + camera.watch)))
 
 
 def _wild(key: str) -> bool:
     """Whether a key expression has a wildcard chunk or sub-chunk (`*`, `**`, `$*`)."""
     return "*" in key
+def _ros_side_grants(sc: Scenario) -> Grants:
+    """The robots' side (an outside zenoh-bridge-ros2dds, or ros2_sim): publish every
+    robot's pose key, subscribe to every robot's command key and the fleet's tf and
+    markers (ros2_bridge.viz), nothing of the fleet's own
+    keys. With rmw_zenoh also the ROS graph's tokens of its domain (declare and watch);
+    with zenoh-bridge-ros2dds no liveliness: what such a bridge declares of its own
+    (`@ros2/...` tokens) is dropped by the router and nobody in the fleet needs it."""
+    # only scenarios with ROS 2 robots
+    from fleet.scenario.ros2 import robot_keys, viz_keys
+
+    ros = [robot_keys(r.id, r.ros2, sc.ros2) for g in sc.groups for r in g.robots]
+    graph = _ros_graph(sc)
+    return Grants(put=tuple(p for _, p in ros),
+                  sub=(*(c for c, _ in ros), *viz_keys(sc)), token=graph, watch=graph)
+
+
+def _ros_graph(sc: Scenario) -> tuple[str, ...]:
+    """rmw_zenoh's liveliness tokens of the run's ROS domain (the ROS graph: nodes,
+    publishers, subscriptions; fleet.rmw_zenoh), or none with zenoh-bridge-ros2dds."""
+    if sc.ros2.transport != "rmw_zenoh":
+        return ()
+    return (f"@ros2_lv/{sc.ros2.domain_id}/**",)
 
 
 def _covering_subscriptions(put: Iterable[str], subs: Iterable[str]) -> list[str]:

@@ -23,7 +23,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from fleet.net import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario import Scenario, scenario_from_data
-from fleet.scenario.ros2 import ODOMETRY, TWIST, TWIST_STAMPED, robot_keys
+from fleet.scenario.ros2 import ODOMETRY, TWIST_STAMPED, robot_ros2
 from fleet.wire.keys import Keys
 from fleet.wire.messages import Command, Control, Pose, ProcessMetrics, Truth, decode, encode
 
@@ -60,14 +60,14 @@ def make_scenario() -> Scenario:
 
 
 def pose_cdr(sc: Scenario, rid: str, x: float, y: float, phi: float) -> bytes:
-    r = sc.robot_by_id(rid)
+    rr = robot_ros2(sc, rid)
     header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=2),
-                                      frame_id="world")
+                                      frame_id=rr.pose_frame_id)
     pose = T["geometry_msgs/msg/Pose"](
         position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
         orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(phi / 2),
                                                       w=math.cos(phi / 2)))
-    if r.ros2 is not None and r.ros2.pose_type == ODOMETRY:
+    if rr.pose_type == ODOMETRY:
         vec = T["geometry_msgs/msg/Vector3"]
         msg = T["nav_msgs/msg/Odometry"](
             header=header, child_frame_id="base_footprint",
@@ -103,7 +103,7 @@ class Harness:
         ents: list[Any] = []
         for g in self.sc.groups:
             for r in g.robots:
-                ck, pk = robot_keys(r.id, r.ros2)
+                ck, pk = robot_ros2(self.sc, r.id).cmd_key, robot_ros2(self.sc, r.id).pose_key
                 self.pose_pubs[r.id] = session.declare_publisher(pk)
                 ents.append(session.declare_subscriber(
                     ck, lambda smp, rid=r.id: self._on_ros_cmd(rid, smp)))
@@ -174,8 +174,7 @@ class Harness:
 
     def twist(self, rid: str, payload: bytes) -> tuple[float, float, Any]:
         """(v, omega, message) of a cmd_vel payload, decoded by rosbags."""
-        r = self.sc.robot_by_id(rid)
-        kind = r.ros2.cmd_type if r.ros2 is not None else TWIST
+        kind = robot_ros2(self.sc, rid).cmd_type
         msg: Any = TS.deserialize_cdr(payload, kind)
         tw = msg.twist if kind == TWIST_STAMPED else msg
         return float(tw.linear.x), float(tw.angular.z), msg
@@ -313,3 +312,76 @@ def test_lockstep_is_refused_with_a_clear_error(harness: Harness) -> None:
     assert p.wait(30) == 2
     err = (harness.tmp / "bridge.stderr").read_text()
     assert "realtime mode only" in err and "Traceback" not in err
+
+
+def test_missing_poses_exit_10_naming_robots_keys_and_what_was_heard(
+        harness: Harness) -> None:
+    """a and c send poses, b does not: after pose_wait_s the bridge exits 10 (robot input
+    missing) naming b, its key and type, and that its side is connected (the test's
+    session subscribes to every cmd_vel key, as a zenoh-bridge-ros2dds would)."""
+    h = harness
+    sc = h.sc.model_copy(update={"ros2": h.sc.ros2.model_copy(update={"pose_wait_s": 2.0})})
+    h.json.write_text(sc.model_dump_json())
+    stop_feed = threading.Event()
+    feeder = _feed_poses(h, ["a", "c"], stop_feed)
+    try:
+        p = h.spawn()
+        assert p.wait(40) == 10
+    finally:
+        stop_feed.set()
+        feeder.join()
+    err = (h.tmp / "bridge.stderr").read_text()
+    assert "robot input missing" in err and "Traceback" not in err
+    assert "1 robot(s): b (PoseStamped on 'tb3_b/pose')" in err, err
+    assert "subscribes to the command keys of b" in err, err
+    # the robots were stopped on the way out
+    with h.cond:
+        assert all(h.cmd_log[r] and _is_zero(h, r, h.cmd_log[r][-1]) for r in START)
+
+
+def test_tf_and_markers_appear_on_the_transport(harness: Harness) -> None:
+    """The fleet in ROS tools: /tf (world -> every robot at its measured pose) at 10 Hz
+    and /formation_fleet/markers (edges, ellipse) at 1 Hz, on zenoh-bridge-ros2dds keys,
+    decoded by rosbags."""
+    h = harness
+    got: dict[str, list[bytes]] = {"tf": [], "formation_fleet/markers": []}
+
+    def keep(key: str, smp: zenoh.Sample) -> None:
+        with h.cond:
+            got[key].append(smp.payload.to_bytes())
+            h.cond.notify_all()
+
+    subs = [h.s.declare_subscriber(k, lambda smp, k=k: keep(k, smp)) for k in got]
+    stop_feed = threading.Event()
+    feeder = _feed_poses(h, list(START), stop_feed)
+    try:
+        h.spawn()
+        assert h.wait_for(lambda: "ros2_bridge" in h.alive, 20.0)
+        h.control("start")
+        assert h.wait_for(lambda: len(got["tf"]) >= 5 and got["formation_fleet/markers"],
+                          20.0), {k: len(v) for k, v in got.items()}
+        h.control("stop")
+        assert h.proc is not None and h.proc.wait(15) == 0
+    finally:
+        stop_feed.set()
+        feeder.join()
+        for s in subs:
+            s.undeclare()
+    with h.cond:
+        tf = TS.deserialize_cdr(got["tf"][-1], "tf2_msgs/msg/TFMessage")
+        markers = TS.deserialize_cdr(got["formation_fleet/markers"][0],
+                                     "visualization_msgs/msg/MarkerArray")
+    frames = {t.child_frame_id: t for t in tf.transforms}
+    assert set(frames) == set(START)
+    for rid, t in frames.items():
+        assert t.header.frame_id == "world"
+        tr = t.transform.translation
+        assert (tr.x, tr.y) == pytest.approx(START[rid][:2])
+        q = t.transform.rotation
+        assert math.atan2(2 * q.w * q.z, 1 - 2 * q.z * q.z) == pytest.approx(START[rid][2])
+    kinds = {(m.ns, m.type) for m in markers.markers}
+    assert ("formation", 5) in kinds and ("ellipse", 4) in kinds
+    edges = next(m for m in markers.markers if m.ns == "formation")
+    assert len(edges.points) == 2 * 3  # the complete graph of three robots, as point pairs
+    ellipse = next(m for m in markers.markers if m.ns == "ellipse")
+    assert len(ellipse.points) == 49 and ellipse.header.frame_id == "world"
