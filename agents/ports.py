@@ -1,6 +1,6 @@
 """The robot's ports: what it needs from the process runtime (as protocols, so that
 `fleet.testing.FakeRuntime` can stand in for Zenoh), its publishers and subscriptions, the
-mailbox slots they fill, and the State it sends from the pose callback.
+mailbox slots they fill. (The State goes out through `agents.dissemination.outbox`.)
 
 Typed slots of the mailbox (`fleet.net.Slot`): `state_slot(id)` and `cons_slot(id)` per
 neighbour, `ap_slot(id)` per robot of another group (all_pairs baseline), `ell_slot(g)` per
@@ -9,13 +9,11 @@ other group (leader), `DIS_SLOT` the own group's dissemination (direct path, mem
 from __future__ import annotations
 
 import threading
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
 from agents.params import RobotParams
-from fleet.geometry import FloatArray, lookahead_point
 from fleet.net import Mailbox, Slot
 from fleet.net.mailbox import round_of
 from fleet.runtime import ProcessConfig
@@ -36,7 +34,6 @@ from fleet.wire.messages import (
     Consensus,
     Dissemination,
     Ellipse,
-    Header,
     Message,
     Pose,
     State,
@@ -112,6 +109,14 @@ class PoseMissed:
 
 PoseEvent = tuple[Pose | PoseMissed, float]  # (event, perf_counter time of receipt [s])
 
+
+class PoseSink(Protocol):
+    """What receives the robot's own camera poses (`agents.dissemination.PoseInbox`)."""
+
+    def on_pose(self, msg: Pose) -> None: ...
+
+    def on_pose_lost(self, msg: Pose) -> None: ...
+
 DIS_SLOT = Slot(Dissemination, "dis")
 
 
@@ -156,7 +161,7 @@ class RobotPorts:
         # rejects is stale)
         self.neighbour_checks: dict[str, list[WireCheck[Any]]] = {}
 
-    def declare(self, path: str, is_leader: bool, poses: PoseInbox,
+    def declare(self, path: str, is_leader: bool, poses: PoseSink,
                 watch: Callable[[str], None]) -> list[PublisherPort]:
         """Declare the remaining publishers and every subscriber; `watch(process)` follows a
         peer's liveliness. Returns the publishers that must match before the robot is
@@ -287,84 +292,3 @@ class RobotPorts:
     def read(self, slot: Slot[M], tick: int, rnd: int = 10**9) -> M | None:
         """The newest message of `slot` with (tick, round) <= (tick, rnd), or None."""
         return self.rt.mailbox.latest_at_most(slot, tick, rnd)
-
-
-class PoseInbox:
-    """The robot's own camera poses: the newest one (by image stamp; the start pose until
-    the first arrives), the pose events of the control loop, and the State sent once per
-    tick, from the Zenoh callback when the pose arrives."""
-
-    def __init__(self, rt: RuntimePort, params: RobotParams, ports: RobotPorts) -> None:
-        self.rt = rt
-        self.params = params
-        self.ports = ports
-        x0, y0, phi0 = params.start
-        self.last_pose = Pose(seq=0, stamp=0.0, tick=-1, sender="scenario", robot=params.id,
-                              x=x0, y=y0, phi=phi0)
-        self._lock = threading.Lock()
-        self._state_tick = -1  # newest tick whose State was published (under _lock)
-        self._state_closed = False  # set before the final metrics: nothing sent after them
-        # the pose callback publishes State only while the control loop runs: a restarted
-        # process gets poses before its Control(start), and a State then would tell the
-        # neighbours it is back before it acts (they would stop holding too early)
-        self.state_open = False
-        # the point velocity [m/s] applied at the last tick, for the next State (set by the
-        # control thread before it sends the tick's command; a tuple: replaced atomically)
-        self.velocity: tuple[float, float] = (0.0, 0.0)
-        # the State of the next tick carries the round-0 consensus: then the control
-        # thread sends it once that round's values are known, not this callback (set by
-        # the control thread for the next tick)
-        self.carry_consensus = False
-
-    def on_pose(self, msg: Pose) -> None:
-        t_recv = time.perf_counter()
-        with self._lock:
-            if msg.stamp >= self.last_pose.stamp:
-                self.last_pose = msg
-        # The neighbours wait for our state of this tick: publish it right here, in the
-        # Zenoh callback thread, instead of after waking the control thread (one context
-        # switch less on the lockstep critical path).
-        if self.state_open and not self.carry_consensus:
-            self.publish_state(msg)
-        self.rt.mailbox.push_event((msg, t_recv))
-
-    def on_pose_lost(self, msg: Pose) -> None:
-        # A pose dropped (or delayed) by a fault: the tick still happens, with older data.
-        self.rt.mailbox.push_event((PoseMissed(msg.tick, msg.stamp), time.perf_counter()))
-
-    def newest_as(self, tick: int) -> Pose:
-        """The newest pose held, re-ticked to `tick` (its stamp tells its age)."""
-        with self._lock:
-            return self.last_pose.model_copy(update={"tick": tick})
-
-    def publish_state(self, pose: Pose, centroid: tuple[float, float] | None = None,
-                      zeta: dict[str, list[float]] | None = None,
-                      point: FloatArray | None = None) -> bool:
-        """Publish State (and, in the all_pairs baseline, AllPairsState) for pose.tick once:
-        from the pose callback, or from the control thread (when the pose of the tick was
-        lost, `pose` is the newest one held, re-ticked; with `centroid` and `zeta`, the
-        State carries the tick's round-0 consensus; `point`: the pose's look-ahead point
-        (2,) [m], when the caller has it). Older ticks are never sent. Returns whether this
-        call sent it."""
-        with self._lock:
-            k = pose.tick
-            if k <= self._state_tick or self._state_closed:
-                return False
-            self._state_tick = k
-            p = (lookahead_point((pose.x, pose.y, pose.phi), self.params.lookahead_m)
-                 if point is None else point)
-            hdr = Header(stamp=pose.stamp, tick=k, sender=self.rt.name)
-            st = self.ports.state
-            st.put(State(seq=st.next_seq(), robot=self.params.id, point=(p[0], p[1]),
-                         velocity=self.velocity, centroid=centroid, zeta=zeta or {}, **hdr))
-            ap = self.ports.ap
-            if self.params.all_pairs and ap is not None:
-                ap.put(AllPairsState(seq=ap.next_seq(), robot=self.params.id,
-                                     group=self.params.group.id, point=(p[0], p[1]), **hdr))
-            return True
-
-    def close(self) -> None:
-        """No State from the pose callback after this (waits for one in flight), so the
-        final metrics count every message this robot sends."""
-        with self._lock:
-            self._state_closed = True
