@@ -107,13 +107,28 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """--version: prints the version and exits; looked up only then (importlib.metadata
+    costs about 0.3 s on a loaded machine, before `run`'s first line)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0,
+                         help=help or "show program's version number and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        print(f"formation-fleet {_version()}")  # on stdout, as argparse's own action
+        parser.exit()
+
+
 def _add_global_options(p: argparse.ArgumentParser, default: object) -> None:
     """The options every command takes, before or after its name. default: the value of
     an option not given (argparse.SUPPRESS in the subcommands, so that an option given
     before the subcommand is not reset by the subcommand's own default)."""
     p.add_argument("--log-level", choices=_LOG_LEVELS, default=default, type=str.upper,
                    help="the orchestrator's own diagnostics on stderr (default WARNING)")
-    p.add_argument("--version", action="version", version=f"formation-fleet {_version()}")
+    p.add_argument("--version", action=_VersionAction)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -215,6 +230,14 @@ def _run_config(args: argparse.Namespace) -> object:
     )
 
 
+def _starting_line(args: argparse.Namespace) -> str:
+    """The first console line of `run`, from the command line alone: what is starting
+    (the scenario's details follow once it is loaded)."""
+    how = args.mode if args.mode == "lockstep" else f"{args.mode} x{args.rate_factor:g}"
+    where = f", files in {args.out}" if args.out else ""
+    return f"starting {args.scenario} ({how}{where}): loading the scenario and the fleet"
+
+
 def cli(argv: Sequence[str] | None = None) -> int:
     """The `formation-fleet` command: parse, run the subcommand, return its exit code."""
     try:
@@ -235,78 +258,85 @@ def _dispatch(args: argparse.Namespace) -> int:
         from orchestration.cli_checks import check_args
 
         check_args(args)  # every value and path, before anything is launched or written
-        if args.command == "check":
-            from analysis.check import CheckConfig
-            from analysis.check import main as check_main
-
-            return check_main(CheckConfig(scenario=args.scenario, overrides=args.overrides))
-        if args.command == "run":
-            from orchestration.runner import main as run_main
-
-            return run_main(_run_config(args))  # type: ignore[arg-type]
-        if args.command == "router":
-            from orchestration.router import RouterConfig
-            from orchestration.router import main as router_main
-
-            return router_main(RouterConfig(listen=tuple(args.listen),
-                                            connect=tuple(args.connect),
-                                            config_file=args.config))
-        if args.command == "inject":
-            from orchestration.inject import InjectConfig
-            from orchestration.inject import main as inject_main
-
-            return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
-                                            spec=args.spec, scenario=args.scenario,
-                                            identity=args.identity))
-        if args.command == "access":
-            from orchestration.security import AccessConfig
-            from orchestration.security import main as access_main
-
-            return access_main(AccessConfig(
-                scenario=args.scenario, run_id=args.run_id, out_dir=args.out,
-                listen=tuple(args.listen), overrides=tuple(args.overrides),
-                routers=args.routers))
-        if args.command == "compare":
-            from orchestration.compare import CompareConfig
-            from orchestration.compare import main as compare_main
-
-            return compare_main(CompareConfig(
-                scenario=args.scenario, overrides=tuple(args.overrides), out_dir=args.out,
-                record=args.record, figures=not args.no_figures,
-            ))
-        if args.command == "sweep":
-            from orchestration.sweep import SweepConfig, parse_sizes
-            from orchestration.sweep import main as sweep_main
-
-            return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
-                                          duration_s=args.duration, out_dir=args.out))
-        if args.command == "suite":
-            from orchestration.suite import SuiteConfig, parse_rules
-            from orchestration.suite import main as suite_main
-
-            return suite_main(SuiteConfig(
-                directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
-                rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
-                figures=not args.no_figures, resume=args.resume, random=args.random,
-                random_seed=args.seed))
-        if args.command == "inspect":
-            from analysis.inspect import InspectConfig
-            from analysis.inspect import main as inspect_main
-
-            return inspect_main(InspectConfig(file=args.file))
-        if args.command == "report":
-            from analysis.rebuild import RebuildConfig
-            from analysis.rebuild import main as rebuild_main
-
-            return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
-                                              figures=not args.no_figures))
+        return _command(args)
     except FleetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         return 130
-    return EXIT_BAD_INPUT
 
+
+def _command(args: argparse.Namespace) -> int:
+    """Run the checked command `args.command` (its module imported only now)."""
+    if args.command == "check":
+        from analysis.check import CheckConfig
+        from analysis.check import main as check_main
+
+        return check_main(CheckConfig(scenario=args.scenario, overrides=args.overrides))
+    if args.command == "run":
+        # before the runtime's imports (numpy, pydantic, zenoh, matplotlib: seconds on
+        # a loaded machine), so that a person sees at once what is starting
+        print(_starting_line(args), flush=True)
+        from orchestration.runner import main as run_main
+
+        return run_main(_run_config(args))  # type: ignore[arg-type]
+    if args.command == "router":
+        from orchestration.router import RouterConfig
+        from orchestration.router import main as router_main
+
+        return router_main(RouterConfig(listen=tuple(args.listen),
+                                        connect=tuple(args.connect),
+                                        config_file=args.config))
+    if args.command == "inject":
+        from orchestration.inject import InjectConfig
+        from orchestration.inject import main as inject_main
+
+        return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
+                                        spec=args.spec, scenario=args.scenario,
+                                        identity=args.identity))
+    if args.command == "access":
+        from orchestration.security import AccessConfig
+        from orchestration.security import main as access_main
+
+        return access_main(AccessConfig(
+            scenario=args.scenario, run_id=args.run_id, out_dir=args.out,
+            listen=tuple(args.listen), overrides=tuple(args.overrides),
+            routers=args.routers))
+    if args.command == "compare":
+        from orchestration.compare import CompareConfig
+        from orchestration.compare import main as compare_main
+
+        return compare_main(CompareConfig(
+            scenario=args.scenario, overrides=tuple(args.overrides), out_dir=args.out,
+            record=args.record, figures=not args.no_figures,
+        ))
+    if args.command == "sweep":
+        from orchestration.sweep import SweepConfig, parse_sizes
+        from orchestration.sweep import main as sweep_main
+
+        return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
+                                      duration_s=args.duration, out_dir=args.out))
+    if args.command == "suite":
+        from orchestration.suite import SuiteConfig, parse_rules
+        from orchestration.suite import main as suite_main
+
+        return suite_main(SuiteConfig(
+            directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
+            rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
+            figures=not args.no_figures, resume=args.resume, random=args.random,
+            random_seed=args.seed))
+    if args.command == "inspect":
+        from analysis.inspect import InspectConfig
+        from analysis.inspect import main as inspect_main
+
+        return inspect_main(InspectConfig(file=args.file))
+    if args.command == "report":
+        from analysis.rebuild import RebuildConfig
+        from analysis.rebuild import main as rebuild_main
+
+        return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
+                                          figures=not args.no_figures))
+    return EXIT_BAD_INPUT
 
 if __name__ == "__main__":
     sys.exit(cli())
