@@ -238,6 +238,15 @@ def _starting_line(args: argparse.Namespace) -> str:
     return f"starting {args.scenario} ({how}{where}): loading the scenario and the fleet"
 
 
+def _run(args: argparse.Namespace) -> int:
+    """`run`: what is starting, printed before the runtime's imports (numpy, pydantic,
+    zenoh, matplotlib: seconds on a loaded machine), then the run."""
+    print(_starting_line(args), flush=True)
+    from orchestration.runner import main as run_main
+
+    return run_main(_run_config(args))  # type: ignore[arg-type]
+
+
 def cli(argv: Sequence[str] | None = None) -> int:
     """The `formation-fleet` command: parse, run the subcommand, return its exit code."""
     try:
@@ -258,85 +267,76 @@ def _dispatch(args: argparse.Namespace) -> int:
         from orchestration.cli_checks import check_args
 
         check_args(args)  # every value and path, before anything is launched or written
-        return _command(args)
+        if args.command == "check":
+            from analysis.check import CheckConfig
+            from analysis.check import main as check_main
+
+            return check_main(CheckConfig(scenario=args.scenario, overrides=args.overrides))
+        if args.command == "run":
+            return _run(args)
+        if args.command == "router":
+            from orchestration.router import RouterConfig
+            from orchestration.router import main as router_main
+
+            return router_main(RouterConfig(listen=tuple(args.listen),
+                                            connect=tuple(args.connect),
+                                            config_file=args.config))
+        if args.command == "inject":
+            from orchestration.inject import InjectConfig
+            from orchestration.inject import main as inject_main
+
+            return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
+                                            spec=args.spec, scenario=args.scenario,
+                                            identity=args.identity))
+        if args.command == "access":
+            from orchestration.security import AccessConfig
+            from orchestration.security import main as access_main
+
+            return access_main(AccessConfig(
+                scenario=args.scenario, run_id=args.run_id, out_dir=args.out,
+                listen=tuple(args.listen), overrides=tuple(args.overrides),
+                routers=args.routers))
+        if args.command == "compare":
+            from orchestration.compare import CompareConfig
+            from orchestration.compare import main as compare_main
+
+            return compare_main(CompareConfig(
+                scenario=args.scenario, overrides=tuple(args.overrides), out_dir=args.out,
+                record=args.record, figures=not args.no_figures,
+            ))
+        if args.command == "sweep":
+            from orchestration.sweep import SweepConfig, parse_sizes
+            from orchestration.sweep import main as sweep_main
+
+            return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
+                                          duration_s=args.duration, out_dir=args.out))
+        if args.command == "suite":
+            from orchestration.suite import SuiteConfig, parse_rules
+            from orchestration.suite import main as suite_main
+
+            return suite_main(SuiteConfig(
+                directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
+                rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
+                figures=not args.no_figures, resume=args.resume, random=args.random,
+                random_seed=args.seed))
+        if args.command == "inspect":
+            from analysis.inspect import InspectConfig
+            from analysis.inspect import main as inspect_main
+
+            return inspect_main(InspectConfig(file=args.file))
+        if args.command == "report":
+            from analysis.rebuild import RebuildConfig
+            from analysis.rebuild import main as rebuild_main
+
+            return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
+                                              figures=not args.no_figures))
     except FleetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         return 130
-
-
-def _command(args: argparse.Namespace) -> int:
-    """Run the checked command `args.command` (its module imported only now)."""
-    if args.command == "check":
-        from analysis.check import CheckConfig
-        from analysis.check import main as check_main
-
-        return check_main(CheckConfig(scenario=args.scenario, overrides=args.overrides))
-    if args.command == "run":
-        # before the runtime's imports (numpy, pydantic, zenoh, matplotlib: seconds on
-        # a loaded machine), so that a person sees at once what is starting
-        print(_starting_line(args), flush=True)
-        from orchestration.runner import main as run_main
-
-        return run_main(_run_config(args))  # type: ignore[arg-type]
-    if args.command == "router":
-        from orchestration.router import RouterConfig
-        from orchestration.router import main as router_main
-
-        return router_main(RouterConfig(listen=tuple(args.listen),
-                                        connect=tuple(args.connect),
-                                        config_file=args.config))
-    if args.command == "inject":
-        from orchestration.inject import InjectConfig
-        from orchestration.inject import main as inject_main
-
-        return inject_main(InjectConfig(connect=tuple(args.connect), run=args.run,
-                                        spec=args.spec, scenario=args.scenario,
-                                        identity=args.identity))
-    if args.command == "access":
-        from orchestration.security import AccessConfig
-        from orchestration.security import main as access_main
-
-        return access_main(AccessConfig(
-            scenario=args.scenario, run_id=args.run_id, out_dir=args.out,
-            listen=tuple(args.listen), overrides=tuple(args.overrides),
-            routers=args.routers))
-    if args.command == "compare":
-        from orchestration.compare import CompareConfig
-        from orchestration.compare import main as compare_main
-
-        return compare_main(CompareConfig(
-            scenario=args.scenario, overrides=tuple(args.overrides), out_dir=args.out,
-            record=args.record, figures=not args.no_figures,
-        ))
-    if args.command == "sweep":
-        from orchestration.sweep import SweepConfig, parse_sizes
-        from orchestration.sweep import main as sweep_main
-
-        return sweep_main(SweepConfig(sizes=parse_sizes(args.sizes),
-                                      duration_s=args.duration, out_dir=args.out))
-    if args.command == "suite":
-        from orchestration.suite import SuiteConfig, parse_rules
-        from orchestration.suite import main as suite_main
-
-        return suite_main(SuiteConfig(
-            directory=args.directory, seeds=args.seeds, overrides=tuple(args.overrides),
-            rules=parse_rules(args.rules), out_dir=args.out, jobs=args.jobs,
-            figures=not args.no_figures, resume=args.resume, random=args.random,
-            random_seed=args.seed))
-    if args.command == "inspect":
-        from analysis.inspect import InspectConfig
-        from analysis.inspect import main as inspect_main
-
-        return inspect_main(InspectConfig(file=args.file))
-    if args.command == "report":
-        from analysis.rebuild import RebuildConfig
-        from analysis.rebuild import main as rebuild_main
-
-        return rebuild_main(RebuildConfig(file=args.file, out_dir=args.out,
-                                          figures=not args.no_figures))
     return EXIT_BAD_INPUT
+
 
 if __name__ == "__main__":
     sys.exit(cli())
