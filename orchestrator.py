@@ -107,13 +107,28 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """--version: prints the version and exits; looked up only then (importlib.metadata
+    costs about 0.3 s on a loaded machine, before `run`'s first line)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0,
+                         help=help or "show program's version number and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        print(f"formation-fleet {_version()}")  # on stdout, as argparse's own action
+        parser.exit()
+
+
 def _add_global_options(p: argparse.ArgumentParser, default: object) -> None:
     """The options every command takes, before or after its name. default: the value of
     an option not given (argparse.SUPPRESS in the subcommands, so that an option given
     before the subcommand is not reset by the subcommand's own default)."""
     p.add_argument("--log-level", choices=_LOG_LEVELS, default=default, type=str.upper,
                    help="the orchestrator's own diagnostics on stderr (default WARNING)")
-    p.add_argument("--version", action="version", version=f"formation-fleet {_version()}")
+    p.add_argument("--version", action=_VersionAction)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -220,6 +235,23 @@ def _run_config(args: argparse.Namespace) -> object:
     )
 
 
+def _starting_line(args: argparse.Namespace) -> str:
+    """The first console line of `run`, from the command line alone: what is starting
+    (the scenario's details follow once it is loaded)."""
+    how = args.mode if args.mode == "lockstep" else f"{args.mode} x{args.rate_factor:g}"
+    where = f", files in {args.out}" if args.out else ""
+    return f"starting {args.scenario} ({how}{where}): loading the scenario and the fleet"
+
+
+def _run(args: argparse.Namespace) -> int:
+    """`run`: what is starting, printed before the runtime's imports (numpy, pydantic,
+    zenoh, matplotlib: seconds on a loaded machine), then the run."""
+    print(_starting_line(args), flush=True)
+    from orchestration.runner import main as run_main
+
+    return run_main(_run_config(args))  # type: ignore[arg-type]
+
+
 def cli(argv: Sequence[str] | None = None) -> int:
     """The `formation-fleet` command: parse, run the subcommand, return its exit code."""
     try:
@@ -246,9 +278,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 
             return check_main(CheckConfig(scenario=args.scenario, overrides=args.overrides))
         if args.command == "run":
-            from orchestration.runner import main as run_main
-
-            return run_main(_run_config(args))  # type: ignore[arg-type]
+            return _run(args)
         if args.command == "router":
             from orchestration.router import RouterConfig
             from orchestration.router import main as router_main
