@@ -7,6 +7,7 @@ and the reason (e.g. "No space left on device"); the temporary file is removed."
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import os
 from pathlib import Path
@@ -42,3 +43,45 @@ def save_figure(fig: Any, path: str | os.PathLike[str], **kwargs: Any) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", **kwargs)
     return write_atomic(path, buf.getvalue())
+
+
+def allocate(fd: int, size: int) -> None:
+    """Make the file `size` bytes long with every block allocated (OSError, e.g. ENOSPC,
+    if the file system cannot); where posix_fallocate is not supported, write zeros."""
+    try:
+        os.posix_fallocate(fd, 0, size)
+        return
+    except OSError as exc:
+        if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
+            raise
+    have = os.fstat(fd).st_size
+    zeros = bytes(1 << 16)
+    while have < size:
+        have += os.pwrite(fd, zeros[:min(len(zeros), size - have)], have)
+
+
+def reserve(path: str | os.PathLike[str], size: int) -> Path | None:
+    """Hold `size` bytes of disk at `path` (allocated now) for what a run writes last, its
+    report: the publish logs and the recording may fill the disk before it. `release`
+    frees them just before that write. None (and nothing left behind) when there is not
+    that much room even now: the writes will then say so."""
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    except OSError:
+        return None
+    try:
+        allocate(fd, size)
+    except OSError:
+        release(p)
+        return None
+    finally:
+        os.close(fd)
+    return p
+
+
+def release(path: Path | None) -> None:
+    """Free what `reserve` held (nothing when it held nothing)."""
+    if path is not None:
+        with contextlib.suppress(OSError):
+            path.unlink()

@@ -20,6 +20,7 @@ A process module looks like::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -197,7 +198,9 @@ def run_parsed(
         setup_logging(args.log_level)
         return main(to_config(args))
     except FleetError as exc:
-        print(f"{prog}: {_one_line(str(exc))}", file=sys.stderr, flush=True)
+        # a log on a full disk cannot take the line: the exit code still says what failed
+        with contextlib.suppress(OSError):
+            print(f"{prog}: {_one_line(str(exc))}", file=sys.stderr, flush=True)
         return exc.exit_code
 
 

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import IO, Literal
 
 from analysis.report_model import FailedProcess, ProcessEntry
-from fleet.errors import ConfigError
+from fleet.errors import ConfigError, OutputError
 from fleet.scenario import Scenario
 from orchestration.zygote import ForkedProc, ForkServer, forkable
 from recorder.progress import PROGRESS_NAME, RecorderProgress, read_progress
@@ -100,6 +100,8 @@ def describe_exit(rc: int, log_path: Path) -> str:
         lines = log_path.read_text(errors="replace").strip().splitlines()
         if lines:
             tail = f"; last log line: {lines[-1][:300]}"
+    if not tail and rc == OutputError.exit_code:  # its log is likely on the same full disk
+        tail = " (an output could not be written: no space left or no write access)"
     return why + tail
 
 

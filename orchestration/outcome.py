@@ -54,7 +54,8 @@ def warn_fault_clock(obs: Observer) -> None:
 
 def exit_status(report: Report) -> ExitStatus:
     """The exit code of a run and its meaning: the first that applies of interrupted (130),
-    a process failed (5; 6 when every failed process is a robot whose QP solver failed),
+    a process failed (5; 6 when every failed process is a robot whose QP solver failed, 7
+    when every one failed to write an output),
     wall-clock budget exceeded (8), recording incomplete (9), safety
     violation (3), goal not reached (4), ok (0)."""
     rec = report.recording
@@ -64,6 +65,9 @@ def exit_status(report: Report) -> ExitStatus:
         failed = report.failed_processes
         if failed and all(f.exit_code == SolverError.exit_code for f in failed):
             return ExitStatus(code=SolverError.exit_code, meaning="the QP solver failed")
+        if only_output_failures(report):
+            return ExitStatus(code=OutputError.exit_code, meaning="an output could not be "
+                              "written (no space left or no write access)")
         return ExitStatus(code=EXIT_PROCESS_FAILED, meaning="a process failed")
     if report.wall_budget_exceeded:
         return ExitStatus(code=EXIT_WALL_CLOCK_BUDGET, meaning="wall-clock budget exceeded")

@@ -39,7 +39,7 @@ from fleet.errors import (
     OutputError,
     ProcessFailureError,
 )
-from fleet.files import write_atomic
+from fleet.files import release, reserve, write_atomic
 from fleet.net import ZenohEndpoints
 from fleet.scenario import Scenario, load_scenario
 from fleet.wire.keys import Keys
@@ -296,7 +296,8 @@ class Run:
             if dead:
                 failed = [d.failed() for d in dead]
                 failure = "; ".join(f"{d.name} died: {d.why}" for d in dead)
-                print(f"\nerror: {failure}", file=sys.stderr)
+                if not all(f.exit_code == OutputError.exit_code for f in failed):
+                    print(f"\nerror: {failure}", file=sys.stderr)  # an output's: at the end
                 break
             if time.monotonic() - t_up > self.budget_s:
                 failure = self._budget_failure()
@@ -456,6 +457,8 @@ def main(cfg: RunConfig) -> int:
     scenario = _load(cfg)
     out = Path(cfg.out_dir) if cfg.out_dir else default_out_dir(scenario)
     out.mkdir(parents=True, exist_ok=True)
+    # room for report.json however full the logs and the recording make the disk
+    held = reserve(out / ".report.reserve", min(64 + 16 * len(scenario.robot_ids()), 16384) << 10)
     run = Run(cfg, scenario, out)
     say = _Say(cfg.console)
     say(start_line(run.run_id, scenario, cfg.mode, _fleet_processes(scenario, cfg.record),
@@ -503,6 +506,7 @@ def main(cfg: RunConfig) -> int:
             run.live.close()
         for s, h in old.items():
             signal.signal(s, h)
+        release(held)  # the fleet has stopped: nothing but the report writes from here
     return _finish(run, time.monotonic() - t0, failure, failed, trajectory, say)
 
 

@@ -138,8 +138,9 @@ def _run_child(req: Mapping[str, Any], protocol_fds: Sequence[int], pid_fd: int)
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except BaseException:  # what an exec'd interpreter would print before exiting 1
-        traceback.print_exc()
         code = 1
+        with contextlib.suppress(OSError):  # a log on a full disk takes nothing
+            traceback.print_exc()
     logging.shutdown()
     for f in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
@@ -194,11 +195,15 @@ def _fork(req: Mapping[str, Any], protocol_fds: Sequence[int]) -> dict[str, Any]
     mid = os.fork()
     if mid == 0:  # intermediate
         os.close(r)
+        code = 0  # the intermediate's; the fleet process's own is its module's
         try:
             if os.fork() == 0:
-                os._exit(_run_child(req, protocol_fds, w))
+                # whatever escapes (a traceback that cannot be printed on a full disk) is
+                # exit 1, never this finally's 0
+                code = 1
+                code = _run_child(req, protocol_fds, w)
         finally:
-            os._exit(0)
+            os._exit(code)
     os.close(w)
     with os.fdopen(r, "rb") as f:
         text = f.read()

@@ -37,7 +37,6 @@ never writes into its predecessor's file.
 
 from __future__ import annotations
 
-import errno
 import math
 import mmap
 import os
@@ -49,6 +48,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.errors import OutputError
+from fleet.files import allocate as _allocate
 
 MAGIC = b"FFPLOG1\n"
 SUFFIX = ".plog"
@@ -148,21 +148,6 @@ class PublishLog:
             self.closed = True
             self._mm.close()
             os.close(self._fd)
-
-
-def _allocate(fd: int, size: int) -> None:
-    """Make the file `size` bytes long with every block allocated (OSError, e.g. ENOSPC,
-    if the file system cannot); where posix_fallocate is not supported, write zeros."""
-    try:
-        os.posix_fallocate(fd, 0, size)
-        return
-    except OSError as exc:
-        if exc.errno not in (errno.EOPNOTSUPP, errno.EINVAL):
-            raise
-    have = os.fstat(fd).st_size
-    zeros = bytes(1 << 16)
-    while have < size:
-        have += os.pwrite(fd, zeros[:min(len(zeros), size - have)], have)
 
 
 @dataclass(frozen=True)

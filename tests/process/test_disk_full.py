@@ -105,3 +105,34 @@ def test_a_run_with_no_space_for_its_outputs_ends_with_one_line_and_exit_7(
             assert "SIGBUS" not in json.dumps(data["failed_processes"])
         left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
         assert left.stdout.strip() == "", "fleet processes left running"
+
+
+def test_a_disk_that_fills_mid_run_ends_with_one_line_exit_7_and_the_report_kept(
+        tmp_path: Path) -> None:
+    """9 MiB: room for the start (7 publish logs of 1 MiB, the scenario, the report's
+    reserve) but not for 30 s of paper_s2 (its recording alone passes 2 MiB at ~20 s), so
+    the recorder (or a publish log) meets ENOSPC mid-run. Before this test the recorder's
+    OutputError was lost: its one line could not be written to its log on the same disk,
+    the traceback that followed escaped the zygote's child into the intermediate's
+    `finally: os._exit(0)`, and the run printed 'recorder died: exit code 0' and exited 5
+    without report.json."""
+    for d in _tmpfs(tmp_path / "small", "9m"):
+        out = d / "run"
+        proc = subprocess.run(
+            [sys.executable, str(ROOT / "orchestrator.py"), "run",
+             str(ROOT / "scenarios/paper_s2.toml"), "--set", "duration_s=30", "--out",
+             str(out), "--no-figures", "--no-progress"],
+            cwd=ROOT, capture_output=True, text=True, timeout=400)
+        assert proc.returncode == 7, proc.stderr
+        assert "Traceback" not in proc.stderr and "SIGBUS" not in proc.stderr
+        errors = [ln for ln in proc.stderr.splitlines() if ln.startswith("error")]
+        assert len(errors) == 1, proc.stderr
+        assert "no space left" in errors[0].lower(), errors
+        # what could be kept: the report (its room was held from the start), whole
+        data = json.loads((out / "report.json").read_text())
+        assert data["exit"]["code"] == 7
+        assert data["sim_time_s"] > 5.0  # the run went on until the disk filled
+        assert data["recording"] is not None and not data["recording"]["complete"]
+        assert not (out / ".report.reserve").exists()
+        left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
+        assert left.stdout.strip() == "", "fleet processes left running"
