@@ -187,6 +187,38 @@ def test_unfinished_file_without_summary(tmp_path: Path, scenario: Scenario) -> 
     assert list(rec.iter_messages()) == msgs[: rec.message_count]
 
 
+def test_only_a_finalised_recording_has_the_name(tmp_path: Path, scenario: Scenario) -> None:
+    """run.mcap is written as run.mcap.part and renamed when finish() has written its
+    summary and footer; an older run's run.mcap is gone from the start, so the name never
+    stands for a cut-off file or for another run."""
+    path = tmp_path / "run.mcap"
+    path.write_bytes(b"an older run's recording")
+    msgs = _stream(scenario, steps=20)
+    w = _write(path, scenario, msgs, finish=False)  # closed as a killed writer leaves it
+    assert not path.exists() and w.part == tmp_path / "run.mcap.part" and w.part.exists()
+    rec = read_recording(path)  # the name still finds what was left, marked
+    assert not rec.finalised and rec.path == w.part
+    assert "run.mcap.part" in rec.note and "not finalised" in rec.note
+    assert list(rec.iter_messages()) == msgs[: rec.message_count]
+    _write(path, scenario, msgs)
+    assert path.exists() and not w.part.exists()
+    assert read_recording(path).finalised
+
+
+def test_a_finish_that_fails_leaves_the_part_marked(tmp_path: Path,
+                                                    scenario: Scenario) -> None:
+    """A finish that fails (here the part was removed under the writer, so the rename has
+    nothing to move) raises and leaves no run.mcap that looks whole."""
+    path = tmp_path / "run.mcap"
+    w = RecordingWriter(path, run=RUN, scenario_json=scenario.model_dump_json())
+    for key, msg in _stream(scenario, steps=5):
+        w.write_model(key, msg, log_ns=1)
+    w.part.unlink()
+    with pytest.raises(FileNotFoundError):
+        w.finish()
+    assert not path.exists()
+
+
 def test_missing_and_corrupt_files(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="cannot open"):
         read_recording(tmp_path / "nope.mcap")

@@ -22,7 +22,7 @@ from mcap.stream_reader import StreamReader
 from fleet.errors import ConfigError, RecordingError
 from fleet.wire.keys import Keys
 from orchestration.children import Child, Children
-from recorder.mcap_io import RecordingWriter, read_recording
+from recorder.mcap_io import RecordingWriter, part_path, read_recording
 from recorder.process import check_settings
 from recorder.progress import ProgressFile, RecorderProgress, read_progress
 
@@ -50,7 +50,7 @@ def _write_chunks(path: Path, n: int, per_chunk: int) -> list[tuple[int, int]]:
             # the first flush also writes the header and metadata before its chunk
             start = end
             w.flush()
-            end = path.stat().st_size
+            end = w.part.stat().st_size  # the file in progress (renamed at finish)
             spans.append((start, end))
     w.close_unfinished()
     return spans
@@ -71,7 +71,7 @@ def _stream_count(data: bytes) -> int:
 def chunked(tmp_path_factory: pytest.TempPathFactory) -> tuple[bytes, list[tuple[int, int]]]:
     path = tmp_path_factory.mktemp("cut") / "run.mcap"
     spans = _write_chunks(path, n=60, per_chunk=7)
-    return path.read_bytes(), spans
+    return part_path(path).read_bytes(), spans
 
 
 @settings(max_examples=60, deadline=None,
@@ -116,12 +116,12 @@ def test_messages_reach_the_file_within_flush_s(tmp_path: Path) -> None:
     w = RecordingWriter(path, run=RUN, chunk_size=1 << 30, flush_s=0.05)
     w.write_sample(KEYS.truth(), _truth(0), 1, 0.0)
     assert not w.maybe_flush()  # younger than flush_s
-    assert _stream_count(path.read_bytes()) == 0
+    assert _stream_count(w.part.read_bytes()) == 0
     deadline = time.monotonic() + 5.0
     while not w.maybe_flush():
         assert time.monotonic() < deadline, "maybe_flush never flushed"
         time.sleep(0.01)
-    assert _stream_count(path.read_bytes()) == 1
+    assert _stream_count(w.part.read_bytes()) == 1
     assert not w.maybe_flush()  # nothing pending
     w.close_unfinished()
 
@@ -129,7 +129,7 @@ def test_messages_reach_the_file_within_flush_s(tmp_path: Path) -> None:
     w0 = RecordingWriter(every, run=RUN, chunk_size=1 << 30, flush_s=0.0)
     for i in range(5):
         w0.write_sample(KEYS.truth(), _truth(i), 1 + i, i / 100)
-        assert _stream_count(every.read_bytes()) == i + 1
+        assert _stream_count(w0.part.read_bytes()) == i + 1
     w0.finish()
     assert read_recording(every).finalised
 
