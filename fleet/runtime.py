@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import logging
-import math
 import os
 import resource
 import signal
@@ -31,7 +30,6 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import FrameType, TracebackType
 from typing import Any, Literal, NoReturn, TypeVar
 
@@ -50,7 +48,16 @@ from fleet.net import (
 )
 from fleet.net.acl import INJECT
 from fleet.net.publog import PublishLog
+from fleet.options import (
+    MAX_RATE_FACTOR,
+    MAX_TIMEOUT_S,
+    check_endpoint,
+    check_number,
+    check_out_dir,
+    check_run_id,
+)
 from fleet.scenario import Scenario, scenario_from_resolved_json, validate_fault
+from fleet.scenario.load import check_nesting
 from fleet.wire.checks import control_check
 from fleet.wire.keys import ORCHESTRATOR, Category, Keys
 from fleet.wire.messages import Control, ProcessMetrics
@@ -62,6 +69,9 @@ LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 # Zenoh's own log (to stdout, which the orchestrator sends to the same file as stderr) when
 # RUST_LOG does not say otherwise: errors only, so that a normal run's log stays as it was.
 ZENOH_LOG_DEFAULT = "error"
+# A resolved scenario is read no further than this [bytes] (the routes and derived values of
+# a 512-robot fleet are well under it; /dev/zero or a FIFO must not fill memory).
+MAX_RESOLVED_BYTES = 16 << 20
 
 C = TypeVar("C")
 
@@ -94,10 +104,16 @@ class ProcessConfig:
     def load_scenario(self) -> Scenario:
         """The resolved scenario; ConfigError if the file cannot be read or `ident` names no
         robot of it (ScenarioError if it is not a valid resolved scenario)."""
+        where = f"--scenario-json {self.scenario_json}"
         try:
-            text = Path(self.scenario_json).read_text()
+            with open(self.scenario_json, "rb") as f:  # no further than the bound
+                text = f.read(MAX_RESOLVED_BYTES + 1).decode()
         except (OSError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"--scenario-json {self.scenario_json}: cannot read: {exc}") from exc
+            raise ConfigError(f"{where}: cannot read: {exc}") from exc
+        if len(text) > MAX_RESOLVED_BYTES:
+            raise ConfigError(f"{where}: larger than {MAX_RESOLVED_BYTES} bytes: not a "
+                              "resolved scenario")
+        check_nesting(text, where)  # json recurses once per level, as tomllib does
         scenario = scenario_from_resolved_json(text, source=self.scenario_json)
         ids = scenario.robot_ids()
         if self.ident is not None and self.ident not in ids:
@@ -140,12 +156,16 @@ def add_process_arguments(p: argparse.ArgumentParser, *, with_ident: bool = Fals
 
 def config_from_args(args: argparse.Namespace) -> ProcessConfig:
     """The ProcessConfig of parsed process options; ConfigError for a value out of range."""
-    if not (args.rate_factor > 0 and math.isfinite(args.rate_factor)):
-        raise ConfigError(f"--rate-factor = {args.rate_factor}: must be finite and > 0")
-    if not (args.lockstep_timeout > 0 and math.isfinite(args.lockstep_timeout)):
-        raise ConfigError(
-            f"--lockstep-timeout = {args.lockstep_timeout}: must be finite and > 0 [s]"
-        )
+    check_run_id(args.run, "--run")
+    for opt in ("connect", "listen"):
+        for ep in getattr(args, opt):
+            check_endpoint(ep, f"--{opt}")
+    check_number(args.rate_factor, "--rate-factor", low=0.0, high=MAX_RATE_FACTOR,
+                 low_open=True)
+    check_number(args.lockstep_timeout, "--lockstep-timeout", low=0.0, high=MAX_TIMEOUT_S,
+                 low_open=True)
+    if getattr(args, "publish_log", None) is not None:
+        check_out_dir(args.publish_log, "--publish-log")
     return ProcessConfig(
         run=args.run,
         scenario_json=args.scenario_json,

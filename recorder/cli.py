@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from pathlib import Path
 
 from fleet.errors import ConfigError
+from fleet.options import check_number, check_out_dir
 from fleet.runtime import CliParser, add_process_arguments, config_from_args, run_parsed
 from recorder.process import _POLL_S, INTAKES, RecorderConfig, check_settings, main
 
@@ -44,6 +46,8 @@ def build_recorder_parser() -> CliParser:
     return p
 
 
+# A niceness increment beyond the kernel's whole range (-20..19) is a mistake.
+MAX_NICE = 39
 # Set by the orchestrator for every process; `--recorder-arg` may not change them.
 _OWNED_BY_ORCHESTRATOR = ("--run", "--scenario-json", "--out", "--mode", "--rate-factor",
                           "--lockstep-timeout", "--zenoh-mode", "--connect", "--listen",
@@ -81,6 +85,14 @@ def check_recorder_args(extra: Sequence[str]) -> None:
 
 
 def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
+    """The recorder's config; ConfigError naming the option for a bad value (its folders
+    checked before anything opens: fleet.options)."""
+    check_out_dir(args.out, "--out")
+    if args.progress is not None:
+        check_out_dir(str(Path(args.progress).absolute().parent), "--progress")
+    check_number(args.nice, "--nice", low=-MAX_NICE, high=MAX_NICE)
+    check_settings(scene_hz=args.scene_hz, linger=args.linger, quiet=args.quiet,
+                   poll=args.poll, flush=args.flush)
     return RecorderConfig(
         process=config_from_args(args),
         out_dir=args.out,

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import zenoh
 
 from fleet.errors import ConfigError, TransportError
+from fleet.options import check_endpoint
 
 ZenohMode = Literal["client", "peer", "router"]
 
@@ -132,7 +133,12 @@ def open_session(ep: ZenohEndpoints, credentials: Credentials | None = None,
                  access: RouterAccess | None = None) -> zenoh.Session:
     """Open a Zenoh session (`zenoh_config`); raises TransportError naming the endpoints
     (and the identity, never its password) on failure: a router that refuses the identity
-    closes the session at once, so a wrong or missing password fails here."""
+    closes the session at once, so a wrong or missing password fails here. An endpoint
+    that is no PROTOCOL/HOST:PORT is a ConfigError naming it (fleet.options), before
+    Zenoh's parser sees it."""
+    for opt, values in (("--connect", ep.connect), ("--listen", ep.listen)):
+        for v in values:
+            check_endpoint(v, opt)
     try:
         return zenoh.open(zenoh_config(ep, credentials, access))
     except Exception as exc:  # zenoh raises ZError and others
