@@ -21,6 +21,7 @@ import pytest
 from fleet.errors import OutputError
 from fleet.files import write_atomic
 from fleet.net.publog import LogReader, PublishLog
+from recorder.mcap_io import read_recording
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -134,5 +135,11 @@ def test_a_disk_that_fills_mid_run_ends_with_one_line_exit_7_and_the_report_kept
         assert data["sim_time_s"] > 5.0  # the run went on until the disk filled
         assert data["recording"] is not None and not data["recording"]["complete"]
         assert not (out / ".report.reserve").exists()
+        # the recording: finalised under its name, or left as run.mcap.part and said so
+        if (out / "run.mcap").exists():
+            assert read_recording(out / "run.mcap").finalised
+        else:
+            assert (out / "run.mcap.part").exists()
+            assert data["recording"]["file"].endswith("run.mcap.part")
         left = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True)
         assert left.stdout.strip() == "", "fleet processes left running"
