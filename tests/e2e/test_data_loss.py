@@ -1,8 +1,8 @@
 """No run loses its data silently (issue 12), with `orchestrator.py run` as a user runs it:
 a SIGKILLed orchestrator leaves no process behind and a finalised run.mcap; a SIGKILLed
-recorder leaves a partial file that both our reader and mcap's stream reader read up to
-its last chunk, and a report that says the recording is incomplete; two lockstep 4x4 runs
-at once on this machine both end with finalised recordings."""
+recorder leaves a partial file (run.mcap.part) that both our reader and mcap's stream
+reader read up to its last chunk, and a report that says the recording is incomplete; two
+lockstep 4x4 runs at once on this machine both end with finalised recordings."""
 
 from __future__ import annotations
 
@@ -121,9 +121,11 @@ def test_recorder_sigkill_gives_a_readable_partial_file_and_an_incomplete_report
     os.kill(pid, signal.SIGKILL)
     stdout, stderr = orch.communicate(timeout=600)
     run = Run(orch.returncode, stdout, stderr, out)
-    data = (out / "run.mcap").read_bytes()
-    rec = read_recording(out / "run.mcap")
-    assert not rec.finalised and "not finalised" in rec.note
+    # only a finalised recording is named run.mcap: the killed one is run.mcap.part
+    assert not (out / "run.mcap").exists()
+    data = (out / "run.mcap.part").read_bytes()
+    rec = read_recording(out / "run.mcap")  # the name still finds it, marked
+    assert not rec.finalised and "not finalised" in rec.note and "run.mcap.part" in rec.note
     # up to the last chunk: what was written more than flush_s (1 s) + one progress period
     # (0.25 s) before the kill is in the file
     before = [p for t, p in seen if t <= t_kill - 1.3]
