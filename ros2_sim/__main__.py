@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from fleet.errors import EXIT_BAD_INPUT, FleetError
 from fleet.net import ZenohEndpoints, load_credentials
+from fleet.options import check_number
 from fleet.scenario import load_scenario
 from ros2_sim.sim import SimConfig, main
 
@@ -39,12 +40,11 @@ def cli(argv: Sequence[str] | None = None) -> int:
                    help="write a JSON account of the commands received at exit")
     args = p.parse_args(argv)
     try:
-        for name in ("step_hz", "pose_hz"):
-            if not getattr(args, name) > 0:
-                raise FleetError(f"--{name.replace('_', '-')} = {getattr(args, name)}: "
-                                 "must be > 0 [Hz]")
-        if not args.noise >= 0:
-            raise FleetError(f"--noise = {args.noise}: must be >= 0 [m]")
+        # finite and physically plausible: the integration and pose rates [Hz], the
+        # position noise [m] (a metre of noise is no camera)
+        check_number(args.step_hz, "--step-hz", low=0.0, high=10_000.0, low_open=True)
+        check_number(args.pose_hz, "--pose-hz", low=0.0, high=1_000.0, low_open=True)
+        check_number(args.noise, "--noise", low=0.0, high=1.0)
         if bool(args.listen) == bool(args.connect):
             raise FleetError("give exactly one of --listen (router) or --connect (client)")
         if args.identity is not None and not args.connect:

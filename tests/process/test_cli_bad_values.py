@@ -27,8 +27,6 @@ DEEP = "[" * 3000 + "]" * 3000
 RUN_IDS = ("**", "x$y", "a?b", "a/b")
 ENDPOINTS = ("garbage", "tcp/127.0.0.1", "tcp/127.0.0.1:99999", "foo/1.2.3.4:5")
 TIMEOUTS = ("nan", "-1", "0", "inf", "1e300")
-# ros2_sim is another engineer's (not changed here): the one value it still accepts
-ROS2_SIM_ACCEPTS = {"ros2_sim --noise inf"}
 
 # The places every case may name: created once, outside the cases' working folders.
 _FILES = ("file", "under_file", "ro", "deep", "big", "deep_json", "resolved", "rec_out")
@@ -168,6 +166,8 @@ def _process_cases() -> list[tuple[str, list[str], str]]:
          "larger than 1048576 bytes"),
         ("ros2_sim --step-hz nan", [*sim, "--step-hz", "nan"], "--step-hz"),
         ("ros2_sim --noise inf", [*sim, "--noise", "inf"], "--noise"),
+        ("ros2_sim --noise 1e300", [*sim, "--noise", "1e300"], "--noise"),
+        ("ros2_sim --pose-hz -1", [*sim, "--pose-hz", "-1"], "--pose-hz"),
         ("ros2_sim --set deep", [*sim, "--set", f"duration_s={DEEP}"], "--set value"),
     ]
     for bad in ENDPOINTS:
@@ -177,11 +177,7 @@ def _process_cases() -> list[tuple[str, list[str], str]]:
 
 
 def _param(cid: str, argv: list[str], names: str) -> object:
-    marks = []
-    if cid in ROS2_SIM_ACCEPTS:
-        marks.append(pytest.mark.xfail(strict=True, reason="ros2_sim (not this branch's) "
-                                       "takes a non-finite --noise"))
-    return pytest.param(argv, names, id=cid, marks=marks)
+    return pytest.param(argv, names, id=cid)
 
 
 CASES = [_param(i, [str(ROOT / "orchestrator.py"), *a], n) for i, a, n in _orchestrator_cases()]
