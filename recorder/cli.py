@@ -10,6 +10,7 @@ from pathlib import Path
 from fleet.errors import ConfigError
 from fleet.options import check_number, check_out_dir
 from fleet.runtime import CliParser, add_process_arguments, config_from_args, run_parsed
+from recorder.log_clock import LOG_TIMES
 from recorder.process import _POLL_S, INTAKES, RecorderConfig, check_settings, main
 
 
@@ -43,6 +44,9 @@ def build_recorder_parser() -> CliParser:
                    help="longest a message waits before its chunk goes to the file [s]")
     p.add_argument("--progress", metavar="FILE", default=None,
                    help="keep FILE up to date with how far the writing has got (JSON)")
+    p.add_argument("--log-time", choices=list(LOG_TIMES), default="sim",
+                   help="the recording's log time: sim (simulated stamps, as the live view "
+                   "shows them; default) or wall (receive time)")
     return p
 
 
@@ -108,6 +112,7 @@ def config_from_recorder_args(args: argparse.Namespace) -> RecorderConfig:
         poll_s=args.poll,
         progress=args.progress,
         flush_s=args.flush,
+        log_time=args.log_time,
     )
 
 

@@ -7,11 +7,14 @@ Layout of a recording written by `RecordingWriter`:
   schema is the pydantic JSON schema of the key's message type (schema encoding
   "jsonschema", name "fleet.<Model>"); channel metadata holds ``key`` and ``category``;
 - derived visual channels (``/scene``, ``/plot/...``), JSON with their own schemas;
-- log_time = wall-clock receive time [ns since the Unix epoch]; publish_time = the message's
-  simulated stamp [ns of simulated time] (the stamp itself stays in the payload);
+- log_time = the message's simulated stamp [ns of simulated time] (a message without one:
+  the newest stamp before it; recorder.log_clock), or with the recorder's `--log-time wall`
+  the wall-clock receive time [ns since the Unix epoch]; publish_time = the simulated stamp
+  [ns] (the stamp itself stays in the payload);
 - metadata "scenario" {"json": resolved scenario JSON}, also attached as ``scenario.json``;
   metadata "run" {"run": id}; at a normal finish metadata "recording" with the simulated time
-  range and counts (so a reader need not scan the file).
+  range, counts, the kind of log time and the wall-clock range of the messages received
+  (`log_time`, `wall_start_ns`, `wall_end_ns`), so a reader need not scan the file.
 
 The writer closes a chunk when it is full (`chunk_size`) and at least every `flush_s` of
 wall time, and hands it to the OS right away: a recorder killed mid-run (SIGKILL, OOM) leaves
@@ -85,8 +88,10 @@ class Recording:
     """What a recording holds. `finalised` is false for a file without summary/footer (its
     content was recovered by streaming up to the first unreadable record: `note` says why).
 
-    Times: `log_start_ns`/`log_end_ns` wall-clock receive times [ns since the epoch];
-    `sim_start_s`/`sim_end_s` simulated stamps [s] of the fleet messages (None if unknown)."""
+    Times: `log_start_ns`/`log_end_ns` the range of log times [ns] (simulated or wall:
+    metadata "recording" `log_time`); `sim_start_s`/`sim_end_s` simulated stamps [s] of
+    the fleet messages (None if unknown); `wall_duration_s` from the wall-clock range the
+    recorder kept (the log times' range in a recording without it)."""
 
     path: Path
     finalised: bool
@@ -116,6 +121,13 @@ class Recording:
     def wall_duration_s(self) -> float:
         if self.message_count == 0:
             return 0.0
+        info = self.metadata.get("recording", {})
+        lo, hi = info.get("wall_start_ns", ""), info.get("wall_end_ns", "")
+        if lo.isdigit() and hi.isdigit():
+            return (int(hi) - int(lo)) / 1e9
+        kind = info.get("log_time") or self.metadata.get("run", {}).get("log_time", "wall")
+        if kind != "wall":
+            return 0.0  # simulated log times say nothing of the wall
         return (self.log_end_ns - self.log_start_ns) / 1e9
 
     @property

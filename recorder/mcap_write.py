@@ -39,7 +39,8 @@ class RecordingWriter:
     `path` is created (parent directories too); `scenario_json` is the resolved scenario
     text (recorded as metadata and attachment), `run` the run id (classifies keys);
     chunk_size [bytes, uncompressed]; flush_s: the longest a written message waits in the
-    chunk in progress [s, wall] (0: every message ends a chunk)."""
+    chunk in progress [s, wall] (0: every message ends a chunk); log_time: what the log
+    times its callers pass are, "wall" or "sim" (recorded in metadata "run")."""
 
     def __init__(
         self,
@@ -50,6 +51,7 @@ class RecordingWriter:
         chunk_size: int = 1024 * 1024,
         created_ns: int = 0,
         flush_s: float = 1.0,
+        log_time: str = "wall",
     ) -> None:
         if not (flush_s >= 0 and math.isfinite(flush_s)):
             raise RecordingError(f"flush_s = {flush_s}: must be finite and >= 0 [s]")
@@ -81,7 +83,9 @@ class RecordingWriter:
         self.written = 0  # messages added (fleet and derived)
         self._pending = 0  # of them, in the chunk in progress (not in the file yet)
         self._oldest_ns = 0  # when the oldest of those was added [monotonic ns]
-        self._writer.add_metadata("run", {"run": run})
+        # what the callers' log times are (recorder.log_clock), said up front so that a
+        # recording cut off before its "recording" metadata still tells
+        self._writer.add_metadata("run", {"run": run, "log_time": log_time})
         if scenario_json is not None:
             self._writer.add_metadata("scenario", {"json": scenario_json})
             self._writer.add_attachment(

@@ -41,6 +41,7 @@ from fleet.scenario import Scenario
 from fleet.wire.keys import ROS2_BRIDGE, Category
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove, frames
+from recorder.log_clock import LogClock, LogTime
 from recorder.logs_intake import LogIntake
 from recorder.mcap_io import RecordingWriter, sim_ns
 from recorder.priority import lower_priority, raise_priority
@@ -85,7 +86,9 @@ class RecorderConfig:
     or "logs" (read the fleet's publish logs in directory `logs`: recorder.logs_intake;
     once run.mcap is finalised without error they are deleted, unless `keep_logs`);
     progress: path of the progress file (recorder.progress; None: none); flush_s: the
-    longest a message waits before its chunk goes to the file [s, wall]."""
+    longest a message waits before its chunk goes to the file [s, wall]; log_time: the
+    recording's log time, "sim" (simulated stamps, as the live view) or "wall" (receive
+    time; recorder.log_clock)."""
 
     process: ProcessConfig
     out_dir: str
@@ -102,6 +105,7 @@ class RecorderConfig:
     flush_s: float = 1.0
     logs: str | None = None
     keep_logs: bool = False
+    log_time: LogTime = "sim"
 
     @property
     def path(self) -> Path:
@@ -137,8 +141,10 @@ class Recorder:
         poll_s: float = _POLL_S,
         progress: ProgressFile | None = None,
         lower: tuple[Literal["idle", "nice"], int] | None = None,
+        clock: LogClock | None = None,
     ) -> None:
         self.writer = writer
+        self.clock = clock if clock is not None else LogClock()
         # (sched, nice) the writer thread lowers itself to (lower_priority), and the result
         self._lower = lower
         # checks a subscribed sample before it is recorded (recorder.screen); None: record
@@ -295,6 +301,7 @@ class Recorder:
             return  # not what the fleet accepts from the key's writer (recorder.screen)
         if stamp is None:
             stamp = stamp_of(payload)
+        log_ns = self.clock.log_ns(log_ns, stamp)  # simulated time unless --log-time wall
         cat = self.writer.write_sample(key, payload, log_ns, stamp)
         self.received += 1
         if cat == Category.METRICS:
@@ -426,7 +433,7 @@ class Recorder:
                         self.handle(*item)
             self._derive_deferred()
         finally:
-            self.writer.finish(extra)
+            self.writer.finish({**self.clock.metadata(), **(extra or {})})
         self.report("finalised")
 
     def _derive_deferred(self) -> None:
@@ -478,6 +485,7 @@ def _record(config: RecorderConfig) -> int:
             chunk_size=256 * 1024,
             created_ns=time.time_ns(),
             flush_s=config.flush_s,
+            log_time=config.log_time,
         )
         rec = Recorder(
             writer,
@@ -488,6 +496,7 @@ def _record(config: RecorderConfig) -> int:
             poll_s=config.poll_s,
             progress=ProgressFile(config.progress) if config.progress else None,
             lower=(config.sched, config.nice),
+            clock=LogClock(config.log_time),
         )
         _session(config, scenario, rt, rec)
     if rec.error is not None:

@@ -293,6 +293,33 @@ def test_records_every_message_and_finalises_on_stop(
     assert final["name"] == "recorder"
     assert final["extra"]["recorded"][Category.TRUTH]["messages"] == 150
 
+    # log time = simulated time (the live view's clock), the receive times kept as a range
+    truth_key = keys.truth()
+    raws = [r for r in rec.iter_raw() if r.topic == truth_key]
+    assert [r.log_time for r in raws] == [round(json.loads(r.data)["stamp"] * 1e9)
+                                          for r in raws]
+    assert rec.metadata["recording"]["log_time"] == "sim"
+    assert rec.metadata["run"]["log_time"] == "sim"
+    assert 0.0 < rec.wall_duration_s < 60.0
+    assert rec.log_end_ns <= round(rec.sim_end_s * 1e9)  # type: ignore[operator]
+
+
+def test_log_time_wall_keeps_the_receive_times(
+    router: Router, children: list[subprocess.Popen[bytes]], tmp_path: Path, scenario: Scenario
+) -> None:
+    run = "rec1w"
+    keys = Keys(run)
+    t0 = time.time_ns()
+    proc, path = _start_recorder(router, children, tmp_path, scenario, run,
+                                 ("--log-time", "wall"))
+    _feed_and_stop(router, proc, scenario, keys, 20)
+    rec = read_recording(path)
+    assert rec.finalised and rec.metadata["recording"]["log_time"] == "wall"
+    raws = [r for r in rec.iter_raw() if r.topic == keys.truth()]
+    assert len(raws) == 20
+    assert all(t0 <= r.log_time <= time.time_ns() for r in raws)
+    assert rec.wall_duration_s == pytest.approx((rec.log_end_ns - rec.log_start_ns) / 1e9)
+
 
 def test_discard_intake_receives_everything_and_records_nothing(
     router: Router, children: list[subprocess.Popen[bytes]], tmp_path: Path, scenario: Scenario
