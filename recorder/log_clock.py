@@ -13,11 +13,26 @@ receive times are kept as a range in the "recording" metadata (`wall_start_ns`,
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
 LogTime = Literal["sim", "wall"]
 LOG_TIMES: tuple[LogTime, ...] = ("sim", "wall")
+# every fleet message's JSON puts its "stamp" near the start (pydantic field order)
+_STAMP_RE = re.compile(rb'"stamp":(-?[0-9.eE+-]+)')
+
+
+def stamp_of(payload: bytes) -> float | None:
+    """The simulated stamp [s] of a fleet message's JSON bytes (None if absent)."""
+    m = _STAMP_RE.search(payload, 0, 256)
+    if m is None:
+        return None
+    try:
+        v = float(m.group(1))
+    except ValueError:
+        return None
+    return v if math.isfinite(v) else None
 
 
 @dataclass

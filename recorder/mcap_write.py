@@ -13,6 +13,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import IO, Any
 
@@ -22,6 +23,7 @@ from pydantic import BaseModel
 
 from fleet.errors import RecordingError
 from fleet.wire.keys import Keys, category_of
+from recorder.log_clock import LogTime
 from recorder.mcap_fast import FastWriter
 from recorder.mcap_layout import (
     DERIVED_CATEGORY,
@@ -31,6 +33,8 @@ from recorder.mcap_layout import (
     part_path,
     sim_ns,
 )
+from recorder.ros2_cmd import CATEGORY as ROS2_CMD
+from recorder.ros2_cmd import CdrChannel
 
 
 class RecordingWriter:
@@ -40,7 +44,8 @@ class RecordingWriter:
     text (recorded as metadata and attachment), `run` the run id (classifies keys);
     chunk_size [bytes, uncompressed]; flush_s: the longest a written message waits in the
     chunk in progress [s, wall] (0: every message ends a chunk); log_time: what the log
-    times its callers pass are, "wall" or "sim" (recorded in metadata "run")."""
+    times its callers pass are, "wall" or "sim" (recorded in metadata "run"); cdr: keys
+    whose payloads are ROS 2 CDR and the channel each goes to (recorder.ros2_cmd)."""
 
     def __init__(
         self,
@@ -51,7 +56,8 @@ class RecordingWriter:
         chunk_size: int = 1024 * 1024,
         created_ns: int = 0,
         flush_s: float = 1.0,
-        log_time: str = "wall",
+        log_time: LogTime = "wall",
+        cdr: Mapping[str, CdrChannel] | None = None,
     ) -> None:
         if not (flush_s >= 0 and math.isfinite(flush_s)):
             raise RecordingError(f"flush_s = {flush_s}: must be finite and >= 0 [s]")
@@ -59,6 +65,8 @@ class RecordingWriter:
         self.part = part_path(self.path)  # where it is written until then
         self.flush_s = flush_s
         self.keys = Keys(run)
+        self.log_time: LogTime = log_time
+        self.cdr = dict(cdr or {})  # logged ROS 2 command keys -> their channels
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._stream: IO[bytes] = open(self.part, "wb")  # noqa: SIM115 - closed in close()
@@ -105,13 +113,15 @@ class RecordingWriter:
             self._schemas[name] = sid
         return sid
 
-    def channel(self, topic: str, schema_id: int, metadata: dict[str, str] | None = None) -> int:
-        """Id of the JSON channel `topic` (registered on first use with `schema_id`)."""
+    def channel(self, topic: str, schema_id: int, metadata: dict[str, str] | None = None,
+                encoding: str = "json") -> int:
+        """Id of the channel `topic` (registered on first use with `schema_id` and message
+        `encoding`)."""
         cid = self._channels.get(topic)
         if cid is None:
             cid = self._writer.register_channel(
                 topic=topic,
-                message_encoding="json",
+                message_encoding=encoding,
                 schema_id=schema_id,
                 metadata=dict(metadata or {}),
             )
@@ -138,8 +148,13 @@ class RecordingWriter:
     def write_sample(self, key: str, payload: bytes, log_ns: int, stamp_s: float | None) -> str:
         """Record one wire message of `key`; `stamp_s` is its simulated stamp [s] (None when
         it could not be read: publish_time is then 0). Returns its category."""
-        cid, cat = self._key_channel(key)
         pub = 0 if stamp_s is None else sim_ns(stamp_s)
+        ros = self.cdr.get(key)
+        if ros is not None:  # a command ros2_bridge sent, as CDR on the robot's topic
+            self.write_cdr(ros.topic, ros.type_name, ros.msgdef, payload, log_ns, pub,
+                           ROS2_CMD)
+            return ROS2_CMD
+        cid, cat = self._key_channel(key)
         if stamp_s is not None and math.isfinite(stamp_s):
             self.sim_range[0] = min(self.sim_range[0], stamp_s)
             self.sim_range[1] = max(self.sim_range[1], stamp_s)
@@ -162,6 +177,14 @@ class RecordingWriter:
         # Non-finite floats become null (valid JSON; a view never needs them).
         data = pydantic_core.to_json(obj, inf_nan_mode="null")
         self._add(cid, log_ns, publish_ns, data, DERIVED_CATEGORY)
+
+    def write_cdr(self, topic: str, type_name: str, msgdef: str, data: bytes, log_ns: int,
+                  publish_ns: int, category: str) -> None:
+        """Record a ROS 2 message: CDR `data` on `topic`, schema `type_name` (ros2msg text
+        `msgdef`), counted under `category`."""
+        sid = self.schema(type_name, msgdef.encode(), encoding="ros2msg")
+        cid = self.channel(topic, sid, {"category": category}, encoding="cdr")
+        self._add(cid, log_ns, publish_ns, data, category)
 
     def write_model(self, key: str, msg: BaseModel, log_ns: int) -> None:
         """Record a fleet message object as if it had been received on `key`."""

@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -38,14 +37,15 @@ import zenoh
 from fleet.errors import ConfigError, OutputError, RecordingError, TransportError
 from fleet.runtime import ProcessConfig, ProcessRuntime
 from fleet.scenario import Scenario
-from fleet.wire.keys import ROS2_BRIDGE, Category
+from fleet.wire.keys import ROS2_BRIDGE, Category, Keys
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove, frames
-from recorder.log_clock import LogClock, LogTime
+from recorder.log_clock import LogClock, LogTime, stamp_of
 from recorder.logs_intake import LogIntake
 from recorder.mcap_io import RecordingWriter, sim_ns
 from recorder.priority import lower_priority, raise_priority
 from recorder.progress import ProgressFile, State
+from recorder.ros2_cmd import cdr_channels
 from recorder.screen import RecordScreen
 
 RECORDING_NAME = "run.mcap"
@@ -53,10 +53,8 @@ RECORDING_NAME = "run.mcap"
 # back-pressure instead of unbounded memory, but never a hang at shutdown.
 _PUT_TIMEOUT_S = 1.0
 # How long the writer thread sleeps between drains of the receive channel [s]: batching is
-# what makes the recorder cheap; log_time is therefore the drain time (<= this after receipt).
+# what makes the recorder cheap (with --log-time wall, log_time is the drain time).
 _POLL_S = 0.02
-# `"stamp":<number>` in a fleet message: read without parsing the whole JSON.
-_STAMP_RE = re.compile(rb'"stamp":(-?[0-9.eE+-]+)')
 _SENTINEL = None
 Intake = Literal["fifo", "callback", "discard", "logs"]
 INTAKES: tuple[Intake, ...] = ("fifo", "callback", "discard", "logs")
@@ -112,18 +110,6 @@ class RecorderConfig:
         return Path(self.out_dir) / RECORDING_NAME
 
 
-def stamp_of(payload: bytes) -> float | None:
-    """The simulated stamp [s] of a fleet message's JSON bytes (None if absent)."""
-    m = _STAMP_RE.search(payload, 0, 256)
-    if m is None:
-        return None
-    try:
-        v = float(m.group(1))
-    except ValueError:
-        return None
-    return v if math.isfinite(v) else None
-
-
 class Recorder:
     """Receive queue + writer thread around one `RecordingWriter`.
 
@@ -141,10 +127,9 @@ class Recorder:
         poll_s: float = _POLL_S,
         progress: ProgressFile | None = None,
         lower: tuple[Literal["idle", "nice"], int] | None = None,
-        clock: LogClock | None = None,
     ) -> None:
         self.writer = writer
-        self.clock = clock if clock is not None else LogClock()
+        self.clock = LogClock(writer.log_time)
         # (sched, nice) the writer thread lowers itself to (lower_priority), and the result
         self._lower = lower
         # checks a subscribed sample before it is recorded (recorder.screen); None: record
@@ -486,6 +471,7 @@ def _record(config: RecorderConfig) -> int:
             created_ns=time.time_ns(),
             flush_s=config.flush_s,
             log_time=config.log_time,
+            cdr=cdr_channels(scenario, Keys(pc.run)),
         )
         rec = Recorder(
             writer,
@@ -496,7 +482,6 @@ def _record(config: RecorderConfig) -> int:
             poll_s=config.poll_s,
             progress=ProgressFile(config.progress) if config.progress else None,
             lower=(config.sched, config.nice),
-            clock=LogClock(config.log_time),
         )
         _session(config, scenario, rt, rec)
     if rec.error is not None:

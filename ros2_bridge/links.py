@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,6 +72,8 @@ class RobotLink:
     odom_offset: Pose2 | None = None
     halted: bool = False
     stats: LinkStats = field(default_factory=LinkStats)
+    # called with every command's CDR bytes as sent (ros2_bridge logs them for run.mcap)
+    record: Callable[[bytes], None] | None = None
 
     def open(self, session: Any) -> None:
         """Declare the command publisher (the fleet's command QoS: BLOCK, real-time)."""
@@ -92,6 +95,8 @@ class RobotLink:
                 self.publisher.put(payload, attachment=att)
         self.sent = (v, omega)
         self.stats.cmd_bytes += len(payload)
+        if self.record is not None:
+            self.record(payload)
         return len(payload)
 
     def forward(self, v: float, omega: float) -> int:

@@ -136,6 +136,7 @@ class Bridge:
         node, keys = self.rt.node, self.rt.keys
         for ln in self.links:
             ln.open(node.session)
+            ln.record = partial(self._log_cdr, keys.ros2_cmd(ln.rid))
             node.subscribe_raw(ln.pose_key, partial(self._on_ros_pose, ln))
             node.subscribe(keys.command(ln.gid, ln.rid), Command, Category.COMMAND, ln.rid,
                            partial(self._on_command, ln),
@@ -146,6 +147,14 @@ class Bridge:
         if self.sc.ros2.transport == "rmw_zenoh":  # the bridge as a ROS node of the graph
             self.graph = declare_graph(node.session, self.sc.ros2.domain_id, self.links)
         self.viz.open(node.session, first_eid=1 + 2 * len(self.links))
+
+    def _log_cdr(self, key: str, payload: bytes) -> None:
+        """A command's CDR bytes as sent, into this process's publish log under `key` at the
+        run's time [s] (the recorder writes them on the robot's ROS 2 topic:
+        recorder.ros2_cmd); nothing without a publish log (a recorder that subscribes)."""
+        log = self.rt.node.publish_log
+        if log is not None:
+            log.append(key, payload, 0.0 if self.t0 is None else time.monotonic() - self.t0)
 
     def _on_command(self, ln: RobotLink, msg: Command) -> None:
         if self.t0 is None:

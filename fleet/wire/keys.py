@@ -20,6 +20,8 @@ Layout (``<run>`` is the run id, ``<g>`` a group id, ``<r>`` a robot id)::
     fleet/<run>/metrics/<process>        each process's final counters    (process -> orchestrator)
     fleet/<run>/ack                      orchestrator: final counters received (-> processes)
     fleet/<run>/alive/<process>          liveliness token of each process
+    fleet/<run>/ros2/cmd/<r>             the CDR ros2_bridge sent robot r: in its publish log
+                                         only, for the recording (never put on Zenoh)
 
 A robot subscribes to its own pose, to the state/consensus keys of its graph neighbours
 only, to its group's dissemination key, and (if leader) to the ellipse key of each other
@@ -127,6 +129,11 @@ class Keys:
 
     def truth(self) -> str:
         return f"{self.root}/plant/truth"
+
+    def ros2_cmd(self, robot: str) -> str:
+        """Where ros2_bridge logs the CDR command it sent robot `robot` (its publish log:
+        the recorder writes it on the robot's ROS 2 command topic; never put on Zenoh)."""
+        return f"{self.root}/ros2/cmd/{robot}"
 
     def _robot(self, group: str, robot: str) -> str:
         return f"{self.root}/g/{group}/r/{robot}"

@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -158,6 +159,31 @@ def test_section_3_with_security_on_reaches_the_goal(tmp_path: Path) -> None:
         assert a["cmd_type"] == "geometry_msgs/msg/Twist"
         assert a["received"] > 100 and a["mismatched"] == 0, (rid, a)
         assert a["last_cmd"] == [0.0, 0.0], rid
+    _check_recorded_commands(tmp_path / "run" / "run.mcap", acct)
+
+
+def _check_recorded_commands(path: Path, acct: dict[str, dict[str, object]]) -> None:
+    """run.mcap holds the CDR each robot was sent, on its ROS 2 command topic (encoding
+    cdr, ros2msg schema): rosbags decodes every one, in simulated time, at least as many
+    as the robot received, the last one zero."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    topics = {"r1": "/tb3_1/cmd_vel", "r2": "/r2/cmd_vel", "r3": "/r3/cmd_vel",
+              "r4": "/r4/cmd_vel"}
+    got: dict[str, list[tuple[int, float, float]]] = {t: [] for t in topics.values()}
+    with open(path, "rb") as f:
+        for schema, channel, msg in make_reader(f).iter_messages(topics=list(got)):
+            assert channel.message_encoding == "cdr" and schema is not None
+            assert schema.encoding == "ros2msg" and schema.name == "geometry_msgs/msg/Twist"
+            tw: Any = ts.deserialize_cdr(msg.data, schema.name)
+            got[channel.topic].append((msg.log_time, tw.linear.x, tw.angular.z))
+    for rid, topic in topics.items():
+        sent = got[topic]
+        assert len(sent) >= int(str(acct[rid]["received"])), (rid, len(sent))
+        assert all(0 <= t < 300 * 10**9 for t, _, _ in sent), rid  # simulated time [ns]
+        assert sent[-1][1:] == (0.0, 0.0), rid
 
 
 def test_no_robots_exits_robot_input_missing(tmp_path: Path) -> None:
