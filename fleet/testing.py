@@ -48,7 +48,7 @@ class Subscription:
     key: str
     model: type[Message]
     category: Category
-    peer: str
+    peer: str | Callable[[Any], str]
     on_message: Callable[[Any], None]
     on_drop: Callable[[Any], None] | None
     # the context check a real Node would run at decode (kept, not applied by `deliver`)
@@ -121,14 +121,27 @@ class FakeNode:
         key: str,
         model: type[Any],
         category: Category,
-        peer: str,
+        peer: str | Callable[[Any], str],
         on_message: Callable[[Any], None],
         *,
         on_drop: Callable[[Any], None] | None = None,
         check: Any = None,
-    ) -> None:
-        self.subscriptions.setdefault(key, []).append(
-            Subscription(key, model, category, peer, on_message, on_drop, check))
+        remote_only: bool = False,
+    ) -> Subscription:
+        sub = Subscription(key, model, category, peer, on_message, on_drop, check)
+        self.subscriptions.setdefault(key, []).append(sub)
+        return sub
+
+    def undeclare(self, entity: Any) -> None:
+        """Remove a subscription (or publisher) this node made; unknown ones are ignored."""
+        if isinstance(entity, Subscription):
+            subs = [s for s in self.subscriptions.get(entity.key, []) if s is not entity]
+            if subs:
+                self.subscriptions[entity.key] = subs
+            else:
+                self.subscriptions.pop(entity.key, None)
+        elif entity in self.publishers:
+            self.publishers.remove(entity)
 
     def admit_part(self, category: Category, peer: str, msg: Any,
                    on_message: Callable[[Any], None], on_drop: Callable[[Any], None]) -> None:

@@ -249,13 +249,14 @@ class Node:
         key: str,
         model: type[M],
         category: Category,
-        peer: str,
+        peer: str | Callable[[M], str],
         on_message: Callable[[M], None],
         *,
         on_drop: Callable[[M], None] | None = None,
         check: Check[M] | None = None,
         count: bool = True,
-    ) -> None:
+        remote_only: bool = False,
+    ) -> Any:
         """Subscribe to `key`; a message is checked once, at decode: its size (the check's
         `max_bytes`, DEFAULT_MAX_BYTES without one), the model's own rules (finite numbers,
         axes > 0: `decode_or_reason`) and the context `check`. A message that fails is
@@ -264,7 +265,11 @@ class Node:
         given to `on_drop` (so a lockstep wait can settle); delayed ones count as not yet
         arrived (`on_drop` now) and reach `on_message` once `release_due(now_s)` passes
         their stamp + delay (simulated time). `count=False`: no traffic counts (rejects
-        are still counted), for keys outside the run's communication account."""
+        are still counted), for keys outside the run's communication account.
+        `peer` may be a function of the message (a key many senders put on, e.g. an
+        area-of-interest cell: the fault filter and the counters see each message's own
+        sender). `remote_only`: not this session's own puts (a key the process also
+        publishes on, e.g. its own cell). Returns the subscriber, for `undeclare`."""
         limit = check.max_bytes if check is not None else DEFAULT_MAX_BYTES
 
         def _cb(sample: zenoh.Sample) -> None:
@@ -278,11 +283,24 @@ class Node:
             if msg is None:
                 self._reject(where, reason, None)
                 return
-            self._admit(category, peer, msg, on_message, on_drop,
-                        len(payload) if count else None, received=count)
+            self._admit(category, peer(msg) if callable(peer) else peer, msg, on_message,
+                        on_drop, len(payload) if count else None, received=count)
 
-        self._entities.append(
-            self.session.declare_subscriber(key, self._handler(self._guarded(key, _cb))))
+        handler = self._handler(self._guarded(key, _cb))
+        sub = (self.session.declare_subscriber(key, handler,
+                                               allowed_origin=zenoh.Locality.REMOTE)
+               if remote_only else self.session.declare_subscriber(key, handler))
+        self._entities.append(sub)
+        return sub
+
+    def undeclare(self, entity: Any) -> None:
+        """Undeclare one publisher or subscriber this node declared (a re-declaration as
+        an area of interest moves); unknown ones are ignored."""
+        for i, ent in enumerate(self._entities):
+            if ent is entity:
+                del self._entities[i]
+                ent.undeclare()
+                return
 
     def _reject(self, key: str, reason: str, check: Check[Any] | None) -> None:
         """Count a rejected message (and book it with `check`, when `screen` has not); the
