@@ -19,8 +19,10 @@ from agents.control import BandSlowdown, DeadlockRule
 from agents.right_of_way import FreeTest, RouteGeometry, Yield, yields
 from agents.route import GroupPlan, Route, RouteSpec, given_plan, map_grid, plan_group
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
+from fleet.aoi import AreaGrid
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
+from fleet.scenario.aoi import AreaBudget, area_budget
 from fleet.scenario.band import group_band_bound
 from fleet.scenario.bodies import BodyGrowth, body_growth, field_margin_m
 from planner import DistanceGrid, Footprint, StaticMap, states_valid
@@ -217,7 +219,8 @@ class RobotParams:
     planned formation path and this robot's place in it (agents/route.py; None: the
     straight-line nominal input of the paper); yields: the groups this robot's group gives
     way to, and where (agents/right_of_way.py), yield_routes: those groups' sampled
-    routes."""
+    routes; area, area_grid: the area-of-interest budget and grid of the run
+    (fleet.scenario.aoi; None unless controller.ellipse_sharing = "area")."""
 
     sc: Scenario
     id: str
@@ -254,6 +257,8 @@ class RobotParams:
     route: Route | None = None
     yields: tuple[Yield, ...] = ()
     yield_routes: Mapping[str, RouteGeometry] = dataclasses.field(default_factory=dict)
+    area: AreaBudget | None = None
+    area_grid: AreaGrid | None = None
 
     @property
     def lookahead_m(self) -> float:
@@ -287,6 +292,8 @@ class RobotParams:
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         route, ylds, yield_routes = _routes(scenario, group, robot_id, neigh_ids, est)
+        area = (area_budget(scenario) if ctl.ellipse_sharing == "area" and not all_pairs
+                and others else None)
         return cls(
             sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
             neigh_ids=neigh_ids, weights=_frozen(weights), others=others,
@@ -335,4 +342,8 @@ class RobotParams:
             route=route,
             yields=ylds,
             yield_routes=yield_routes,
+            area=area,
+            # = fleet.scenario.aoi.area_grid, without computing the budget twice
+            area_grid=None if area is None else AreaGrid(
+                (scenario.field.x[0], scenario.field.y[0]), area.cell_m, area.hysteresis_m),
         )

@@ -7,7 +7,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from collections.abc import Hashable
+from collections.abc import Hashable, Iterable
 from typing import Any
 
 import zenoh
@@ -66,7 +66,8 @@ class PeerWatch:
         self._members = set(params.group.member_ids())
         self.limits = params.limits
         sources = [POSE, *(neighbour_source(n) for n in params.neigh_ids)]
-        if not params.all_pairs:
+        if not params.all_pairs and params.area is None:
+            # (under "area" the ellipse sources change tick by tick: `trust(now, ellipses)`)
             sources += [ellipse_source(g.id) for g in params.others]
         self.ages = DataAges(sources)
         self.margins: dict[str, float] = {}
@@ -199,10 +200,13 @@ class PeerWatch:
         return {n for n, checks in self.links.items()
                 if sum(c.recent_rejects(tick, window) for c in checks) >= REJECTS_STALE}
 
-    def trust(self, now: float) -> TrustDecision:
+    def trust(self, now: float, ellipses: Iterable[str] | None = None) -> TrustDecision:
         """The trust decision of the tick at simulated time `now` [s]; books the previous
-        tick (DataAges.record) now that this one happens, and keeps the ellipse margins."""
-        ages_now = self.ages.ages(now)
+        tick (DataAges.record) now that this one happens, and keeps the ellipse margins.
+        `ellipses`: the groups whose ellipse is a source this tick, beyond the fixed
+        sources (controller.ellipse_sharing = "area"; None: the fixed sources only)."""
+        extra = () if ellipses is None else [ellipse_source(g) for g in ellipses]
+        ages_now = self.ages.ages(now, extra)
         self.rejecting = self._rejecting(now)
         for nid in self.rejecting:
             src = neighbour_source(nid)

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, TypeVar
 
+from agents.area_link import AreaLink
 from agents.params import RobotParams
 from fleet.net import Mailbox, Slot
 from fleet.net.mailbox import round_of
@@ -60,10 +61,12 @@ class NodePort(Protocol):
 
     def publisher(self, key: str, category: Category, peer: str = "*") -> PublisherPort: ...
 
-    def subscribe(self, key: str, model: type[M], category: Category, peer: str,
-                  on_message: Callable[[M], None], *,
+    def subscribe(self, key: str, model: type[M], category: Category,
+                  peer: str | Callable[[M], str], on_message: Callable[[M], None], *,
                   on_drop: Callable[[M], None] | None = None,
-                  check: WireCheck[M] | None = None) -> None: ...
+                  check: Any = None, remote_only: bool = False) -> Any: ...
+
+    def undeclare(self, entity: Any) -> None: ...
 
     def admit_part(self, category: Category, peer: str, msg: M,
                    on_message: Callable[[M], None], on_drop: Callable[[M], None]) -> None: ...
@@ -152,6 +155,9 @@ class RobotPorts:
         self.ap: PublisherPort | None = None
         self.ell: PublisherPort | None = None
         self.dis: PublisherPort | None = None
+        # controller.ellipse_sharing = "area": the leader's cell publisher and subscriptions
+        # (agents/area_link.py) instead of `ell` and one subscription per other group
+        self.area: AreaLink | None = None
         self._leading_subs = False
         # every received message is checked against these at decode (fleet.wire.checks):
         # the clock is the tick of the newest accepted camera pose
@@ -209,15 +215,19 @@ class RobotPorts:
         prm, keys, node = self.params, self.rt.keys, self.rt.node
         gid = prm.group.id
         must_match: list[PublisherPort] = []
-        self.ell = node.publisher(keys.ellipse(gid), Category.ELLIPSE, "leaders")
+        if prm.area is not None:
+            self.area = AreaLink(node, keys, self.rt.mailbox, prm, self.bounds, self.clock)
+        else:
+            self.ell = node.publisher(keys.ellipse(gid), Category.ELLIPSE, "leaders")
         if path == "direct" and prm.n_k > 1:
             self.dis = node.publisher(keys.dissemination(gid), Category.DISSEMINATION,
                                       f"group:{gid}")
         if is_leader:
-            must_match.append(self.ell)
+            if self.ell is not None:  # (a cell's subscribers come and go: not waited for)
+                must_match.append(self.ell)
             if self.dis is not None:
                 must_match.append(self.dis)
-            self.lead_subscriptions()
+            self.lead_subscriptions(at_start=True)
         elif path == "direct":
             self.sub_slot(keys.dissemination(gid), DIS_SLOT, Category.DISSEMINATION,
                           f"leader:{gid}", dissemination_check(self.bounds, self.clock, gid))
@@ -226,11 +236,19 @@ class RobotPorts:
                 watch(f"robot-{r.id}")
         return must_match
 
-    def lead_subscriptions(self) -> None:
-        """Subscribe to the other leaders' ellipses (once: kept after stepping down)."""
+    def lead_subscriptions(self, at_start: bool = False) -> None:
+        """Subscribe to the other leaders' ellipses (once: kept after stepping down). Under
+        "area", the cells around the group's start centroid when the robot leads from the
+        start (declared before the run, so in force for its first tick); a leader elected
+        later declares its cells with its first ellipse (`AreaLink.publish`)."""
         if self._leading_subs:
             return
         self._leading_subs = True
+        if self.area is not None:
+            if at_start:
+                shape = self.params.shape
+                self.area.start((float(shape[:, 0].mean()), float(shape[:, 1].mean())))
+            return
         for og in self.params.others:
             self.sub_slot(self.rt.keys.ellipse(og.id), ell_slot(og.id), Category.ELLIPSE,
                           f"leader:{og.id}", ellipse_check(self.bounds, self.clock, og.id))

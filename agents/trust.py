@@ -125,9 +125,14 @@ class DataAges:
         if stamp > self.newest.get(source, -math.inf):
             self.newest[source] = stamp
 
-    def ages(self, now: float) -> dict[str, float]:
-        """Age [s] of every source at `now` [s] (no bookkeeping: see `record`)."""
-        return {s: max(0.0, now - self.newest.get(s, 0.0)) for s in self.sources}
+    def ages(self, now: float, extra: Iterable[str] = ()) -> dict[str, float]:
+        """Age [s] of every source at `now` [s], and of the `extra` sources needed this
+        tick only (area of interest: the ellipses of the groups near; a source never seen
+        counts as seen at t = 0). No bookkeeping: see `record`."""
+        out = {s: max(0.0, now - self.newest.get(s, 0.0)) for s in self.sources}
+        for s in extra:
+            out[s] = max(0.0, now - self.newest.get(s, 0.0))
+        return out
 
     def record(self, ages: Mapping[str, float], holding: bool, dt: float) -> None:
         """Book one control tick of dt [s]: the ages it saw (longest ages) and whether the

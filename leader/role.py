@@ -95,3 +95,8 @@ class LeaderRole:
         if tick >= self.known_tick.get(e.group, -(10**9)):
             self.known[e.group] = e
             self.known_tick[e.group] = tick
+
+    def forget(self, group: str) -> None:
+        """Stop knowing `group`'s ellipse (area of interest: it cannot matter any more);
+        its tick is kept, so only a newer ellipse makes it known again."""
+        self.known.pop(group, None)

@@ -10,6 +10,7 @@ from typing import cast
 
 import numpy as np
 
+from agents.area import kept_groups
 from agents.consensus_state import dissemination_references
 from agents.dissemination.context import RobotIo, Tick
 from agents.dissemination.schedule import Phase, Schedule
@@ -105,15 +106,29 @@ def consensus(io: RobotIo, t: Tick, refs: dict[str, FloatArray], schedule: Sched
     return x_c
 
 
-def disseminated(io: RobotIo) -> None:
+def disseminated(io: RobotIo, centroid: FloatArray | None = None, now_s: float = 0.0
+                 ) -> None:
     """Phase DISSEMINATED (member, consensus path): the other groups' ellipses from the
-    consensus estimates (those whose indicator says they are known)."""
+    consensus estimates (those whose indicator says they are known). Under "area", only
+    those that may matter (`agents.area.kept_groups` from the member's centroid estimate
+    (2,) [m] at simulated time now_s [s], the reach grown by twice the largest own
+    ellipse: the estimate and the leader's centre both lie in it): the estimate of an
+    ellipse its leader forgot fades over ticks, and must not age into a hold meanwhile."""
     io.know.ellipses = {}
     for g in io.params.others:
         e = unpack(g.id, io.cons.x_z[g.id], float(g.ellipse.a or 0), float(g.ellipse.b or 0))
         if e is not None:
             io.know.ellipses[g.id] = e
-            io.peers.ages.seen(ellipse_source(g.id), e.stamp or 0.0)
+    bud = io.params.area
+    if bud is not None and centroid is not None:
+        own = (float(centroid[0]), float(centroid[1]))
+        keep = kept_groups(own, {g: (e.centre, e.stamp or 0.0)
+                                 for g, e in io.know.ellipses.items()}, now_s,
+                           io.params.dt, bud.use_reach_m + 2.0 * bud.own_extent_m,
+                           bud.speed_m_s)
+        io.know.ellipses = {g: e for g, e in io.know.ellipses.items() if g in keep}
+    for g_id, e in io.know.ellipses.items():
+        io.peers.ages.seen(ellipse_source(g_id), e.stamp or 0.0)
 
 
 def neighbours(io: RobotIo, t: Tick) -> Neighbours:
@@ -142,14 +157,22 @@ def neighbours(io: RobotIo, t: Tick) -> Neighbours:
 
 def own_ellipse(io: RobotIo, t: Tick, centroid: FloatArray) -> None:
     """Phase OWN_ELLIPSE (leader): its group's ellipse from its point and centroid."""
-    role, ep = io.lead.role, io.ports.ell
-    if role is not None and ep is not None:
+    role, ep, area = io.lead.role, io.ports.ell, io.ports.area
+    if role is not None and area is not None:  # "area": keyed by its cell
+        own = role.own_ellipse(t.pose.stamp, t.point, centroid)
+        area.publish(Ellipse(seq=area.next_seq(), ellipse=own, **t.hdr))
+    elif role is not None and ep is not None:
         own = role.own_ellipse(t.pose.stamp, t.point, centroid)
         ep.put(Ellipse(seq=ep.next_seq(), ellipse=own, **t.hdr))
 
 
 def trust(io: RobotIo, t: Tick) -> TrustDecision:
-    """Phase TRUST: hold on stale data, margins for aged ellipses (agents/trust.py)."""
+    """Phase TRUST: hold on stale data, margins for aged ellipses (agents/trust.py).
+    Under "area" the ellipse sources are the groups the robot knows this tick (the
+    leader's kept ones, the Dissemination's, the consensus estimates kept by
+    `disseminated`): a group outside the area is no source, so its silence is no loss."""
+    if io.params.area is not None:
+        return io.peers.trust(t.now, io.know.ellipses.keys())
     return io.peers.trust(t.now)
 
 

@@ -122,7 +122,7 @@ class ConsensusMember(Strategy):
         io, sch = self.io, self.schedule
         steps.send_state(io, t, sch)
         centroid = steps.consensus(io, t, steps.references(io, leader=False), sch)
-        steps.disseminated(io)
+        steps.disseminated(io, centroid, t.now)
         nb = steps.neighbours(io, t)
         decision = steps.trust(io, t)
         return steps.inputs(io, t, decision, nb, centroid, steps.groups(io))

@@ -419,6 +419,37 @@ def ellipse_check(b: Bounds, clock: TickClock, group: str) -> WireCheck[Ellipse]
                      tick=_peer_tick(b, clock))
 
 
+class AreaEllipseCheck:
+    """The check of a leader's area-of-interest cell subscriptions
+    (`Keys.ellipse_cell_any`): any other group's ellipse, judged by that group's own
+    `ellipse_check` (one per group, shared by every cell subscription, so that a sender's
+    seq stays increasing as it moves from cell to cell); its own group's or an unknown
+    group's is rejected as "group_id"."""
+
+    max_bytes = DEFAULT_MAX_BYTES
+
+    def __init__(self, b: Bounds, clock: TickClock, own_group: str) -> None:
+        self._checks = {g: ellipse_check(b, clock, g) for g in b.groups if g != own_group}
+        self._lock = threading.Lock()
+        self.rejected_at: deque[int] = deque(maxlen=8)
+        self._clock = clock
+
+    def __call__(self, msg: Ellipse) -> str | None:
+        check = self._checks.get(msg.ellipse.group)
+        if check is None:
+            self.rejected("group_id")
+            return "group_id"
+        return check(msg)
+
+    def rejected(self, reason: str) -> None:
+        """A reject not booked by a group's own check (parse, size, unknown group)."""
+        if reason in NO_CLAIM:
+            return
+        with self._lock:
+            tick = self._clock.tick
+            self.rejected_at.append(-1 if tick is None else tick)
+
+
 def dissemination_check(b: Bounds, clock: TickClock, group: str) -> WireCheck[Dissemination]:
     """The own group's leader's list of the other groups' ellipses."""
     def values(m: Dissemination) -> str | None:
