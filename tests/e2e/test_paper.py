@@ -58,6 +58,21 @@ def test_paper_s2_both_rules(run_fleet, rule: str) -> None:  # type: ignore[no-u
     assert run.code == 0
 
 
+def test_paper_s2_area_sharing_gives_the_report_of_all(run_fleet) -> None:  # type: ignore[no-untyped-def]
+    """Issue 24: under controller.ellipse_sharing = "area" the leaders key their ellipses
+    by cell and subscribe their 3 x 3 cells; paper_s2 fits one neighbourhood, so the
+    lockstep run is the one of "all" (same trajectories, same traffic per category and
+    edge), to the goal with no violation."""
+    common = ("--no-record", "--no-figures")
+    area = run_fleet("run", S2, *common, "--set", "controller.ellipse_sharing=area")
+    everyone = run_fleet("run", S2, *common)
+    assert area.code == 0, area.stderr[-2000:]
+    r = area.report
+    assert r["goal"]["reached"] is True and r["safety"]["violations"] == []
+    assert r["rejected"]["total"] == 0  # (a leader does not hear its own cell)
+    assert differences(strip_wall_clock(everyone.report), strip_wall_clock(r)) == []
+
+
 def test_paper_rule_goes_negative_where_moving_rule_holds(run_fleet) -> None:  # type: ignore[no-untyped-def]
     """scenario-facts: treating the other ellipse as static can let h_avf go negative while
     both formations move; accounting for its motion keeps it positive. With a livelier group
