@@ -92,16 +92,16 @@ class AreaLink:
         for c in up.subscribe:
             self._subs[c] = self.node.subscribe(
                 self.keys.ellipse_cell_any(*c), Ellipse, Category.ELLIPSE, _peer,
-                self._on_message(c), on_drop=self._on_drop, check=self._check,
-                remote_only=True)  # not its own ellipse, put on its own cell
+                self._on_message(c), on_drop=self._on_drop, check=self._check)
         for c in up.unsubscribe:
             sub = self._subs.pop(c, None)
             if sub is not None:
                 self.node.undeclare(sub)
         if up.cell != self._pub_cell:
             old = self._pub
+            # remote only: not to its own subscription of that cell
             self._pub = self.node.publisher(self.keys.ellipse_cell(*up.cell, self.gid),
-                                            Category.ELLIPSE, "leaders")
+                                            Category.ELLIPSE, "leaders", remote_only=True)
             self._pub_cell = up.cell
             if old is not None:
                 self.node.undeclare(old)

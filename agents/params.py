@@ -194,6 +194,15 @@ def _free_test(world: StaticMap, gp: GroupPlan, grid: DistanceGrid | None) -> Fr
     return lambda states: states_valid(world, fp, states, grid)
 
 
+def _area(sc: Scenario) -> tuple[AreaBudget | None, AreaGrid | None]:
+    """The area-of-interest budget and grid under controller.ellipse_sharing = "area"
+    (= fleet.scenario.aoi.area_grid, without computing the budget twice), else None."""
+    if sc.controller.ellipse_sharing != "area":
+        return None, None
+    bud = area_budget(sc)
+    return bud, AreaGrid((sc.field.x[0], sc.field.y[0]), bud.cell_m, bud.hysteresis_m)
+
+
 @dataclass(frozen=True)
 class RobotParams:
     """Static view of robot `id` in scenario `sc`.
@@ -292,8 +301,7 @@ class RobotParams:
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         route, ylds, yield_routes = _routes(scenario, group, robot_id, neigh_ids, est)
-        area = (area_budget(scenario) if ctl.ellipse_sharing == "area" and not all_pairs
-                and others else None)
+        area, grid = _area(scenario) if others and not all_pairs else (None, None)
         return cls(
             sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
             neigh_ids=neigh_ids, weights=_frozen(weights), others=others,
@@ -343,7 +351,5 @@ class RobotParams:
             yields=ylds,
             yield_routes=yield_routes,
             area=area,
-            # = fleet.scenario.aoi.area_grid, without computing the budget twice
-            area_grid=None if area is None else AreaGrid(
-                (scenario.field.x[0], scenario.field.y[0]), area.cell_m, area.hysteresis_m),
+            area_grid=grid,
         )

@@ -111,7 +111,8 @@ class FakeNode:
         self.closed = False
 
     # -- the Node interface ---------------------------------------------------------------
-    def publisher(self, key: str, category: Category, peer: str = "*") -> FakePublisher:
+    def publisher(self, key: str, category: Category, peer: str = "*",
+                  remote_only: bool = False) -> FakePublisher:
         pub = FakePublisher(self, key, category, peer)
         self.publishers.append(pub)
         return pub
@@ -126,7 +127,6 @@ class FakeNode:
         *,
         on_drop: Callable[[Any], None] | None = None,
         check: Any = None,
-        remote_only: bool = False,
     ) -> Subscription:
         sub = Subscription(key, model, category, peer, on_message, on_drop, check)
         self.subscriptions.setdefault(key, []).append(sub)

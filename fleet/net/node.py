@@ -136,13 +136,15 @@ class _AdmitAll:
 class Publisher:
     """Publishes messages of one category on one key and counts them (peer = destination)."""
 
-    def __init__(self, node: Node, key: str, category: Category, peer: str) -> None:
+    def __init__(self, node: Node, key: str, category: Category, peer: str,
+                 remote_only: bool = False) -> None:
         q = qos(category)
         self._pub = node.session.declare_publisher(
             key,
             priority=q.priority,
             congestion_control=q.congestion_control,
             express=q.express,
+            allowed_destination=zenoh.Locality.REMOTE if remote_only else None,
         )
         self._node = node
         self.key = key
@@ -239,8 +241,11 @@ class Node:
             return zenoh.handlers.Callback(fn, indirect=False)
         return fn
 
-    def publisher(self, key: str, category: Category, peer: str = "*") -> Publisher:
-        pub = Publisher(self, key, category, peer)
+    def publisher(self, key: str, category: Category, peer: str = "*",
+                  remote_only: bool = False) -> Publisher:
+        """A publisher on `key`; `remote_only`: its puts reach no subscriber of this
+        session (a key the process also subscribes to, e.g. a leader's own cell)."""
+        pub = Publisher(self, key, category, peer, remote_only)
         self._entities.append(pub)
         return pub
 
@@ -255,7 +260,6 @@ class Node:
         on_drop: Callable[[M], None] | None = None,
         check: Check[M] | None = None,
         count: bool = True,
-        remote_only: bool = False,
     ) -> Any:
         """Subscribe to `key`; a message is checked once, at decode: its size (the check's
         `max_bytes`, DEFAULT_MAX_BYTES without one), the model's own rules (finite numbers,
@@ -268,8 +272,7 @@ class Node:
         are still counted), for keys outside the run's communication account.
         `peer` may be a function of the message (a key many senders put on, e.g. an
         area-of-interest cell: the fault filter and the counters see each message's own
-        sender). `remote_only`: not this session's own puts (a key the process also
-        publishes on, e.g. its own cell). Returns the subscriber, for `undeclare`."""
+        sender). Returns the subscriber, for `undeclare`."""
         limit = check.max_bytes if check is not None else DEFAULT_MAX_BYTES
 
         def _cb(sample: zenoh.Sample) -> None:
@@ -286,10 +289,7 @@ class Node:
             self._admit(category, peer(msg) if callable(peer) else peer, msg, on_message,
                         on_drop, len(payload) if count else None, received=count)
 
-        handler = self._handler(self._guarded(key, _cb))
-        sub = (self.session.declare_subscriber(key, handler,
-                                               allowed_origin=zenoh.Locality.REMOTE)
-               if remote_only else self.session.declare_subscriber(key, handler))
+        sub = self.session.declare_subscriber(key, self._handler(self._guarded(key, _cb)))
         self._entities.append(sub)
         return sub
 
