@@ -17,6 +17,11 @@ for a median of 60 ticks). Robot-ticks/s = robots x ticks / wall seconds of the 
 robots together had used at the first progress line (start-up plus the first ticks). The
 fleet runs without a recorder (--no-record), as the null fleet has none; robots then build
 no Telemetry.
+"Ellipses/robot/tick": the leaders' ellipse messages delivered over the run (report.json
+communication, leader_ellipse delivered_messages) per robot per simulated tick.
+`--sharing all,area`: every size runs under each controller.ellipse_sharing, paired in
+the same pass (the order reversed on every second pass); a row's fleet names its sharing
+when it is not "all".
 
 Realtime figures (`--realtime-sizes`, `--realtime-hz`): the same grid with
 rates.control_hz set (camera and plant rates unchanged), `--mode realtime`. A robot's
@@ -32,7 +37,8 @@ those skipped ticks as late too. Percentiles are over every command of every rob
 
 Usage: .venv/bin/python -m bench.bench_scale [--sizes 4x4,8x4,16x4,32x4] [--duration 3]
        [--starts fork] [--repeat 1] [--null-ticks 0] [--realtime-sizes 16x4,32x4]
-       [--realtime-hz 10] [--realtime-duration 10] [--write BENCHMARKS.md]
+       [--realtime-hz 10] [--realtime-duration 10] [--sharing all,area]
+       [--write BENCHMARKS.md]
 """
 
 from __future__ import annotations
@@ -213,12 +219,24 @@ def _orchestrator(toml: Path, out: Path, start: str, duration_s: float,
             f"duration_s={duration_s}", *extra]
 
 
+def _ellipse_rows(rep: dict[str, Any], robots: int, control_hz: float) -> dict[str, Any]:
+    """Leaders' ellipse messages received per robot per tick (report.json communication,
+    the leader_ellipse category: deliveries counted at the receivers)."""
+    cat = rep.get("communication", {}).get("by_category", {}).get("leader_ellipse", {})
+    ticks = float(rep.get("sim_time_s") or 0.0) * control_hz
+    n = cat.get("delivered_messages")
+    return {"ellipse_msgs_per_robot_tick": n / (robots * ticks)
+            if n is not None and ticks and robots else None}
+
+
 def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
-              duration_s: float, tree: Path = ROOT) -> dict[str, Any]:
-    """One lockstep run of the stock orchestrator; its figures (module docstring)."""
+              duration_s: float, tree: Path = ROOT, extra: Sequence[str] = ()
+              ) -> dict[str, Any]:
+    """One lockstep run of the stock orchestrator; its figures (module docstring).
+    `extra`: more orchestrator arguments (e.g. --set controller.ellipse_sharing=area)."""
     samples: list[Sample] = []
     warnings: list[str] = []
-    proc = subprocess.Popen(_orchestrator(toml, out, start, duration_s, ()), cwd=tree,
+    proc = subprocess.Popen(_orchestrator(toml, out, start, duration_s, extra), cwd=tree,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     watcher = threading.Thread(target=_watch, args=(proc, robots, samples, warnings),
                                daemon=True)
@@ -229,7 +247,8 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
     row: dict[str, Any] = {"mode": "lockstep", "start": start, "exit": code,
                            "startup_s": rep["startup_s"], **_memory_rows(out, rep),
                            "realtime_factor": rep["realtime_factor"],
-                           "exec_fallbacks": sum("fork start of" in w for w in warnings)}
+                           "exec_fallbacks": sum("fork start of" in w for w in warnings),
+                           **_ellipse_rows(rep, robots, control_hz)}
     if len(samples) >= 2:
         a, b = samples[0], samples[-1]
         ticks = (b.sim - a.sim) * control_hz
@@ -244,14 +263,16 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
 
 
 def run_realtime(toml: Path, out: Path, start: str, control_hz: float,
-                 duration_s: float, tree: Path = ROOT) -> dict[str, Any]:
-    """One realtime run at `control_hz`; late commands and latency (module docstring)."""
+                 duration_s: float, tree: Path = ROOT, more: Sequence[str] = ()
+                 ) -> dict[str, Any]:
+    """One realtime run at `control_hz`; late commands and latency (module docstring).
+    `more`: more orchestrator arguments."""
     ep = f"tcp/127.0.0.1:{free_loopback_port()}"
     run_id = f"benchscale{os.getpid()}{int(time.monotonic() * 1e3) % 100000}"
     tap = MetricsTap(ep, run_id)
     tap.start()
     extra = ["--mode", "realtime", "--set", f"rates.control_hz={control_hz:g}",
-             "--insecure", "--listen", ep, "--run-id", run_id, "--no-progress"]
+             "--insecure", "--listen", ep, "--run-id", run_id, "--no-progress", *more]
     code = subprocess.run(_orchestrator(toml, out, start, duration_s, extra), cwd=tree,
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                           timeout=3600).returncode
@@ -297,27 +318,35 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f} %"
 
 
+def _tag(r: dict[str, Any]) -> str:
+    """The row's ellipse sharing after the fleet size, when it is not the default."""
+    return f" {r['sharing']}" if r.get("sharing", "all") != "all" else ""
+
+
 def _table(rows: list[dict[str, Any]]) -> str:
     head = ("| fleet | start | start-up [s] | PSS/robot median (max) [MiB] | PSS leaders / "
             "members [MiB] | USS/robot median (max) [MiB] | USS leaders / members [MiB] | "
             "CPU/robot/tick [ms] | robot-ticks/s | CPU to first tick: orchestrator / robots "
-            "[s] | load |\n|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+            "[s] | ellipses/robot/tick | load |\n"
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
         if r["mode"] == "null":
             lines.append(f"| {r['size']} | null fleet | - | - | - | - | - | "
                          f"{r['cpu_ms_per_robot_tick']:.2f} | {r['robot_ticks_per_s']:.0f} | - | "
-                         f"{r['load']:.1f} |")
+                         f"- | {r['load']:.1f} |")
         elif r["mode"] == "lockstep":
             sc = r.get("startup_cpu_s", {})
             lines.append(
-                f"| {r['size']} | {r['start']} | {r['startup_s']} | {_f(r['pss_median_mib'])} "
+                f"| {r['size']}{_tag(r)} | {r['start']} | {r['startup_s']} | "
+                f"{_f(r['pss_median_mib'])} "
                 f"({_f(r['pss_max_mib'])}) | {_f(r['pss_leader_median_mib'])} / "
                 f"{_f(r['pss_member_median_mib'])} | {_f(r['uss_median_mib'])} "
                 f"({_f(r['uss_max_mib'])}) | {_f(r['uss_leader_median_mib'])} / "
                 f"{_f(r['uss_member_median_mib'])} | {_f(r.get('cpu_ms_per_robot_tick'), '.2f')}"
                 f" | {_f(r.get('robot_ticks_per_s'), '.0f')} | {_f(sc.get('orchestrator'))} / "
-                f"{_f(sc.get('robots'))} | {r['load']:.1f} |")
+                f"{_f(sc.get('robots'))} | {_f(r.get('ellipse_msgs_per_robot_tick'), '.2f')} | "
+                f"{r['load']:.1f} |")
     return "\n".join(lines)
 
 
@@ -332,7 +361,7 @@ def _rt_table(rows: list[dict[str, Any]]) -> str:
         late = (f"{100 * r['late_share']:.2f} % ({r['late_commands']})"
                 if "late_share" in r else "-")
         lines.append(
-            f"| {r['size']} | {r['control_hz']:g} | {r['startup_s']} | {r['commands']} / "
+            f"| {r['size']}{_tag(r)} | {r['control_hz']:g} | {r['startup_s']} | {r['commands']} / "
             f"{r['robot_ticks']} | {late} | {_pct(r.get('late_or_missing_share'))} | "
             f"{_f(r.get('latency_p50_ms'))} / {_f(r.get('latency_p90_ms'))} / "
             f"{_f(r.get('latency_p99_ms'))} / {_f(r.get('latency_max_ms'))} | "
@@ -357,6 +386,9 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--tree", type=Path, default=ROOT,
                     help="checkout whose orchestrator runs the fleet (a paired comparison of "
                          "two revisions: alternate calls with two worktrees)")
+    ap.add_argument("--sharing", default="all",
+                    help="controller.ellipse_sharing values, comma-separated: each size runs "
+                         "each, paired (order reversed on every second pass)")
     ap.add_argument("--write", default=None, metavar="BENCHMARKS.md")
     return ap.parse_args(argv)
 
@@ -371,14 +403,19 @@ def _runs(a: argparse.Namespace, tmp: Path) -> list[dict[str, Any]]:
         data = generate_grid_scenario(c, n)
         toml = write_scenario_toml(data, tmp / f"grid_{c}x{n}.toml")
         hz = float(data.get("rates", {}).get("control_hz", 20.0))
-        for start in a.starts.split(","):
+        shares = a.sharing.split(",")
+        for start, share in [(st, sh) for st in a.starts.split(",")
+                             for sh in (shares if i % 2 == 0 else shares[::-1])]:
             if i and a.pause:
                 time.sleep(a.pause)
-            out = tmp / f"{c}x{n}-{start}-{mode}-{i}"
-            r = (run_fleet(toml, out, start, c * n, hz, a.duration, a.tree)
+            out = tmp / f"{c}x{n}-{start}-{share}-{mode}-{i}"
+            more = ("--set", f"controller.ellipse_sharing={share}")
+            r = (run_fleet(toml, out, start, c * n, hz, a.duration, a.tree, more)
                  if mode == "lockstep"
-                 else run_realtime(toml, out, start, a.realtime_hz, a.realtime_duration, a.tree))
-            rows.append({"size": f"{c}x{n}", "load": os.getloadavg()[0], **r})
+                 else run_realtime(toml, out, start, a.realtime_hz, a.realtime_duration,
+                                   a.tree, more))
+            rows.append({"size": f"{c}x{n}", "sharing": share, "load": os.getloadavg()[0],
+                         **r})
             print(json.dumps(rows[-1]), flush=True)
         if mode == "lockstep" and a.null_ticks > 0 and i < len(sizes):
             nf = null_fleet(c * n, a.null_ticks, n)
@@ -400,6 +437,7 @@ def main(argv: list[str] | None = None) -> int:
            f"--starts {a.starts} --repeat {a.repeat} --null-ticks {a.null_ticks} "
            f"--realtime-sizes {rt_sizes} --realtime-hz {a.realtime_hz:g} "
            f"--realtime-duration {a.realtime_duration:g} --pause {a.pause:g} "
+           f"--sharing {a.sharing} "
            "--write BENCHMARKS.md")
     text = f"""Command: `{cmd}`
 
