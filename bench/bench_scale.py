@@ -69,7 +69,9 @@ from fleet.wire.keys import Keys
 
 ROOT = Path(__file__).resolve().parent.parent
 HEADING = "Fleet size (bench_scale)"
-_PROGRESS = re.compile(r"t=\s*([0-9.]+)/")
+# the orchestrator's progress line: "[####    ]   4.7 of 5 s ..." (orchestration/progress.py;
+# "t= 4.7/5" before it)
+_PROGRESS = re.compile(r"(?:t=\s*|\]\s+)([0-9.]+)(?:/| of | s)")
 # How long the metrics tap keeps trying to reach the orchestrator's router [s]
 _TAP_CONNECT_S = 120.0
 
