@@ -8,6 +8,7 @@ group within reach of a row, and never wait for one that cannot come."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -27,6 +28,7 @@ from agents.area import (
 from agents.area_link import AreaLink
 from agents.params import RobotParams
 from agents.ports import ell_slot
+from agents.right_of_way import Yield
 from agents.robot import Robot
 from fleet.aoi import (
     AreaGrid,
@@ -291,3 +293,48 @@ def test_leaders_at_full_speed_across_cell_edges_never_miss_a_row(
             up = trackers[i].update((float(cen[k, i, 0]), float(cen[k, i, 1])))
             pub_cell[i].append(up.cell)
             cells_after[i].append(up.cells)
+
+
+def test_a_yielded_to_group_is_followed_wherever_it_is_and_always_kept() -> None:
+    sc = load_scenario("scenarios/paper_s2.toml", AREA)
+    prm = dataclasses.replace(RobotParams.from_scenario(sc, "a1"),
+                              yields=(Yield("g2", 1.0, 2.0, (0.0, 0.0, 0.0)),))
+    rt = FakeRuntime(ident="a1")
+    bounds = Bounds.from_scenario(sc, prm.limits.max_age_s)
+    link = AreaLink(rt.node, rt.keys, rt.mailbox, prm, bounds, TickClock(bounds.max_tick))
+    link.start((-1.0, 1.0))
+    assert rt.keys.ellipse_cells_of("g2") in rt.node.subscriptions
+    grid = prm.area_grid
+    assert grid is not None
+    msg = _ellipse("g2", "robot-b1", 0, (0.5, 0.5))
+    # on its cell too (the same put matches both): the cell subscription leaves it be
+    assert rt.node.deliver(rt.keys.ellipse_cell_any(*cell_of(grid, (0.5, 0.5))), msg) == 1
+    assert rt.mailbox.latest(ell_slot("g2")) is None
+    assert rt.node.deliver(rt.keys.ellipse_cells_of("g2"), msg) == 1
+    assert rt.mailbox.latest(ell_slot("g2")) == msg
+    link.note("g2", msg)
+    far = {"g2": heard((40, 40), (100.0, 100.0), 0)}
+    assert expected_groups(grid, far, 1, 0.01, link.in_force(), link.yields) == ("g2",)
+    assert kept_groups((0.0, 0.0), {"g2": ((100.0, 100.0), 0.0)}, 0.05, DT, 1.0, 0.2,
+                       link.yields) == {"g2"}
+
+
+def test_a_member_elected_leader_declares_its_cells_with_its_first_ellipse() -> None:
+    sc = load_scenario("scenarios/paper_s2.toml", AREA)
+    rt = FakeRuntime(ident="a2", lockstep_timeout_s=0.2)
+    robot = Robot(rt, sc, "a2")
+    robot.declare()
+    assert not robot.is_leader
+    assert not [k for k in rt.node.subscriptions if "/ellipse/" in k]
+    p1 = lookahead_point(sc.robot_by_id("a1").start, sc.robot.lookahead_m)
+    rt.node.deliver(rt.keys.state("g1", "a1"), State(
+        seq=0, stamp=0.0, tick=0, sender="robot-a1", robot="a1",
+        point=(float(p1[0]), float(p1[1]))))
+    assert rt.node.set_alive("robot-a1", False) == 1
+    robot.step(_pose(sc, "a2", 0), time.perf_counter())
+    assert robot.is_leader
+    area = robot.ports.area
+    assert area is not None and area.started and len(area.cells) == 9
+    own = [p.key for p in rt.node.published if p.category == Category.ELLIPSE]
+    assert len(own) == 1 and own[0].startswith(f"{rt.keys.root}/ellipse/cell/")
+    assert {rt.keys.ellipse_cell_any(*c) for c in area.cells} <= set(rt.node.subscriptions)
