@@ -17,6 +17,7 @@ from agents.area_link import AreaLink
 from agents.params import RobotParams
 from fleet.net import Mailbox, Slot
 from fleet.net.mailbox import round_of
+from fleet.net.node import Check
 from fleet.runtime import ProcessConfig
 from fleet.wire.checks import (
     Bounds,
@@ -65,7 +66,7 @@ class NodePort(Protocol):
     def subscribe(self, key: str, model: type[M], category: Category,
                   peer: str | Callable[[M], str], on_message: Callable[[M], None], *,
                   on_drop: Callable[[M], None] | None = None,
-                  check: Any = None) -> Any: ...
+                  check: Check[M] | None = None) -> Any: ...
 
     def undeclare(self, entity: Any) -> None: ...
 

@@ -42,7 +42,6 @@ def other_leaders(io: RobotIo, t: Tick) -> None:
         io.peers.ages.seen(ellipse_source(ke.group), ke.stamp if ke.stamp is not None else 0.0)
 
 
-
 def _area_leaders(io: RobotIo, t: Tick) -> None:
     """`other_leaders` under "area": wait for the ellipses of tick k-1 that surely come
     (`agents.area.expected_groups`), read those of every group heard so far, book where

@@ -26,7 +26,9 @@ from plant_sim.process import Plant
 ROOT = Path(__file__).resolve().parents[2]
 # every shipped scenario, and the all_pairs baseline of the two-group one
 CASES = [(p.stem, ()) for p in sorted((ROOT / "scenarios").glob("*.toml"))] + [
-    ("paper_s2", ("controller.inter_group=all_pairs",))]
+    ("paper_s2", ("controller.inter_group=all_pairs",)),
+    ("paper_s2", ("controller.ellipse_sharing=area",)),
+    ("six_robot", ("controller.ellipse_sharing=area",))]
 
 
 def _covered(key: str, allowed: tuple[str, ...]) -> bool:
@@ -69,6 +71,9 @@ def test_policy_allows_every_declaration_of_the_processes(
         robot.declare()
         if sc.controller.inter_group != "all_pairs":
             robot.ports.lead_subscriptions()  # any member may be elected leader
+        area = robot.ports.area
+        if area is not None and not area.started:
+            area.start((0.0, 0.0))  # an elected leader's cells and cell publisher
         _assert_allowed(rt.node, g[robot_process(rid)])
     for cls, role in ((Plant, "plant"), (Camera, "camera")):
         rt = FakeRuntime(role=role)
