@@ -30,6 +30,7 @@ from agents.params import RobotParams
 from agents.ports import ell_slot
 from agents.right_of_way import Yield
 from agents.robot import Robot
+from agents.trust import DataAges
 from fleet.aoi import (
     AreaGrid,
     AreaTracker,
@@ -338,3 +339,13 @@ def test_a_member_elected_leader_declares_its_cells_with_its_first_ellipse() -> 
     own = [p.key for p in rt.node.published if p.category == Category.ELLIPSE]
     assert len(own) == 1 and own[0].startswith(f"{rt.keys.root}/ellipse/cell/")
     assert {rt.keys.ellipse_cell_any(*c) for c in area.cells} <= set(rt.node.subscriptions)
+
+
+def test_data_ages_of_the_tick_only_sources() -> None:
+    """Under "area" an ellipse is a trust source only on the ticks it is asked for."""
+    ages = DataAges(["pose"])
+    ages.seen("pose", 0.9)
+    ages.seen("ellipse:g2", 0.8)
+    assert ages.ages(1.0) == pytest.approx({"pose": 0.1})
+    assert ages.ages(1.0, ["ellipse:g2", "ellipse:g3"]) == pytest.approx(
+        {"pose": 0.1, "ellipse:g2": 0.2, "ellipse:g3": 1.0})  # g3 never seen: since t = 0
