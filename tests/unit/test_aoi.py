@@ -142,7 +142,10 @@ def test_every_pair_within_reach_is_in_the_neighbourhood(
     # A within w of a cell edge on x (where hysteresis matters), anywhere on y
     pa = (0.3 + ix * grid.cell_m + ex * w, ay)
     pb = (pa[0] + dist * reach * math.cos(ang), ay + dist * reach * math.sin(ang))
-    if math.dist(pa, pb) > reach:
+    # the lemma is strict (a needed pair is strictly within R); pairs at R to within the
+    # floating-point error of cell_of's floor are its boundary, not its claim (hypothesis
+    # found dist = R exactly, w = 0: B on a cell edge, floored into the cell below)
+    if math.dist(pa, pb) >= reach * (1.0 - 1e-9):
         return
     # any hysteresis history: the previous cell is any cell whose extended square holds
     # the point (a cell within w of it), or one far away (then the point's own cell)

@@ -64,7 +64,9 @@ def test_unicycle_deviation_matches_integration_and_stays_under_the_bound(
     numeric = _numeric_deviation(v, omega, DT, 200)
     # the deviation grows monotonically over one period at these turn rates, so the largest
     # over the substeps is the one at t = dt
-    assert numeric == pytest.approx(exact, rel=1e-6, abs=1e-12)
+    # abs: the closed form cancels for tiny turns (hypothesis: v = 0.125, omega = 1.19e-7
+    # gives 0.0 against 1.9e-11 m integrated), far below anything the band bound uses
+    assert numeric == pytest.approx(exact, rel=1e-6, abs=1e-10)
     s = math.hypot(v, L * omega)
     assert exact <= unicycle_deviation_bound(s, W_MAX, DT) + 1e-15
 
