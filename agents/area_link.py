@@ -73,9 +73,11 @@ class AreaLink:
         self._seq = 0
 
     # -- declarations ---------------------------------------------------------------------
-    def start(self, centre: tuple[float, float]) -> None:
-        """Declare the cells around `centre` (2,) [m] (the group's start centroid, or the
-        new leader's estimate) and the yields' subscriptions; once."""
+    def start(self, centre: tuple[float, float], before_run: bool = True) -> None:
+        """Declare the cells around `centre` (2,) [m] and the yields' subscriptions; once.
+        before_run: the group's start centroid, declared before the run starts (in force
+        from tick 0); else a leader elected later, at its first ellipse (in force two
+        ticks on, like any new cell; its waits are off for longer: Leadership.settled)."""
         if self.started:
             return
         self.started = True
@@ -85,8 +87,11 @@ class AreaLink:
                                 on_drop=self._on_drop,
                                 check=ellipse_check(self._bounds, self._clock, g))
         up = self.tracker.update(centre)
+        if not before_run:
+            self._history.append(frozenset())
         self._apply(up)
-        self._history.append(up.cells)  # declared before the run: in force from tick 0
+        if before_run:
+            self._history.append(up.cells)  # declared before the run: in force from tick 0
 
     def _apply(self, up: AreaUpdate) -> None:
         for c in up.subscribe:
@@ -125,7 +130,7 @@ class AreaLink:
         the tracker says), then put it."""
         centre = (float(msg.ellipse.centre[0]), float(msg.ellipse.centre[1]))
         if not self.started:
-            self.start(centre)
+            self.start(centre, before_run=False)
         else:
             self._apply(self.tracker.update(centre))
         self.own_centre = centre

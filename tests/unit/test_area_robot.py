@@ -336,6 +336,7 @@ def test_a_member_elected_leader_declares_its_cells_with_its_first_ellipse() -> 
     assert robot.is_leader
     area = robot.ports.area
     assert area is not None and area.started and len(area.cells) == 9
+    assert area.in_force() == frozenset()  # just declared: nothing surely in force yet
     own = [p.key for p in rt.node.published if p.category == Category.ELLIPSE]
     assert len(own) == 1 and own[0].startswith(f"{rt.keys.root}/ellipse/cell/")
     assert {rt.keys.ellipse_cell_any(*c) for c in area.cells} <= set(rt.node.subscriptions)
