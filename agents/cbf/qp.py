@@ -428,6 +428,12 @@ def _collision_first(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, 
     if u is None and nb:
         u, more = _band_first(fixed, hx, hy)
         iters += more
+    if u is None:
+        # the fixed collision rows can leave a sliver (a corner of the box) in which piqp
+        # stalls on the band's slacks: this solve's own u meets them by construction
+        # (_fix_slack), with the band rows relaxed as far as they are; better than u = 0
+        box = _INF if rows.box is None else rows.box
+        u = (min(max(float(res.x[0]), -box), box), min(max(float(res.x[1]), -box), box))
     return u, iters
 
 

@@ -216,3 +216,23 @@ def test_a_relaxed_band_never_takes_neighbours_closer_than_the_floor() -> None:
     assert hard.status == "relaxed"
     assert hard.u[0] == pytest.approx(limit, rel=1e-4)  # the obstacle's row gives way
     assert hard.u[0] <= limit + 1e-9
+
+
+def test_a_band_that_cannot_be_placed_once_collision_gave_way_is_relaxed_not_stopped() -> None:
+    # hypothesis's find (test_cbf's enumerator test): the point sits inside an obstacle
+    # whose row needs more than the box; once the collision rows take their least slack
+    # they leave only the box's corner, where piqp stalled on the band's slacks (max
+    # iterations) and the filter answered "stopped", u = 0
+    kw = _kw(
+        neighbours=[(np.array([0.0, 0.0]), 0.8125), (np.array([1.0, 0.0]), 1.241595508005519),
+                    (np.array([0.0, 0.0]), 0.8125)],
+        obstacles=[(np.array([0.0, 0.0]), 0.5), (np.array([0.125, -0.5]), 0.5)],
+        gamma_formation=1000.0, gamma_obstacle=1000.0, gamma_group=0.1, u_box=0.25,
+    )
+    p = np.array([0.0, -0.8125])
+    r = safe_input(p, np.zeros(2), **kw)
+    assert r.status == "relaxed" and r.slack > 0.0
+    assert np.all(np.abs(r.u) <= 0.25)
+    # the obstacle row inside which the point sits gets as close as the box allows:
+    # -0.25 u_x - 0.625 u_y is largest at the corner (-0.25, -0.25)
+    np.testing.assert_allclose(r.u, [-0.25, -0.25], atol=1e-6)
