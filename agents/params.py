@@ -16,7 +16,7 @@ from agents.cbf import CbfParams
 from agents.circulation import CirculationRule, GroupShape
 from agents.consensus import metropolis_weights
 from agents.control import BandSlowdown, DeadlockRule
-from agents.right_of_way import FreeTest, RouteGeometry, Yield, yields
+from agents.right_of_way import FreeTest, OpenRule, RouteGeometry, Yield, yields
 from agents.route import GroupPlan, Route, RouteSpec, given_plan, map_grid, plan_group
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
 from fleet.geometry import lookahead_point
@@ -24,6 +24,7 @@ from fleet.scenario import Group, Scenario
 from fleet.scenario.band import group_band_bound
 from fleet.scenario.bodies import BodyGrowth, body_growth, field_margin_m
 from planner import DistanceGrid, Footprint, StaticMap, states_valid
+from planner.collide import obstacle_distance
 
 FloatArray = NDArray[np.float64]
 _log = logging.getLogger(__name__)
@@ -170,8 +171,22 @@ def _routes(sc: Scenario, group: Group, robot_id: str, neigh_ids: tuple[str, ...
              for gid, gp in plans.items() if gp is not None}
     free = {gid: _free_test(mine.world, gp, grid) for gid, gp in plans.items() if gp is not None}
     gap = 2.0 * (sc.robot.radius_m + sc.robot.lookahead_m + est) + RIGHT_OF_WAY_GAP_M
-    ylds = yields(group.id, geoms, free, [g.id for g in sc.groups], gap)
+    ylds = yields(group.id, geoms, free, [g.id for g in sc.groups], gap,
+                  _open_rule(sc, mine.world))
+
     return route, ylds, {y.other: geoms[y.other] for y in ylds}
+
+
+def _open_rule(sc: Scenario, world: StaticMap) -> OpenRule | None:
+    """When groups meeting in the open take turns (agents/right_of_way.py `OpenRule`;
+    None: only in narrow passages, as without the circulation, whose failure near an
+    obstacle this mends, or without obstacles). The window: one combined footprint of
+    arc length (both reaches and the gap), no slack; the obstacles' range: the
+    circulation's, within which an obstacle's vortex acts on the group."""
+    ctl = sc.controller
+    if not ctl.circulation or not sc.obstacles:
+        return None
+    return OpenRule(0.0, ctl.circulation_range_m, lambda pts: obstacle_distance(world, pts))
 
 
 def _group_plan(group: Group, spec: RouteSpec, grid: DistanceGrid | None) -> GroupPlan | None:

@@ -2,7 +2,11 @@
 passage too narrow for both at once (a corridor, a gap), one goes first and the other
 waits before the passage until the first has left it: prioritised planning with the
 routes as reservations (Erdmann and Lozano-Perez 1987), the priority by planned arrival
-at the shared passage.
+at the shared passage. Also where two routes meet in the open at about the same time
+(arc length to the meeting at the common speed limit) with a static obstacle within the
+circulation's range of it (`open_conflict`): elsewhere in the open the groups' clockwise
+circulation about each other resolves a crossing, but an obstacle's own vortex there can
+cancel it and hold both groups still (random_1_025 of `suite --random 50 --seed 1`).
 
 Every robot computes the same answer from data it shares to the bit with every other
 robot of the fleet (the scenario and the routes planned from it), so the agreement needs no
@@ -98,29 +102,79 @@ def narrow_samples(a: RouteGeometry, b: RouteGeometry, b_theta: float, gap: floa
     return out
 
 
+def _near_pairs(a: RouteGeometry, b: RouteGeometry, gap: float,
+                among: NDArray[np.bool_] | None = None
+                ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The sample pairs (ia (P,), ib (P,)) of a and b whose footprints come closer than
+    gap [m] (point to point), of those where among (S_a, S_b) is True (None: all). A
+    bounding test by the centroids first keeps it cheap."""
+    dc = np.hypot(a.centre[:, None, 0] - b.centre[None, :, 0],
+                  a.centre[:, None, 1] - b.centre[None, :, 1])
+    near = dc < a.reach + b.reach + gap
+    ia, ib = np.nonzero(near if among is None else near & among)
+    if not ia.size:
+        return ia, ib
+    pa, pb = a.points[ia], b.points[ib]  # (P, n, 2), (P, m, 2)
+    d = np.hypot(pa[:, :, None, 0] - pb[:, None, :, 0], pa[:, :, None, 1] - pb[:, None, :, 1])
+    hit = d.min(axis=(1, 2)) < gap
+    return ia[hit], ib[hit]
+
+
 def conflict(a: RouteGeometry, b: RouteGeometry, gap: float, narrow_a: NDArray[np.bool_],
              narrow_b: NDArray[np.bool_]) -> Conflict | None:
     """The samples of a and b whose footprints come closer than gap [m] (point to point)
     where at least one of them is in a narrow passage (narrow_a (S_a,), narrow_b (S_b,):
-    `narrow_samples`), or None. A bounding test by the centroids first keeps it cheap."""
-    dc = np.hypot(a.centre[:, None, 0] - b.centre[None, :, 0],
-                  a.centre[:, None, 1] - b.centre[None, :, 1])
-    near = (dc < a.reach + b.reach + gap) & (narrow_a[:, None] | narrow_b[None, :])
-    if not near.any():
+    `narrow_samples`), or None."""
+    ia, ib = _near_pairs(a, b, gap, narrow_a[:, None] | narrow_b[None, :])
+    if not ia.size:
         return None
-    ia, ib = np.nonzero(near)
-    pa, pb = a.points[ia], b.points[ib]  # (P, n, 2), (P, m, 2)
-    d = np.hypot(pa[:, :, None, 0] - pb[:, None, :, 0], pa[:, :, None, 1] - pb[:, None, :, 1])
-    hit = d.min(axis=(1, 2)) < gap
-    if not hit.any():
-        return None
-    ia, ib = ia[hit], ib[hit]
     # the zone on each route is where that route is itself in the passage (when it is at
     # all): a group waiting just outside a passage is near the other's samples inside it,
     # which must not stretch its zone back to where it waits
     za, zb = ia[narrow_a[ia]], ib[narrow_b[ib]]
     za, zb = (za if za.size else ia), (zb if zb.size else ib)
     return Conflict(int(za.min()), int(za.max()), int(zb.min()), int(zb.max()))
+
+
+@dataclass(frozen=True)
+class OpenRule:
+    """When two groups that meet in the open take turns (`open_conflict`): slack_m [m], how
+    much farther apart in arc length than one combined footprint (both reaches and the
+    gap) two samples may be and still count as reached at about the same time (both
+    groups start at once and share one speed limit, so arc length stands for time);
+    range_m [m], how near a static obstacle must come to a group at the
+    meeting for the meeting to count (the circulation's range: within it the obstacle's
+    own vortex acts on the group and may cancel the groups' circulation about each
+    other, which is what leaves an open crossing to a stall); obstacle_distance: the
+    distance [m] (K,) from points (K, 2) [m] to the nearest static obstacle (inf: none)."""
+
+    slack_m: float
+    range_m: float
+    obstacle_distance: Callable[[FloatArray], FloatArray]
+
+
+def open_conflict(a: RouteGeometry, b: RouteGeometry, gap: float, rule: OpenRule
+                  ) -> Conflict | None:
+    """Where two routes meet in the open at about the same time, with a static obstacle
+    in play, or None. The pairs of samples closer than gap [m] (`_near_pairs`) whose arc
+    lengths differ by less than a.reach + b.reach + gap + rule.slack_m [m] are the
+    meeting; it counts only when, at
+    one of its samples, a static obstacle lies within rule.range_m [m] of either group's
+    footprint (centroid distance less the group's reach). Zones: a0 (b0) the first sample
+    of a (b) in the meeting; a1 the last sample of a near b's route from b0 on, b1 the
+    last of b near a's route from a0 on (after the zone, neither route comes near the
+    other's remaining route again)."""
+    ia, ib = _near_pairs(a, b, gap)
+    same = np.abs(a.s[ia] - b.s[ib]) < a.reach + b.reach + gap + rule.slack_m
+    if not same.any():
+        return None
+    ma, mb = np.unique(ia[same]), np.unique(ib[same])
+    da = np.asarray(rule.obstacle_distance(a.centre[ma]), dtype=float) - a.reach
+    db = np.asarray(rule.obstacle_distance(b.centre[mb]), dtype=float) - b.reach
+    if not (float(np.min(da)) < rule.range_m or float(np.min(db)) < rule.range_m):
+        return None
+    a0, b0 = int(ma.min()), int(mb.min())
+    return Conflict(a0, int(ia[ib >= b0].max()), b0, int(ib[ia >= a0].max()))
 
 
 @dataclass(frozen=True)
@@ -193,14 +247,17 @@ def _siding_ok(base: FloatArray, pose: FloatArray, offsets: FloatArray, theirs: 
 
 
 def yields(me: str, routes: Mapping[str, RouteGeometry], free: Mapping[str, FreeTest],
-           order: Sequence[str], gap: float) -> tuple[Yield, ...]:
+           order: Sequence[str], gap: float, open_rule: OpenRule | None = None
+           ) -> tuple[Yield, ...]:
     """Who group `me` gives way to, and where. routes: every group's sampled route; free:
     every group's footprint test; order: the group ids in scenario order (ties); gap [m]:
-    how close two footprints may come. For every other group whose route meets ours in a
-    narrow passage (`narrow_samples`), the one whose plan reaches the passage first (the
-    shorter way to it at the common speed limit) goes first (tie: scenario order), unless
-    its goal lies in the passage (`_goes_first`); the other waits `gap` short of the
-    passage, at a `siding`, until the first is `gap` past it."""
+    how close two footprints may come; open_rule: when groups that meet in the open take
+    turns too (`open_conflict`; None: only in narrow passages). For every other group
+    whose route meets ours in a narrow passage (`narrow_samples`), or else in the open
+    at about the same time with an obstacle in play, the one whose plan reaches the
+    conflict first (the shorter way to it at the common speed limit) goes first (tie:
+    scenario order), unless its goal lies in the conflict zone (`_goes_first`); the other
+    waits `gap` short of it, at a `siding`, until the first is `gap` past it."""
     mine = routes[me]
     out: list[Yield] = []
     for other in order:
@@ -211,6 +268,8 @@ def yields(me: str, routes: Mapping[str, RouteGeometry], free: Mapping[str, Free
                      narrow_samples(mine, theirs, float(np.median(theirs.theta)), gap,
                                     free[other]),
                      narrow_samples(theirs, mine, float(np.median(mine.theta)), gap, free[me]))
+        if c is None and open_rule is not None:
+            c = open_conflict(mine, theirs, gap, open_rule)
         if c is None:
             continue
         if _goes_first(mine, theirs, c, order.index(me) < order.index(other)):
