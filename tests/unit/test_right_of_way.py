@@ -211,3 +211,58 @@ def test_a_route_of_one_pose_is_refused_with_the_field_named(tmp_path) -> None:
         assert "groups[0].route" in str(e) and "at least 2 poses" in str(e)
     else:
         raise AssertionError("a one-pose route was accepted")
+
+
+def _open_field(posts: list[tuple[float, float, float]]) -> StaticMap:
+    """An 8 m x 6 m field with the given posts (x, y, r) [m]."""
+    return StaticMap(np.array(posts).reshape(-1, 3), np.zeros((0, 5)), (-4.0, 4.0, -3.0, 3.0))
+
+
+def _open_yields(world: StaticMap, paths: dict[str, list[tuple[float, float]]]):
+    from agents.right_of_way import OpenRule
+    from planner.collide import obstacle_distance
+
+    plans = {g: GroupPlan(Plan(np.array([[x, y, 0.0] for x, y in p]), "trivial", 0.0, 0.0,
+                               0.0, 0, False), SQUARE, 0.07) for g, p in paths.items()}
+    geoms = {g: RouteGeometry.sampled(p.plan.path, p.offsets) for g, p in plans.items()}
+    free = {g: (lambda fp: (lambda s: states_valid(world, fp, s)))(Footprint(p.offsets, 0.07))
+            for g, p in plans.items()}
+    rule = OpenRule(0.0, 0.5, lambda pts: obstacle_distance(world, pts))
+    order = list(plans)
+    return geoms, {g: yields(g, geoms, free, order, GAP, rule) for g in order}
+
+
+def test_an_open_crossing_at_once_beside_a_post_one_group_waits_clear_of_the_other() -> None:
+    # a goes east along y = 0, b north along x = 0: both reach the crossing at s = 2.5 m;
+    # a post within the circulation's range of the crossing (its vortex defeats the
+    # groups' circulation about each other)
+    world = _open_field([(0.5, 0.6, 0.1)])
+    geoms, ylds = _open_yields(world, {"a": [(-2.5, 0.0), (2.5, 0.0)],
+                                       "b": [(0.0, -2.5), (0.0, 2.5)]})
+    # a tie: scenario order, a first; exactly one group yields
+    assert ylds["a"] == ()
+    (y,) = ylds["b"]
+    assert y.other == "a"
+    # b waits short of the crossing (its footprint and the gap from a's way: y < -0.66)
+    # and is released only once a is past it (a's footprint and the gap beyond x = 0)
+    assert 0.0 < y.wait_s < 2.5 - (0.21 + 0.21 + GAP) + 1e-9
+    assert 2.5 + 0.21 < y.clear_s <= 5.0
+    # its siding is free of the map and keeps the gap from every point of a's whole route
+    sx, sy, th = y.siding
+    rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+    pts = SQUARE @ rot.T + np.array([sx, sy])
+    assert states_valid(world, Footprint(SQUARE, 0.07), np.array([y.siding]))[0]
+    a_pts = geoms["a"].points.reshape(-1, 2)
+    assert np.min(np.hypot(*(pts[:, None, :] - a_pts[None, :, :]).transpose(2, 0, 1))) >= GAP
+
+
+def test_no_open_right_of_way_at_different_times_or_with_no_obstacle_near() -> None:
+    world = _open_field([(0.5, 0.6, 0.1)])
+    # b comes round a corner first: it reaches the crossing at s = 6 m, a at 2.5 m
+    _, late = _open_yields(world, {"a": [(-2.5, 0.0), (2.5, 0.0)],
+                                   "b": [(3.5, -2.5), (0.0, -2.5), (0.0, 2.5)]})
+    assert late == {"a": (), "b": ()}
+    # at once, but the only post is far from the crossing: left to the circulation
+    _, far = _open_yields(_open_field([(3.0, 2.5, 0.1)]), {"a": [(-2.5, 0.0), (2.5, 0.0)],
+                                                          "b": [(0.0, -2.5), (0.0, 2.5)]})
+    assert far == {"a": (), "b": ()}
