@@ -266,3 +266,21 @@ def test_no_open_right_of_way_at_different_times_or_with_no_obstacle_near() -> N
     _, far = _open_yields(_open_field([(3.0, 2.5, 0.1)]), {"a": [(-2.5, 0.0), (2.5, 0.0)],
                                                           "b": [(0.0, -2.5), (0.0, 2.5)]})
     assert far == {"a": (), "b": ()}
+
+
+def test_open_right_of_way_only_with_the_circulation_and_an_obstacle() -> None:
+    from pathlib import Path
+
+    from agents.params import _open_rule
+    from fleet.scenario import load_scenario
+
+    suite = Path(__file__).resolve().parents[2] / "scenarios" / "suite"
+
+    def rule(name: str, *sets: str):
+        sc = load_scenario(suite / f"{name}.toml", list(sets))
+        return _open_rule(sc, StaticMap.from_scenario(sc))
+
+    assert rule("ring_4") is None  # no obstacle: the circulation's case
+    got = rule("gap_swap")
+    assert got is not None and got.slack_m == 0.0 and got.range_m == 0.5
+    assert rule("gap_swap", "controller.circulation=false") is None
