@@ -182,11 +182,15 @@ def _open_rule(sc: Scenario, world: StaticMap) -> OpenRule | None:
     None: only in narrow passages, as without the circulation, whose failure near an
     obstacle this mends, or without obstacles). The window: one combined footprint of
     arc length (both reaches and the gap), no slack; the obstacles' range: the
-    circulation's, within which an obstacle's vortex acts on the group."""
+    circulation's, within which an obstacle's vortex acts on the group; only groups
+    heading against each other (more than 90 degrees apart): of the random scenarios of
+    seed 1, those merging at 33-88 degrees reached their goals without a yield and
+    35-45 s later with one (measured, BENCHMARKS.md)."""
     ctl = sc.controller
     if not ctl.circulation or not sc.obstacles:
         return None
-    return OpenRule(0.0, ctl.circulation_range_m, lambda pts: obstacle_distance(world, pts))
+    return OpenRule(0.0, ctl.circulation_range_m, 0.0,
+                    lambda pts: obstacle_distance(world, pts))
 
 
 def _group_plan(group: Group, spec: RouteSpec, grid: DistanceGrid | None) -> GroupPlan | None:

@@ -3,10 +3,11 @@ passage too narrow for both at once (a corridor, a gap), one goes first and the 
 waits before the passage until the first has left it: prioritised planning with the
 routes as reservations (Erdmann and Lozano-Perez 1987), the priority by planned arrival
 at the shared passage. Also where two routes meet in the open at about the same time
-(arc length to the meeting at the common speed limit) with a static obstacle within the
-circulation's range of it (`open_conflict`): elsewhere in the open the groups' clockwise
-circulation about each other resolves a crossing, but an obstacle's own vortex there can
-cancel it and hold both groups still (random_1_025 of `suite --random 50 --seed 1`).
+(arc length to the meeting at the common speed limit), heading against each other, with
+a static obstacle within the circulation's range of it (`open_conflict`): elsewhere in
+the open the groups' clockwise circulation about each other resolves a crossing, but an
+obstacle's own vortex there can cancel it and hold both groups still (random_1_025 of
+`suite --random 50 --seed 1`).
 
 Every robot computes the same answer from data it shares to the bit with every other
 robot of the fleet (the scenario and the routes planned from it), so the agreement needs no
@@ -142,24 +143,43 @@ class OpenRule:
     much farther apart in arc length than one combined footprint (both reaches and the
     gap) two samples may be and still count as reached at about the same time (both
     groups start at once and share one speed limit, so arc length stands for time);
-    range_m [m], how near a static obstacle must come to a group at the
-    meeting for the meeting to count (the circulation's range: within it the obstacle's
-    own vortex acts on the group and may cancel the groups' circulation about each
-    other, which is what leaves an open crossing to a stall); obstacle_distance: the
-    distance [m] (K,) from points (K, 2) [m] to the nearest static obstacle (inf: none)."""
+    range_m [m], how near a static obstacle must come to a group at the meeting for the
+    meeting to count (the circulation's range: within it the obstacle's own vortex acts
+    on the group and may cancel the groups' circulation about each other, which is what
+    leaves an open crossing to a stall); cos_max, how much the two ways must oppose each
+    other where they meet closest (the cosine of the angle between them below it; 0: more
+    than 90 degrees apart: groups heading the same general way merge, one trailing the
+    other, and do not block each other); obstacle_distance: the distance [m] (K,) from
+    points (K, 2) [m] to the nearest static obstacle (inf: none)."""
 
     slack_m: float
     range_m: float
+    cos_max: float
     obstacle_distance: Callable[[FloatArray], FloatArray]
+
+
+def _tangents(g: RouteGeometry) -> FloatArray:
+    """(S, 2) the unit direction of the centroid's way at each sample (central
+    differences; (0, 0) where the centroid stands still, turning on the spot)."""
+    n = len(g.s)
+    idx = np.arange(n)
+    fwd = g.centre[np.minimum(idx + 1, n - 1)] - g.centre[np.maximum(idx - 1, 0)]
+    norm = np.hypot(fwd[:, 0], fwd[:, 1])
+    out = np.zeros_like(fwd)
+    keep = norm > 1e-9
+    out[keep] = fwd[keep] / norm[keep, None]
+    return out
 
 
 def open_conflict(a: RouteGeometry, b: RouteGeometry, gap: float, rule: OpenRule
                   ) -> Conflict | None:
-    """Where two routes meet in the open at about the same time, with a static obstacle
-    in play, or None. The pairs of samples closer than gap [m] (`_near_pairs`) whose arc
-    lengths differ by less than a.reach + b.reach + gap + rule.slack_m [m] are the
-    meeting; it counts only when, at
-    one of its samples, a static obstacle lies within rule.range_m [m] of either group's
+    """Where two routes meet in the open at about the same time, heading against each
+    other, with a static obstacle in play, or None. The pairs of samples closer than gap
+    [m] (`_near_pairs`) whose arc lengths differ by less than a.reach + b.reach + gap +
+    rule.slack_m [m] are the meeting; it counts only when the two ways' directions at the
+    meeting's closest pair of centroids (the most opposed of equally close pairs, so that
+    the answer for (a, b) is the one for (b, a)) have a cosine below rule.cos_max, and at
+    one of its samples a static obstacle lies within rule.range_m [m] of either group's
     footprint (centroid distance less the group's reach). Zones: a0 (b0) the first sample
     of a (b) in the meeting; a1 the last sample of a near b's route from b0 on, b1 the
     last of b near a's route from a0 on (after the zone, neither route comes near the
@@ -168,7 +188,13 @@ def open_conflict(a: RouteGeometry, b: RouteGeometry, gap: float, rule: OpenRule
     same = np.abs(a.s[ia] - b.s[ib]) < a.reach + b.reach + gap + rule.slack_m
     if not same.any():
         return None
-    ma, mb = np.unique(ia[same]), np.unique(ib[same])
+    pa, pb = ia[same], ib[same]
+    dc = np.hypot(a.centre[pa, 0] - b.centre[pb, 0], a.centre[pa, 1] - b.centre[pb, 1])
+    closest = dc <= float(dc.min()) + 1e-9
+    cos = np.sum(_tangents(a)[pa[closest]] * _tangents(b)[pb[closest]], axis=1)
+    if not float(cos.min()) < rule.cos_max:
+        return None
+    ma, mb = np.unique(pa), np.unique(pb)
     da = np.asarray(rule.obstacle_distance(a.centre[ma]), dtype=float) - a.reach
     db = np.asarray(rule.obstacle_distance(b.centre[mb]), dtype=float) - b.reach
     if not (float(np.min(da)) < rule.range_m or float(np.min(db)) < rule.range_m):

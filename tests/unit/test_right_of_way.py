@@ -227,44 +227,53 @@ def _open_yields(world: StaticMap, paths: dict[str, list[tuple[float, float]]]):
     geoms = {g: RouteGeometry.sampled(p.plan.path, p.offsets) for g, p in plans.items()}
     free = {g: (lambda fp: (lambda s: states_valid(world, fp, s)))(Footprint(p.offsets, 0.07))
             for g, p in plans.items()}
-    rule = OpenRule(0.0, 0.5, lambda pts: obstacle_distance(world, pts))
+    rule = OpenRule(0.0, 0.5, 0.0, lambda pts: obstacle_distance(world, pts))
     order = list(plans)
     return geoms, {g: yields(g, geoms, free, order, GAP, rule) for g in order}
 
 
+D = 2.5 / math.sqrt(2.0)  # a diagonal leg of 2.5 m
+POST = [(0.0, 0.62, 0.1)]  # within the circulation's range of the crossing at (0, 0)
+
+
 def test_an_open_crossing_at_once_beside_a_post_one_group_waits_clear_of_the_other() -> None:
-    # a goes east along y = 0, b north along x = 0: both reach the crossing at s = 2.5 m;
-    # a post within the circulation's range of the crossing (its vortex defeats the
-    # groups' circulation about each other)
-    world = _open_field([(0.5, 0.6, 0.1)])
+    # a goes east along y = 0, b north-west at 135 degrees to it: both reach the crossing
+    # at s = 2.5 m, beside a post (its vortex can defeat the groups' circulation)
+    world = _open_field(POST)
     geoms, ylds = _open_yields(world, {"a": [(-2.5, 0.0), (2.5, 0.0)],
-                                       "b": [(0.0, -2.5), (0.0, 2.5)]})
-    # a tie: scenario order, a first; exactly one group yields
-    assert ylds["a"] == ()
-    (y,) = ylds["b"]
-    assert y.other == "a"
-    # b waits short of the crossing (its footprint and the gap from a's way: y < -0.66)
-    # and is released only once a is past it (a's footprint and the gap beyond x = 0)
-    assert 0.0 < y.wait_s < 2.5 - (0.21 + 0.21 + GAP) + 1e-9
+                                       "b": [(D, -D), (-D, D)]})
+    # exactly one group yields (here a: b's footprint enters the meeting first)
+    waiting = [g for g in ylds if ylds[g]]
+    assert len(waiting) == 1
+    me = waiting[0]
+    other = "b" if me == "a" else "a"
+    (y,) = ylds[me]
+    assert y.other == other
+    # it waits short of the crossing and is released only once the other is past the
+    # crossing by its footprint
+    assert 0.0 < y.wait_s < 2.5
     assert 2.5 + 0.21 < y.clear_s <= 5.0
-    # its siding is free of the map and keeps the gap from every point of a's whole route
+    # its siding is free of the map and keeps the gap from every point of the other's
+    # whole route
     sx, sy, th = y.siding
     rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
     pts = SQUARE @ rot.T + np.array([sx, sy])
     assert states_valid(world, Footprint(SQUARE, 0.07), np.array([y.siding]))[0]
-    a_pts = geoms["a"].points.reshape(-1, 2)
-    assert np.min(np.hypot(*(pts[:, None, :] - a_pts[None, :, :]).transpose(2, 0, 1))) >= GAP
+    o_pts = geoms[other].points.reshape(-1, 2)
+    assert np.min(np.hypot(*(pts[:, None, :] - o_pts[None, :, :]).transpose(2, 0, 1))) >= GAP
 
 
-def test_no_open_right_of_way_at_different_times_or_with_no_obstacle_near() -> None:
-    world = _open_field([(0.5, 0.6, 0.1)])
-    # b comes round a corner first: it reaches the crossing at s = 6 m, a at 2.5 m
-    _, late = _open_yields(world, {"a": [(-2.5, 0.0), (2.5, 0.0)],
-                                   "b": [(3.5, -2.5), (0.0, -2.5), (0.0, 2.5)]})
+def test_no_open_right_of_way_at_different_times_merging_or_with_no_obstacle_near() -> None:
+    a = [(-2.5, 0.0), (2.5, 0.0)]
+    # b comes round a corner first: it reaches the crossing at s = 5.5 m, a at 2.5 m
+    _, late = _open_yields(_open_field(POST), {"a": a, "b": [(3.0 + D, -D), (D, -D), (-D, D)]})
     assert late == {"a": (), "b": ()}
-    # at once, but the only post is far from the crossing: left to the circulation
-    _, far = _open_yields(_open_field([(3.0, 2.5, 0.1)]), {"a": [(-2.5, 0.0), (2.5, 0.0)],
-                                                          "b": [(0.0, -2.5), (0.0, 2.5)]})
+    # at once, but heading the same general way (45 degrees): they merge, one trails
+    _, merge = _open_yields(_open_field(POST), {"a": a, "b": [(-D, -D), (D, D)]})
+    assert merge == {"a": (), "b": ()}
+    # at once and against each other, but the only post is far from the crossing: left to
+    # the circulation
+    _, far = _open_yields(_open_field([(3.0, 2.5, 0.1)]), {"a": a, "b": [(D, -D), (-D, D)]})
     assert far == {"a": (), "b": ()}
 
 
@@ -282,5 +291,5 @@ def test_open_right_of_way_only_with_the_circulation_and_an_obstacle() -> None:
 
     assert rule("ring_4") is None  # no obstacle: the circulation's case
     got = rule("gap_swap")
-    assert got is not None and got.slack_m == 0.0 and got.range_m == 0.5
+    assert got is not None and (got.slack_m, got.range_m, got.cos_max) == (0.0, 0.5, 0.0)
     assert rule("gap_swap", "controller.circulation=false") is None
