@@ -19,8 +19,10 @@ from agents.control import BandSlowdown, DeadlockRule
 from agents.right_of_way import FreeTest, OpenRule, RouteGeometry, Yield, yields
 from agents.route import GroupPlan, Route, RouteSpec, given_plan, map_grid, plan_group
 from agents.trust import TrustLimits, default_max_age, enlarge_ellipse, point_speed_bound
+from fleet.aoi import AreaGrid
 from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
+from fleet.scenario.aoi import AreaBudget, area_budget
 from fleet.scenario.band import group_band_bound
 from fleet.scenario.bodies import BodyGrowth, body_growth, field_margin_m
 from planner import DistanceGrid, Footprint, StaticMap, states_valid
@@ -173,7 +175,6 @@ def _routes(sc: Scenario, group: Group, robot_id: str, neigh_ids: tuple[str, ...
     gap = 2.0 * (sc.robot.radius_m + sc.robot.lookahead_m + est) + RIGHT_OF_WAY_GAP_M
     ylds = yields(group.id, geoms, free, [g.id for g in sc.groups], gap,
                   _open_rule(sc, mine.world))
-
     return route, ylds, {y.other: geoms[y.other] for y in ylds}
 
 
@@ -184,8 +185,8 @@ def _open_rule(sc: Scenario, world: StaticMap) -> OpenRule | None:
     arc length (both reaches and the gap), no slack; the obstacles' range: the
     circulation's, within which an obstacle's vortex acts on the group; only groups
     heading against each other (more than 90 degrees apart): of the random scenarios of
-    seed 1, those merging at 33-88 degrees reached their goals without a yield and
-    35-45 s later with one (measured, BENCHMARKS.md)."""
+    seed 1, those merging at 5-88 degrees reached their goals without a yield and
+    10-45 s later with one (measured, BENCHMARKS.md)."""
     ctl = sc.controller
     if not ctl.circulation or not sc.obstacles:
         return None
@@ -209,6 +210,15 @@ def _free_test(world: StaticMap, gp: GroupPlan, grid: DistanceGrid | None) -> Fr
     """Which states (K, 3) of the group's footprint (with its route's clearance) are free."""
     fp = Footprint(gp.offsets, gp.clearance_m)
     return lambda states: states_valid(world, fp, states, grid)
+
+
+def _area(sc: Scenario) -> tuple[AreaBudget | None, AreaGrid | None]:
+    """The area-of-interest budget and grid under controller.ellipse_sharing = "area"
+    (= fleet.scenario.aoi.area_grid, without computing the budget twice), else None."""
+    if sc.controller.ellipse_sharing != "area":
+        return None, None
+    bud = area_budget(sc)
+    return bud, AreaGrid((sc.field.x[0], sc.field.y[0]), bud.cell_m, bud.hysteresis_m)
 
 
 @dataclass(frozen=True)
@@ -236,7 +246,8 @@ class RobotParams:
     planned formation path and this robot's place in it (agents/route.py; None: the
     straight-line nominal input of the paper); yields: the groups this robot's group gives
     way to, and where (agents/right_of_way.py), yield_routes: those groups' sampled
-    routes."""
+    routes; area, area_grid: the area-of-interest budget and grid of the run
+    (fleet.scenario.aoi; None unless controller.ellipse_sharing = "area")."""
 
     sc: Scenario
     id: str
@@ -273,6 +284,8 @@ class RobotParams:
     route: Route | None = None
     yields: tuple[Yield, ...] = ()
     yield_routes: Mapping[str, RouteGeometry] = dataclasses.field(default_factory=dict)
+    area: AreaBudget | None = None
+    area_grid: AreaGrid | None = None
 
     @property
     def lookahead_m(self) -> float:
@@ -306,6 +319,7 @@ class RobotParams:
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         route, ylds, yield_routes = _routes(scenario, group, robot_id, neigh_ids, est)
+        area, grid = _area(scenario) if others and not all_pairs else (None, None)
         return cls(
             sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
             neigh_ids=neigh_ids, weights=_frozen(weights), others=others,
@@ -354,4 +368,6 @@ class RobotParams:
             route=route,
             yields=ylds,
             yield_routes=yield_routes,
+            area=area,
+            area_grid=grid,
         )

@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import math
 import queue
-import re
 import threading
 import time
 from collections.abc import Callable
@@ -38,13 +37,15 @@ import zenoh
 from fleet.errors import ConfigError, OutputError, RecordingError, TransportError
 from fleet.runtime import ProcessConfig, ProcessRuntime
 from fleet.scenario import Scenario
-from fleet.wire.keys import ROS2_BRIDGE, Category
+from fleet.wire.keys import ROS2_BRIDGE, Category, Keys
 from fleet.wire.messages import Telemetry, Truth, decode
 from recorder import foxglove, frames
+from recorder.log_clock import LogClock, LogTime, stamp_of
 from recorder.logs_intake import LogIntake
 from recorder.mcap_io import RecordingWriter, sim_ns
 from recorder.priority import lower_priority, raise_priority
 from recorder.progress import ProgressFile, State
+from recorder.ros2_cmd import cdr_channels
 from recorder.screen import RecordScreen
 
 RECORDING_NAME = "run.mcap"
@@ -52,10 +53,8 @@ RECORDING_NAME = "run.mcap"
 # back-pressure instead of unbounded memory, but never a hang at shutdown.
 _PUT_TIMEOUT_S = 1.0
 # How long the writer thread sleeps between drains of the receive channel [s]: batching is
-# what makes the recorder cheap; log_time is therefore the drain time (<= this after receipt).
+# what makes the recorder cheap (with --log-time wall, log_time is the drain time).
 _POLL_S = 0.02
-# `"stamp":<number>` in a fleet message: read without parsing the whole JSON.
-_STAMP_RE = re.compile(rb'"stamp":(-?[0-9.eE+-]+)')
 _SENTINEL = None
 Intake = Literal["fifo", "callback", "discard", "logs"]
 INTAKES: tuple[Intake, ...] = ("fifo", "callback", "discard", "logs")
@@ -85,7 +84,9 @@ class RecorderConfig:
     or "logs" (read the fleet's publish logs in directory `logs`: recorder.logs_intake;
     once run.mcap is finalised without error they are deleted, unless `keep_logs`);
     progress: path of the progress file (recorder.progress; None: none); flush_s: the
-    longest a message waits before its chunk goes to the file [s, wall]."""
+    longest a message waits before its chunk goes to the file [s, wall]; log_time: the
+    recording's log time, "sim" (simulated stamps, as the live view) or "wall" (receive
+    time; recorder.log_clock)."""
 
     process: ProcessConfig
     out_dir: str
@@ -102,22 +103,11 @@ class RecorderConfig:
     flush_s: float = 1.0
     logs: str | None = None
     keep_logs: bool = False
+    log_time: LogTime = "sim"
 
     @property
     def path(self) -> Path:
         return Path(self.out_dir) / RECORDING_NAME
-
-
-def stamp_of(payload: bytes) -> float | None:
-    """The simulated stamp [s] of a fleet message's JSON bytes (None if absent)."""
-    m = _STAMP_RE.search(payload, 0, 256)
-    if m is None:
-        return None
-    try:
-        v = float(m.group(1))
-    except ValueError:
-        return None
-    return v if math.isfinite(v) else None
 
 
 class Recorder:
@@ -139,6 +129,7 @@ class Recorder:
         lower: tuple[Literal["idle", "nice"], int] | None = None,
     ) -> None:
         self.writer = writer
+        self.clock = LogClock(writer.log_time)
         # (sched, nice) the writer thread lowers itself to (lower_priority), and the result
         self._lower = lower
         # checks a subscribed sample before it is recorded (recorder.screen); None: record
@@ -295,6 +286,7 @@ class Recorder:
             return  # not what the fleet accepts from the key's writer (recorder.screen)
         if stamp is None:
             stamp = stamp_of(payload)
+        log_ns = self.clock.log_ns(log_ns, stamp)  # simulated time unless --log-time wall
         cat = self.writer.write_sample(key, payload, log_ns, stamp)
         self.received += 1
         if cat == Category.METRICS:
@@ -426,7 +418,7 @@ class Recorder:
                         self.handle(*item)
             self._derive_deferred()
         finally:
-            self.writer.finish(extra)
+            self.writer.finish({**self.clock.metadata(), **(extra or {})})
         self.report("finalised")
 
     def _derive_deferred(self) -> None:
@@ -478,6 +470,8 @@ def _record(config: RecorderConfig) -> int:
             chunk_size=256 * 1024,
             created_ns=time.time_ns(),
             flush_s=config.flush_s,
+            log_time=config.log_time,
+            cdr=cdr_channels(scenario, Keys(pc.run)),
         )
         rec = Recorder(
             writer,
