@@ -12,13 +12,16 @@ CPU per robot per tick and lockstep robot-ticks per second. CPU is read here fro
 progress line; the window runs from the first progress line to the last, so start-up and
 shutdown are left out, and ticks = simulated seconds in the window x control_hz; the
 figure is the mean over the robots (the kernel counts CPU in 10 ms clock ticks, too coarse
-for a median of 60 ticks). Robot-ticks/s = robots x ticks / wall seconds of the window.
+for a median of 60 ticks), and apart over the groups' leaders and their members. Robot-ticks/s = robots x ticks / wall seconds of the window.
 "CPU to first tick": CPU seconds the orchestrator (with its embedded router) and all
 robots together had used at the first progress line (start-up plus the first ticks). The
 fleet runs without a recorder (--no-record), as the null fleet has none; robots then build
 no Telemetry.
 "Ellipses/robot/tick": the leaders' ellipse messages delivered over the run (report.json
-communication, leader_ellipse delivered_messages) per robot per simulated tick.
+communication, leader_ellipse delivered_messages) per robot per simulated tick;
+"received/robot/tick": every message the robots received (report.json communication
+by_edge, receivers robot-*: state, consensus, poses, commands, ellipses, ...) per robot per
+simulated tick.
 `--sharing all,area`: every size runs under each controller.ellipse_sharing, paired in
 the same pass (the order reversed on every second pass); a row's fleet names its sharing
 when it is not "all".
@@ -194,13 +197,19 @@ class MetricsTap:
             return dict(self.latency_ms)
 
 
-def _memory_rows(out: Path, rep: dict[str, Any]) -> dict[str, Any]:
-    """PSS/USS per robot [MiB]: median and max over all robots, medians of leaders and of
-    members (a group's first robot leads at the start: fleet.scenario)."""
+def _leaders(out: Path) -> set[str]:
+    """Process names of the groups' leaders at the start (fleet.scenario; the generated
+    grids have no faults, so the leaders stay)."""
     from fleet.scenario import scenario_from_resolved_json
 
     sc = scenario_from_resolved_json((out / "scenario.resolved.json").read_text())
-    leaders = {f"robot-{g.leader}" for g in sc.groups}
+    return {f"robot-{g.leader}" for g in sc.groups}
+
+
+def _memory_rows(out: Path, rep: dict[str, Any]) -> dict[str, Any]:
+    """PSS/USS per robot [MiB]: median and max over all robots, medians of leaders and of
+    members (a group's first robot leads at the start: fleet.scenario)."""
+    leaders = _leaders(out)
     mem = rep["memory"]
     row: dict[str, Any] = {}
     for kind in ("pss", "uss"):
@@ -227,8 +236,15 @@ def _ellipse_rows(rep: dict[str, Any], robots: int, control_hz: float) -> dict[s
     cat = rep.get("communication", {}).get("by_category", {}).get("leader_ellipse", {})
     ticks = float(rep.get("sim_time_s") or 0.0) * control_hz
     n = cat.get("delivered_messages")
+    # every message any robot received (by_edge: "<sender>-><receiver>", receptions only;
+    # "bytes" and the dropped:/missing: counts are not messages received)
+    got = sum(v for edge, counts in rep.get("communication", {}).get("by_edge", {}).items()
+              if edge.partition("->")[2].startswith("robot-")
+              for k, v in counts.items() if k != "bytes" and ":" not in k)
+    ok = bool(ticks and robots)
     return {"ellipse_msgs_per_robot_tick": n / (robots * ticks)
-            if n is not None and ticks and robots else None}
+            if n is not None and ok else None,
+            "received_msgs_per_robot_tick": got / (robots * ticks) if ok else None}
 
 
 def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
@@ -254,10 +270,15 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
     if len(samples) >= 2:
         a, b = samples[0], samples[-1]
         ticks = (b.sim - a.sim) * control_hz
-        per = [(b.cpu[n] - a.cpu[n]) * 1e3 / ticks for n in a.cpu if n in b.cpu]
+        per = {n: (b.cpu[n] - a.cpu[n]) * 1e3 / ticks for n in a.cpu if n in b.cpu}
+        leaders = _leaders(out)
+        lead = [v for n, v in per.items() if n in leaders]
+        memb = [v for n, v in per.items() if n not in leaders]
         row["window_ticks"] = round(ticks)
         # the mean: utime + stime come in clock ticks (10 ms), too coarse for a median
-        row["cpu_ms_per_robot_tick"] = float(np.mean(per)) if per else None
+        row["cpu_ms_per_robot_tick"] = float(np.mean(list(per.values()))) if per else None
+        row["cpu_ms_leader"] = float(np.mean(lead)) if lead else None
+        row["cpu_ms_member"] = float(np.mean(memb)) if memb else None
         row["robot_ticks_per_s"] = robots * ticks / (b.wall - a.wall)
         row["startup_cpu_s"] = {k: round(v, 2) for k, v in a.startup_cpu.items()}
         row["first_progress_sim_s"] = a.sim
@@ -328,15 +349,16 @@ def _tag(r: dict[str, Any]) -> str:
 def _table(rows: list[dict[str, Any]]) -> str:
     head = ("| fleet | start | start-up [s] | PSS/robot median (max) [MiB] | PSS leaders / "
             "members [MiB] | USS/robot median (max) [MiB] | USS leaders / members [MiB] | "
-            "CPU/robot/tick [ms] | robot-ticks/s | CPU to first tick: orchestrator / robots "
-            "[s] | ellipses/robot/tick | load |\n"
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+            "CPU/robot/tick [ms] | CPU leaders / members [ms] | robot-ticks/s | CPU to first "
+            "tick: orchestrator / robots [s] | ellipses/robot/tick | received/robot/tick | "
+            "load |\n"
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
         if r["mode"] == "null":
             lines.append(f"| {r['size']} | null fleet | - | - | - | - | - | "
-                         f"{r['cpu_ms_per_robot_tick']:.2f} | {r['robot_ticks_per_s']:.0f} | - | "
-                         f"- | {r['load']:.1f} |")
+                         f"{r['cpu_ms_per_robot_tick']:.2f} | - | {r['robot_ticks_per_s']:.0f} | "
+                         f"- | - | - | {r['load']:.1f} |")
         elif r["mode"] == "lockstep":
             sc = r.get("startup_cpu_s", {})
             lines.append(
@@ -346,9 +368,10 @@ def _table(rows: list[dict[str, Any]]) -> str:
                 f"{_f(r['pss_member_median_mib'])} | {_f(r['uss_median_mib'])} "
                 f"({_f(r['uss_max_mib'])}) | {_f(r['uss_leader_median_mib'])} / "
                 f"{_f(r['uss_member_median_mib'])} | {_f(r.get('cpu_ms_per_robot_tick'), '.2f')}"
+                f" | {_f(r.get('cpu_ms_leader'), '.2f')} / {_f(r.get('cpu_ms_member'), '.2f')}"
                 f" | {_f(r.get('robot_ticks_per_s'), '.0f')} | {_f(sc.get('orchestrator'))} / "
                 f"{_f(sc.get('robots'))} | {_f(r.get('ellipse_msgs_per_robot_tick'), '.2f')} | "
-                f"{r['load']:.1f} |")
+                f"{_f(r.get('received_msgs_per_robot_tick'), '.2f')} | {r['load']:.1f} |")
     return "\n".join(lines)
 
 
