@@ -11,8 +11,12 @@ member (g0r1) and the leader (g0r0) of group g0, and the ratio to the smallest s
 This is the part of a robot's CPU per tick that is ours (decoding is left out: messages
 are delivered as objects); bench_scale measures whole processes.
 
+`--near K`: only the K nearest other groups' ellipses reach the robot (the pattern of
+area sharing, which delivers about 4 in a grid; the robot's rows are the same code), so a
+growth with c at fixed K is work that does not come from the ellipses.
+
 Usage: .venv/bin/python -m bench.bench_robot_step [--sizes 4,8,16,32] [--ticks 300]
-       [--write BENCHMARKS.md]
+       [--near K] [--write BENCHMARKS.md]
 """
 
 from __future__ import annotations
@@ -33,22 +37,41 @@ from fleet.wire.messages import Dissemination, Ellipse, EllipseState, Pose, Stat
 HEADING = "Robot step against fleet size (bench_robot_step)"
 
 
-def _ellipses(sc: Scenario, tick: int, skip: str) -> list[EllipseState]:
-    """Every group's ellipse but `skip`'s, centred on its start centroid, stamped at tick."""
+def _centre(sc: Scenario, gid: str) -> tuple[float, float]:
+    """A group's start centroid [m, world frame]."""
+    g = sc.group(gid)
+    xs = [r.start[0] for r in g.robots]
+    ys = [r.start[1] for r in g.robots]
+    return sum(xs) / len(xs), sum(ys) / len(ys)
+
+
+def _sent(sc: Scenario, me: str, near: int | None) -> set[str]:
+    """The groups whose ellipses reach group `me`: all, or the `near` nearest others (what
+    area sharing delivers, about 4 of them in a grid) and `me`'s own."""
+    others = [g.id for g in sc.groups if g.id != me]
+    if near is not None:
+        mx, my = _centre(sc, me)
+        others = sorted(others, key=lambda h: (_centre(sc, h)[0] - mx) ** 2
+                        + (_centre(sc, h)[1] - my) ** 2)[:near]
+    return {me, *others}
+
+
+def _ellipses(sc: Scenario, tick: int, skip: str, keep: set[str]) -> list[EllipseState]:
+    """The ellipses of the groups in `keep` but `skip`'s, centred on their start centroids,
+    stamped at tick."""
     out = []
     for g in sc.groups:
-        if g.id == skip:
+        if g.id == skip or g.id not in keep:
             continue
-        xs = [r.start[0] for r in g.robots]
-        ys = [r.start[1] for r in g.robots]
-        out.append(EllipseState(group=g.id, centre=(sum(xs) / len(xs), sum(ys) / len(ys)),
+        out.append(EllipseState(group=g.id, centre=_centre(sc, g.id),
                                 a=float(g.ellipse.a or 0.6), b=float(g.ellipse.b or 0.4),
                                 theta=0.0, stamp=tick / sc.rates.control_hz))
     return out
 
 
-def _feed(rt: FakeRuntime, sc: Scenario, rid: str, leader: str, tick: int) -> None:
-    """What robot `rid` receives for `tick` before its pose."""
+def _feed(rt: FakeRuntime, sc: Scenario, rid: str, leader: str, tick: int,
+          keep: set[str]) -> None:
+    """What robot `rid` receives for `tick` before its pose; ellipses of `keep` only."""
     g = sc.group_of(rid)
     dt = 1.0 / sc.rates.control_hz
     for nid, _ in g.neighbours(rid):
@@ -60,20 +83,23 @@ def _feed(rt: FakeRuntime, sc: Scenario, rid: str, leader: str, tick: int) -> No
             point=xy, centroid=xy))
     if rid == leader:
         if tick >= 1:
-            for og, e in zip(sc.groups, _ellipses(sc, tick - 1, ""), strict=True):
-                if og.id != g.id:
-                    rt.node.deliver(rt.keys.ellipse(og.id), Ellipse(
-                        seq=tick, stamp=(tick - 1) * dt, tick=tick - 1,
-                        sender=f"robot-{og.robots[0].id}", ellipse=e))
+            for e in _ellipses(sc, tick - 1, g.id, keep):
+                og = sc.group(e.group)
+                rt.node.deliver(rt.keys.ellipse(og.id), Ellipse(
+                    seq=tick, stamp=(tick - 1) * dt, tick=tick - 1,
+                    sender=f"robot-{og.robots[0].id}", ellipse=e))
     else:
         rt.node.deliver(rt.keys.dissemination(g.id), Dissemination(
             seq=tick, stamp=tick * dt, tick=tick, sender=f"robot-{leader}", group=g.id,
-            ellipses=_ellipses(sc, max(0, tick - 1), g.id)))
+            ellipses=_ellipses(sc, max(0, tick - 1), g.id, keep)))
 
 
-def step_times_us(sc: Scenario, rid: str, ticks: int, warm: int = 20) -> list[float]:
-    """CPU time [us] of Robot.step for ticks warm..ticks-1."""
+def step_times_us(sc: Scenario, rid: str, ticks: int, warm: int = 20,
+                  near: int | None = None) -> list[float]:
+    """CPU time [us] of Robot.step for ticks warm..ticks-1; `near`: only the ellipses of
+    that many nearest other groups reach the robot (None: every group's)."""
     leader = sc.group_of(rid).robots[0].id
+    keep = _sent(sc, sc.group_of(rid).id, near)
     rt = FakeRuntime(ident=rid, lockstep_timeout_s=0.5)
     robot = Robot(rt, sc, rid)
     robot.declare()
@@ -81,7 +107,7 @@ def step_times_us(sc: Scenario, rid: str, ticks: int, warm: int = 20) -> list[fl
     x, y, phi = sc.robot_by_id(rid).start
     out: list[float] = []
     for k in range(ticks):
-        _feed(rt, sc, rid, leader, k)
+        _feed(rt, sc, rid, leader, k, keep)
         pose = Pose(seq=k, stamp=k / sc.rates.control_hz, tick=k, sender="camera", robot=rid,
                     x=x, y=y, phi=phi)
         c0 = time.process_time()
@@ -97,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sizes", default="4,8,16,32", help="numbers of groups of 4")
     ap.add_argument("--ticks", type=int, default=300)
+    ap.add_argument("--near", type=int, default=None,
+                    help="only the ellipses of this many nearest other groups (area "
+                    "sharing's pattern); default: every group's")
     ap.add_argument("--write", default=None, metavar="BENCHMARKS.md")
     a = ap.parse_args(argv)
     started = machine()
@@ -106,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         sc = scenario_from_data(generate_grid_scenario(c, 4), f"grid_{c}x4")
         g0 = sc.groups[0]
         for role, rid in (("member", g0.robots[1].id), ("leader", g0.robots[0].id)):
-            t = step_times_us(sc, rid, a.ticks)
+            t = step_times_us(sc, rid, a.ticks, near=a.near)
             med = statistics.median(t)
             p90 = statistics.quantiles(t, n=10)[-1]
             base.setdefault(role, med)
@@ -114,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                         f"{med / base[role]:.2f} |")
             print(rows[-1], flush=True)
     cmd = f".venv/bin/python -m bench.bench_robot_step --sizes {a.sizes} --ticks {a.ticks}"
+    if a.near is not None:
+        cmd += f" --near {a.near}"
     text = f"""Command: `{cmd}`; {started}.
 
 `Robot.step` in one process through fleet.testing.FakeRuntime (no Zenoh, messages handed
