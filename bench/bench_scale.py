@@ -12,7 +12,11 @@ CPU per robot per tick and lockstep robot-ticks per second. CPU is read here fro
 progress line; the window runs from the first progress line to the last, so start-up and
 shutdown are left out, and ticks = simulated seconds in the window x control_hz; the
 figure is the mean over the robots (the kernel counts CPU in 10 ms clock ticks, too coarse
-for a median of 60 ticks), and apart over the groups' leaders and their members. Robot-ticks/s = robots x ticks / wall seconds of the window.
+for a median of 60 ticks), and apart over the groups' leaders and their members, and by
+thread (/proc/PID/task: the worker thread that runs the control loop, Zenoh's receive
+threads, which also run the direct callbacks that decode and check every message, its send
+thread and its others; bench/_proc.py `thread_kind`). Robot-ticks/s = robots x ticks /
+wall seconds of the window.
 "CPU to first tick": CPU seconds the orchestrator (with its embedded router) and all
 robots together had used at the first progress line (start-up plus the first ticks). The
 fleet runs without a recorder (--no-record), as the null fleet has none; robots then build
@@ -64,7 +68,7 @@ import numpy as np
 import zenoh
 
 from bench._md import emit, machine
-from bench._proc import children, cpu_s
+from bench._proc import children, cpu_s, thread_cpu_s
 from bench.bench_floor import null_fleet
 from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
 from fleet.scenario.generate import generate_grid_scenario, write_scenario_toml
@@ -99,6 +103,8 @@ class Sample:
     wall: float  # [s] monotonic
     sim: float  # simulated time of the progress line [s]
     cpu: dict[str, float] = field(default_factory=dict)  # robot -> CPU [s]
+    # robot -> thread kind (bench._proc.thread_kind) -> CPU [s]
+    threads: dict[str, dict[str, float]] = field(default_factory=dict)
     # the first sample only: CPU [s] of the orchestrator (embedded router) and of every
     # other child by name (zygote, plant, camera), and of all robots together
     startup_cpu: dict[str, float] = field(default_factory=dict)
@@ -124,6 +130,7 @@ def _watch(proc: subprocess.Popen[str], robots: int, samples: list[Sample],
             c = cpu_s(pid)
             if c is not None:
                 s.cpu[name] = c
+                s.threads[name] = thread_cpu_s(pid)
         if not samples:
             s.startup_cpu = _startup_cpu(proc.pid, s.cpu)
         samples.append(s)
@@ -279,6 +286,11 @@ def run_fleet(toml: Path, out: Path, start: str, robots: int, control_hz: float,
         row["cpu_ms_per_robot_tick"] = float(np.mean(list(per.values()))) if per else None
         row["cpu_ms_leader"] = float(np.mean(lead)) if lead else None
         row["cpu_ms_member"] = float(np.mean(memb)) if memb else None
+        kinds = ("worker", "rx", "tx", "zenoh")
+        row["cpu_ms_by_thread"] = {
+            k: float(np.mean([(b.threads[n].get(k, 0.0) - a.threads[n].get(k, 0.0)) * 1e3
+                              / ticks for n in per if n in a.threads and n in b.threads]))
+            for k in kinds} if per else None
         row["robot_ticks_per_s"] = robots * ticks / (b.wall - a.wall)
         row["startup_cpu_s"] = {k: round(v, 2) for k, v in a.startup_cpu.items()}
         row["first_progress_sim_s"] = a.sim
@@ -341,6 +353,13 @@ def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.1f} %"
 
 
+def _threads(by: dict[str, float] | None) -> str:
+    """CPU per robot per tick [ms] of the worker, rx, tx and other Zenoh threads."""
+    if not by:
+        return "-"
+    return " / ".join(f"{by.get(k, 0.0):.2f}" for k in ("worker", "rx", "tx", "zenoh"))
+
+
 def _tag(r: dict[str, Any]) -> str:
     """The row's ellipse sharing after the fleet size, when it is not the default."""
     return f" {r['sharing']}" if r.get("sharing", "all") != "all" else ""
@@ -349,15 +368,16 @@ def _tag(r: dict[str, Any]) -> str:
 def _table(rows: list[dict[str, Any]]) -> str:
     head = ("| fleet | start | start-up [s] | PSS/robot median (max) [MiB] | PSS leaders / "
             "members [MiB] | USS/robot median (max) [MiB] | USS leaders / members [MiB] | "
-            "CPU/robot/tick [ms] | CPU leaders / members [ms] | robot-ticks/s | CPU to first "
-            "tick: orchestrator / robots [s] | ellipses/robot/tick | received/robot/tick | "
-            "load |\n"
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+            "CPU/robot/tick [ms] | CPU leaders / members [ms] | CPU worker / rx / tx / zenoh "
+            "[ms] | robot-ticks/s | CPU to first tick: orchestrator / robots [s] | "
+            "ellipses/robot/tick | received/robot/tick | load |\n"
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     lines = [head]
     for r in rows:
         if r["mode"] == "null":
             lines.append(f"| {r['size']} | null fleet | - | - | - | - | - | "
-                         f"{r['cpu_ms_per_robot_tick']:.2f} | - | {r['robot_ticks_per_s']:.0f} | "
+                         f"{r['cpu_ms_per_robot_tick']:.2f} | - | - | "
+                         f"{r['robot_ticks_per_s']:.0f} | "
                          f"- | - | - | {r['load']:.1f} |")
         elif r["mode"] == "lockstep":
             sc = r.get("startup_cpu_s", {})
@@ -369,6 +389,7 @@ def _table(rows: list[dict[str, Any]]) -> str:
                 f"({_f(r['uss_max_mib'])}) | {_f(r['uss_leader_median_mib'])} / "
                 f"{_f(r['uss_member_median_mib'])} | {_f(r.get('cpu_ms_per_robot_tick'), '.2f')}"
                 f" | {_f(r.get('cpu_ms_leader'), '.2f')} / {_f(r.get('cpu_ms_member'), '.2f')}"
+                f" | {_threads(r.get('cpu_ms_by_thread'))}"
                 f" | {_f(r.get('robot_ticks_per_s'), '.0f')} | {_f(sc.get('orchestrator'))} / "
                 f"{_f(sc.get('robots'))} | {_f(r.get('ellipse_msgs_per_robot_tick'), '.2f')} | "
                 f"{_f(r.get('received_msgs_per_robot_tick'), '.2f')} | {r['load']:.1f} |")
