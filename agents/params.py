@@ -24,7 +24,7 @@ from fleet.geometry import lookahead_point
 from fleet.scenario import Group, Scenario
 from fleet.scenario.aoi import AreaBudget, area_budget
 from fleet.scenario.band import group_band_bound
-from fleet.scenario.bodies import BodyGrowth, body_growth, field_margin_m
+from fleet.scenario.bodies import BodyGrowth, body_growths, disc_radii, field_margin_m
 from planner import DistanceGrid, Footprint, StaticMap, states_valid
 from planner.collide import obstacle_distance
 
@@ -212,12 +212,14 @@ def _free_test(world: StaticMap, gp: GroupPlan, grid: DistanceGrid | None) -> Fr
     return lambda states: states_valid(world, fp, states, grid)
 
 
-def _area(sc: Scenario) -> tuple[AreaBudget | None, AreaGrid | None]:
+def _area(sc: Scenario, radii: Mapping[str, float | None] | None
+          ) -> tuple[AreaBudget | None, AreaGrid | None]:
     """The area-of-interest budget and grid under controller.ellipse_sharing = "area"
-    (= fleet.scenario.aoi.area_grid, without computing the budget twice), else None."""
+    (= fleet.scenario.aoi.area_grid, without computing the budget twice), else None.
+    `radii`: the groups' disc radii (fleet.scenario.bodies.disc_radii), or None."""
     if sc.controller.ellipse_sharing != "area":
         return None, None
-    bud = area_budget(sc)
+    bud = area_budget(sc, radii)
     return bud, AreaGrid((sc.field.x[0], sc.field.y[0]), bud.cell_m, bud.hysteresis_m)
 
 
@@ -314,12 +316,14 @@ class RobotParams:
         est = scenario.estimate_error_m()
         shape = np.array([lookahead_point(r.start, ell) for r in group.robots])
         goals = np.array([r.goal for r in group.robots], dtype=float)
-        body = body_growth(scenario, group)
+        # every group's disc radius, once: the own body growth and the area budget need them
+        radii = disc_radii(scenario) if ctl.body_rows else None
+        body = body_growths(scenario, (group,), radii)[group.id]
         power, field, cbf = _filter(scenario, group, bool(neigh), est, body)
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
         speed = point_speed_bound(rm.v_max, rm.omega_max, ell, ctl.u_box)
         route, ylds, yield_routes = _routes(scenario, group, robot_id, neigh_ids, est)
-        area, grid = _area(scenario) if others and not all_pairs else (None, None)
+        area, grid = _area(scenario, radii) if others and not all_pairs else (None, None)
         return cls(
             sc=scenario, id=robot_id, group=group, all_pairs=all_pairs, neigh=neigh,
             neigh_ids=neigh_ids, weights=_frozen(weights), others=others,

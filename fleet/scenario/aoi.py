@@ -26,6 +26,7 @@ tests/unit/test_aoi.py checks they agree with RobotParams on real scenarios.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,21 +108,23 @@ def _theta_rate(sc: Scenario, g: Group, speed: float) -> float:
     return 2.0 * speed / max(r, LEADER_CENTROID_MIN_M)
 
 
-def _row_margin(sc: Scenario, speed: float, latency: float) -> float:
+def _row_margin(sc: Scenario, speed: float, latency: float,
+                radii: Mapping[str, float | None] | None = None) -> float:
     """The largest enlargement [m] of another group's ellipse in any robot's rows:
     RobotParams.ellipse_margin_m (estimate error, one period, the body) plus the trust
     policy's largest (speed x the age beyond the designed one, up to lambda)."""
     est = sc.estimate_error_m()
     hz = sc.rates.control_hz
-    body = max(b.ellipse_m for b in body_growths(sc).values())
+    body = max(b.ellipse_m for b in body_growths(sc, radii=radii).values())
     static = est + (speed / hz if est > 0.0 else 0.0) + body
     expected = sc.noise.latency_s + 1.0 / hz
     return static + speed * max(0.0, latency - expected)
 
 
-def area_budget(sc: Scenario) -> AreaBudget:
+def area_budget(sc: Scenario, radii: Mapping[str, float | None] | None = None) -> AreaBudget:
     """The grid's terms for a resolved scenario (module docstring). ValueError when a row
-    is never slack (class-K power < 1, no QP box) so that no finite reach exists."""
+    is never slack (class-K power < 1, no QP box) so that no finite reach exists.
+    `radii`: the groups' `fleet.scenario.bodies.disc_radii`, when the caller has them."""
     ctl = sc.controller
     if ctl.u_box is None:
         raise ValueError("controller.u_box = false: the QP's input is unbounded, so no "
@@ -129,7 +132,7 @@ def area_budget(sc: Scenario) -> AreaBudget:
     speed = _speed(sc)
     lam = data_age_bound_s(sc)
     dt = 1.0 / sc.rates.control_hz
-    margin = _row_margin(sc, speed, lam)
+    margin = _row_margin(sc, speed, lam, radii)
     inter = sc.gains.group
     moving = ctl.group_avoidance == "moving"
     own = max(max(_axes(g)) for g in sc.groups)

@@ -19,7 +19,7 @@ With body_rows off (the paper profile) every growth is 0 and the margin is margi
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,16 +52,50 @@ def disc_radius(sc: Scenario, group: Group) -> float | None:
     """The radius [m] of the largest disc around EVERY start look-ahead point of `group` that
     its ellipse (a, b, theta0 about the start centroid) contains; None when the ellipse is not
     resolved. For `ellipse = { margin = m }` it is m (to the 64-gon's 0.12 %)."""
+    shape = _disc_shape(sc, group)
+    return None if shape is None else _radius_of(shape)
+
+
+# (offsets dx, dy of the start look-ahead points from their centroid as bytes, a, b, theta0):
+# all that a group's disc radius depends on
+_Shape = tuple[bytes, bytes, float, float, float]
+
+
+def _disc_shape(sc: Scenario, group: Group) -> _Shape | None:
     el = group.ellipse
     if el.a is None or el.b is None or el.theta0 is None:
         return None
     pts = np.array([lookahead_point(r.start, sc.robot.lookahead_m) for r in group.robots])
-    c = pts.mean(axis=0)
+    d = pts - pts.mean(axis=0)
+    return (np.ascontiguousarray(d[:, 0]).tobytes(), np.ascontiguousarray(d[:, 1]).tobytes(),
+            float(el.a), float(el.b), float(el.theta0))
+
+
+def _radius_of(shape: _Shape) -> float | None:
+    dx, dy, a, b, theta0 = shape
     with np.errstate(all="ignore"):  # absurd but finite shapes: no radius, no growth
-        d = ellipse_signed_distance(pts[:, 0] - c[0], pts[:, 1] - c[1], el.a, el.b,
-                                    el.theta0)
+        d = ellipse_signed_distance(np.frombuffer(dx), np.frombuffer(dy), a, b, theta0)
     m = float(np.min(-d))
     return m if np.isfinite(m) else None
+
+
+def disc_radii(sc: Scenario) -> dict[str, float | None]:
+    """`disc_radius` of every group of `sc`, by group id. Groups of one shape (the same
+    ellipse and the same offsets of their start look-ahead points from their centroid, bit
+    for bit: the inputs of the distance) share one computation, so the result is the same
+    to the bit: 14 distances instead of 32 for the generated 32x4 grid, where each cost
+    about 3 ms (80 bisections) and every robot computed all of them at its start."""
+    memo: dict[_Shape, float | None] = {}
+    out: dict[str, float | None] = {}
+    for g in sc.groups:
+        shape = _disc_shape(sc, g)
+        if shape is None:
+            out[g.id] = None
+            continue
+        if shape not in memo:
+            memo[shape] = _radius_of(shape)
+        out[g.id] = memo[shape]
+    return out
 
 
 def field_margin_m(sc: Scenario) -> float:
@@ -80,21 +114,24 @@ def body_growth(sc: Scenario, group: Group) -> BodyGrowth:
     return body_growths(sc, (group,))[group.id]
 
 
-def body_growths(sc: Scenario, groups: Sequence[Group] | None = None) -> dict[str, BodyGrowth]:
+def body_growths(sc: Scenario, groups: Sequence[Group] | None = None,
+                 radii: Mapping[str, float | None] | None = None) -> dict[str, BodyGrowth]:
     """`body_growth` of each of `groups` (None: every group of `sc`), by group id, with
     every group's disc radius computed once: O(c) ellipse distances for the whole
-    scenario, not O(c) per group (check_placement at 64x4 computed 4096 before issue 24)."""
+    scenario, not O(c) per group (check_placement at 64x4 computed 4096 before issue 24).
+    `radii`: `disc_radii(sc)` when the caller has it already (a robot's parameters use it
+    twice), else computed here."""
     ctl, f = sc.controller, sc.field
     todo = list(sc.groups if groups is None else groups)
     if not ctl.body_rows:
         off = BodyGrowth(0.0, f.margin_m, 0.0, ctl.robot_avoid_radius_m)
         return {g.id: off for g in todo}
     need = pair_clearance_m(sc)
-    radii = [(g.id, disc_radius(sc, g)) for g in sc.groups]
+    known = disc_radii(sc) if radii is None else radii
     out: dict[str, BodyGrowth] = {}
     for group in todo:
         grow = 0.0
-        for gid, m in radii:
+        for gid, m in known.items():
             if m is not None and gid != group.id:
                 grow = max(grow, need - m)
         out[group.id] = BodyGrowth(sc.robot.lookahead_m, field_margin_m(sc), grow,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,15 @@ from analysis.safety import SafetyMonitor
 from fleet.errors import ScenarioError
 from fleet.geometry import ellipse_h, ellipse_signed_distance, enlarge_ellipse, lookahead_point
 from fleet.scenario import Scenario, scenario_from_data
-from fleet.scenario.bodies import body_growth, disc_radius, pair_clearance_m
+from fleet.scenario.bodies import (
+    body_growth,
+    body_growths,
+    disc_radii,
+    disc_radius,
+    pair_clearance_m,
+)
+from fleet.scenario.generate import generate_grid_scenario
+from fleet.scenario.load import load_scenario
 
 L, R = 0.06, 0.105  # the scenario defaults: robot.lookahead_m, robot.radius_m
 
@@ -338,3 +347,17 @@ def test_growths_at_once_equal_the_rule_group_by_group(overrides: tuple[str, ...
             assert at_once[g.id] == body_growth(sc, g)
             assert at_once[g.id].ellipse_m == grow
             assert at_once[g.id].field_margin_m == margin
+
+
+def test_disc_radii_equal_each_groups_own_to_the_bit() -> None:
+    """disc_radii shares one distance among groups of one shape: the same floats as
+    disc_radius of each group, for a grid (shapes repeat) and a mixed scenario."""
+    for sc in (scenario_from_data(generate_grid_scenario(8, 4), "grid"),
+               load_scenario(Path(__file__).parents[2] / "scenarios" / "suite"
+                             / "mixed_sizes.toml")):
+        radii = disc_radii(sc)
+        assert list(radii) == [g.id for g in sc.groups]
+        for g in sc.groups:
+            assert radii[g.id] == disc_radius(sc, g)
+        assert all(m is not None and m > 0.0 for m in radii.values())
+        assert body_growths(sc, radii=radii) == body_growths(sc)
