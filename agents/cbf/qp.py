@@ -406,9 +406,7 @@ def _collision_first(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, 
     rho against ||u - u_hat||^2), then those rows fixed at it and QP (12) on the result,
     or `_band_first` if the band cannot hold then either, so a collision row never gives
     way for a band row. With a band floor (CbfRows.caps) the floor's rows stay hard here:
-    two neighbours' bodies weigh as much as any collision. When the band cannot be placed
-    after all: None (u = 0) if u = 0 meets every collision row, else this solve's u.
-    (u or None, iterations)."""
+    two neighbours' bodies weigh as much as any collision. (u or None, iterations)."""
     nb, m = 2 * rows.counts[0], len(rows.lower)
     if m == nb:
         return None, 0
@@ -430,15 +428,10 @@ def _collision_first(rows: CbfRows, hx: float, hy: float) -> tuple[tuple[float, 
     if u is None and nb:
         u, more = _band_first(fixed, hx, hy)
         iters += more
-    if u is None and max_violation(rows.gx[nb:], rows.gy[nb:], rows.lower[nb:], 0.0,
-                                   0.0) > FEAS_TOL:
+    if u is None:
         # the fixed collision rows can leave a sliver (a corner of the box) in which piqp
-        # stalls on the band's slacks. u = 0 ("stopped", the caller's answer to None)
-        # keeps the band where it is, so it is taken whenever it meets every collision row
-        # (the band solves failed on numbers, not on geometry: ring_4_noisy seed 1 broke
-        # its band by 4 mm when this moved instead). Otherwise, e.g. a point inside an
-        # obstacle whose row needs more than the box, this solve's own u, which meets the
-        # collision rows at their least slack by construction (_fix_slack).
+        # stalls on the band's slacks: this solve's own u meets them by construction
+        # (_fix_slack), with the band rows relaxed as far as they are; better than u = 0
         box = _INF if rows.box is None else rows.box
         u = (min(max(float(res.x[0]), -box), box), min(max(float(res.x[1]), -box), box))
     return u, iters
