@@ -212,6 +212,12 @@ def _free_test(world: StaticMap, gp: GroupPlan, grid: DistanceGrid | None) -> Fr
     return lambda states: states_valid(world, fp, states, grid)
 
 
+def _radii(sc: Scenario) -> Mapping[str, float | None] | None:
+    """Every group's disc radius, once (fleet.scenario.bodies.disc_radii): the robot's own
+    body growth and the area budget both need them. None with body_rows off."""
+    return disc_radii(sc) if sc.controller.body_rows else None
+
+
 def _area(sc: Scenario, radii: Mapping[str, float | None] | None
           ) -> tuple[AreaBudget | None, AreaGrid | None]:
     """The area-of-interest budget and grid under controller.ellipse_sharing = "area"
@@ -316,8 +322,7 @@ class RobotParams:
         est = scenario.estimate_error_m()
         shape = np.array([lookahead_point(r.start, ell) for r in group.robots])
         goals = np.array([r.goal for r in group.robots], dtype=float)
-        # every group's disc radius, once: the own body growth and the area budget need them
-        radii = disc_radii(scenario) if ctl.body_rows else None
+        radii = _radii(scenario)
         body = body_growths(scenario, (group,), radii)[group.id]
         power, field, cbf = _filter(scenario, group, bool(neigh), est, body)
         circ = _circulation(scenario, shape) if ctl.circulation and not all_pairs else None
