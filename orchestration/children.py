@@ -328,6 +328,12 @@ class Children:
         p = read_progress(self.progress_path)
         return "finished" if p is not None and p.state == "finalised" else "exited"
 
+    def output_failures(self) -> list[FailedProcess]:
+        """The processes that exited because an output could not be written (exit 7)."""
+        return [FailedProcess(name=c.name, exit_code=c.exit_code,
+                              why=c.why or describe_exit(c.exit_code, c.log_path))
+                for c in self._by_name.values() if c.exit_code == OutputError.exit_code]
+
     def exited_cleanly(self) -> set[str]:
         return {c.name for c in self._by_name.values() if c.exit_code == 0}
 

@@ -533,6 +533,11 @@ def _finish(run: Run, wall_s: float, failure: str | None, failed: list[FailedPro
     """After the fleet has stopped: the report (report.json first, then report.md and the
     figures), the summary, and the exit code (7 when an output could not be written)."""
     cfg, scenario, out = run.cfg, run.sc, run.out
+    if failure is None and (late := run.children.output_failures()):
+        # an output that failed while the fleet stopped (the recorder finalising a file on
+        # a disk that filled): the run lost it all the same, so it ends as one that did
+        failed = late
+        failure = "; ".join(f"{f.name} died: {f.why}" for f in failed)
     run.check_recording()
     report = run.report(wall_s, failure, failed)
     data = report.model_dump()
