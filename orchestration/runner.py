@@ -534,10 +534,8 @@ def _finish(run: Run, wall_s: float, failure: str | None, failed: list[FailedPro
     figures), the summary, and the exit code (7 when an output could not be written)."""
     cfg, scenario, out = run.cfg, run.sc, run.out
     if failure is None and (late := run.children.output_failures()):
-        # an output that failed while the fleet stopped (the recorder finalising a file on
-        # a disk that filled): the run lost it all the same, so it ends as one that did
-        failed = late
-        failure = "; ".join(f"{f.name} died: {f.why}" for f in failed)
+        # an output lost while the fleet stopped (the recorder finalising on a full disk)
+        failed, failure = late, "; ".join(f"{f.name} died: {f.why}" for f in late)
     run.check_recording()
     report = run.report(wall_s, failure, failed)
     data = report.model_dump()
