@@ -73,7 +73,12 @@ class Child:
         return self.proc is not None and self.proc.poll() is None
 
     def failed(self) -> FailedProcess:
-        return FailedProcess(name=self.name, exit_code=self.exit_code, why=self.why)
+        """Its exit for report.json; `why` described now when the exit was recorded without
+        it (a child that ended while the fleet was reaped)."""
+        why = self.why
+        if why is None and self.exit_code is not None:
+            why = describe_exit(self.exit_code, self.log_path)
+        return FailedProcess(name=self.name, exit_code=self.exit_code, why=why)
 
 
 def child_env() -> dict[str, str]:
@@ -330,9 +335,8 @@ class Children:
 
     def output_failures(self) -> list[FailedProcess]:
         """The processes that exited because an output could not be written (exit 7)."""
-        return [FailedProcess(name=c.name, exit_code=c.exit_code,
-                              why=c.why or describe_exit(c.exit_code, c.log_path))
-                for c in self._by_name.values() if c.exit_code == OutputError.exit_code]
+        return [c.failed() for c in self._by_name.values()
+                if c.exit_code == OutputError.exit_code]
 
     def exited_cleanly(self) -> set[str]:
         return {c.name for c in self._by_name.values() if c.exit_code == 0}
