@@ -7,7 +7,6 @@ crosses an edge, and undeclared ones no longer deliver."""
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 
 import pytest
 
@@ -16,7 +15,7 @@ from agents.params import RobotParams
 from agents.ports import ell_slot
 from fleet.aoi import cell_of, neighbourhood
 from fleet.net import Mailbox, Node
-from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
+from fleet.net.session import ZenohEndpoints, open_session
 from fleet.scenario import load_scenario
 from fleet.wire.checks import Bounds, TickClock
 from fleet.wire.keys import Keys
@@ -25,16 +24,6 @@ from fleet.wire.messages import Ellipse, EllipseState
 pytestmark = pytest.mark.process
 DT = 0.05  # paper_s2's control period [s]
 WAIT_S = 5.0
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
-    session = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
-    try:
-        yield ep
-    finally:
-        session.close()
 
 
 def _ellipse(group: str, sender: str, tick: int, centre: tuple[float, float]) -> Ellipse:
@@ -52,7 +41,7 @@ def _until(cond, timeout_s: float = WAIT_S) -> bool:  # type: ignore[no-untyped-
     return bool(cond())
 
 
-def test_two_leaders_hear_each_other_by_cell(router: str) -> None:
+def test_two_leaders_hear_each_other_by_cell(loopback_router: str) -> None:
     sc = load_scenario("scenarios/paper_s2.toml", ["controller.ellipse_sharing=area"])
     keys = Keys("arealink")
     links, boxes, nodes = [], [], []
@@ -60,12 +49,12 @@ def test_two_leaders_hear_each_other_by_cell(router: str) -> None:
         prm = RobotParams.from_scenario(sc, rid)
         b = Bounds.from_scenario(sc, prm.limits.max_age_s)
         node = Node(f"robot-{rid}", "robot",
-                    open_session(ZenohEndpoints(mode="client", connect=(router,))), keys)
+                    open_session(ZenohEndpoints(mode="client", connect=(loopback_router,))), keys)
         mb = Mailbox()
         links.append(AreaLink(node, keys, mb, prm, b, TickClock(b.max_tick)))
         boxes.append(mb)
         nodes.append(node)
-    witness = open_session(ZenohEndpoints(mode="client", connect=(router,)))
+    witness = open_session(ZenohEndpoints(mode="client", connect=(loopback_router,)))
     seen: list[str] = []
     witness.declare_subscriber(keys.ellipse_cells(), lambda smp: seen.append(str(smp.key_expr)))
     try:

@@ -8,28 +8,17 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Iterator
 
 import pytest
 import zenoh
 
 from fleet.net import Node
-from fleet.net.session import ZenohEndpoints, free_loopback_port, open_session
+from fleet.net.session import ZenohEndpoints, open_session
 from fleet.wire.keys import Keys
 
 
 def _threads() -> int:
     return len(os.listdir("/proc/self/task"))
-
-
-@pytest.fixture
-def router() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_loopback_port()}"
-    session = open_session(ZenohEndpoints(mode="router", listen=(ep,)))
-    try:
-        yield ep
-    finally:
-        session.close()
 
 
 def _client(ep: str) -> zenoh.Session:
@@ -52,11 +41,11 @@ def test_direct_by_role() -> None:
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="needs /proc")
 @pytest.mark.parametrize("direct", [True, False])
-def test_subscribers_and_threads(router: str, direct: bool) -> None:
+def test_subscribers_and_threads(loopback_router: str, direct: bool) -> None:
     """60 subscribers and 60 liveliness watches: no thread each when direct (zenoh-python
     starts one Python thread per indirect callback, which this also shows)."""
     keys = Keys("cb")
-    node = Node("robot-a", "robot", _client(router), keys, direct_callbacks=direct)
+    node = Node("robot-a", "robot", _client(loopback_router), keys, direct_callbacks=direct)
     got: list[str] = []
     try:
         before = _threads()
@@ -72,12 +61,12 @@ def test_subscribers_and_threads(router: str, direct: bool) -> None:
         node.close()
 
 
-def test_a_callback_publishes_and_the_node_closes_under_traffic(router: str) -> None:
+def test_a_callback_publishes_and_the_node_closes_under_traffic(loopback_router: str) -> None:
     """An echo: A's callback (on Zenoh's rx thread) publishes each sample back; B sends
     500 and hears 500. Then B keeps sending while A closes: close returns."""
     keys = Keys("cb")
-    a = Node("robot-a", "robot", _client(router), keys)
-    b = Node("robot-b", "robot", _client(router), keys)
+    a = Node("robot-a", "robot", _client(loopback_router), keys)
+    b = Node("robot-b", "robot", _client(loopback_router), keys)
     echo = a.session.declare_publisher("cb/back")
     heard: list[bytes] = []
     all_heard = threading.Event()
