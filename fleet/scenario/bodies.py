@@ -83,8 +83,8 @@ def disc_radii(sc: Scenario) -> dict[str, float | None]:
     """`disc_radius` of every group of `sc`, by group id. Groups of one shape (the same
     ellipse and the same offsets of their start look-ahead points from their centroid, bit
     for bit: the inputs of the distance) share one computation, so the result is the same
-    to the bit: 14 distances instead of 32 for the generated 32x4 grid, where each cost
-    about 3 ms (80 bisections) and every robot computed all of them at its start."""
+    to the bit: 14 distances instead of 32 for the generated 32x4 grid, where each is 80
+    bisection steps (1-4 ms here) and every robot computed all of them at its start."""
     memo: dict[_Shape, float | None] = {}
     out: dict[str, float | None] = {}
     for g in sc.groups:
